@@ -1,0 +1,2 @@
+from . import engine  # noqa: F401
+

@@ -1,0 +1,337 @@
+"""Multiscale anisotropic harmonic filters (MAHF), their Laguerre–Gauss variant, and MHW.
+
+The order-``k`` filter of a per-vertex signal ``s`` at vertex ``i`` is
+
+    r_i = sum_j H_t[i, j] exp(1j k theta_ij) s_j          (variant="paper")
+    r_i = sum_j H_t[i, j] (rho_ij exp(1j theta_ij))^k s_j  (variant="laguerre")
+
+with ``theta_ij`` the azimuth of ``p_j`` in vertex ``i``'s tangent frame and ``rho_ij`` its
+tangent-plane distance. The pair ``j = i`` has no azimuth and contributes only for ``k = 0``.
+``R² = |r|²`` (summed over channels) does not depend on the frame.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from math import comb, factorial
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from .frames import tangent_frames, tangent_offsets, unit_normals
+from .geometry import as_vertices
+from .heat import HeatKernel, KernelBlock, as_times
+from .parallel import map_patches
+from .patches import Patch
+
+VARIANTS = ("paper", "laguerre")
+MAX_ORDER = 8
+
+
+def check_order(k: int) -> int:
+    """``k`` as an int in ``[0, MAX_ORDER]``, else ValueError."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k <= MAX_ORDER:
+        raise ValueError(f"k must be an integer in [0, {MAX_ORDER}], got {k!r}")
+    return int(k)
+
+
+def check_signal(signal: ArrayLike, n: int, name: str = "signal") -> NDArray[np.float64]:
+    """A finite ``(N,)`` or ``(N, C)`` float array (copied), else ValueError."""
+    array = np.array(signal, dtype=np.float64, copy=True)
+    if array.ndim not in (1, 2) or array.shape[0] != n:
+        raise ValueError(f"{name} must have shape ({n},) or ({n}, C), got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return array
+
+
+def squared_modulus(response: NDArray[np.complex128]) -> NDArray[np.float64]:
+    """``R² = |r|²``, summed over channels for a ``(N, C)`` response.
+
+    Returns
+    -------
+    r2 : (N,) float
+    """
+    power = np.abs(response) ** 2
+    return power if power.ndim == 1 else power.sum(axis=1)
+
+
+def direction(response: NDArray[np.complex128], e1: NDArray, e2: NDArray, k: int
+              ) -> NDArray[np.float64]:
+    """The tangent direction of the variation, independent of the frame.
+
+    For one channel, ``cos(phi/k) e1 + sin(phi/k) e2`` with ``phi = arg r`` (one of the ``k``
+    symmetric directions). For several channels the phases are combined as a structure tensor:
+    the axis at angle ``arg(sum_c r_c^2) / (2k)``, whose sign is arbitrary. Zero where ``r = 0``.
+
+    Parameters
+    ----------
+    response : (N,) or (N, C) complex
+    e1, e2 : (N, 3) float, the frame the response was computed in
+    k : int >= 1
+
+    Returns
+    -------
+    direction : (N, 3) float, unit or zero rows
+    """
+    if k < 1:
+        raise ValueError("direction needs an order k >= 1")
+    if response.ndim == 1:
+        angle = np.angle(response) / k
+        strong = np.abs(response) > 0
+    else:
+        tensor = (response**2).sum(axis=1)
+        angle = np.angle(tensor) / (2 * k)
+        strong = np.abs(tensor) > 0
+    out = np.cos(angle)[:, None] * e1 + np.sin(angle)[:, None] * e2
+    out[~strong] = 0.0
+    return out
+
+
+def harmonic_weights(offsets: NDArray[np.complex128], k: int, variant: str
+                     ) -> NDArray[np.complex128]:
+    """``exp(1j k theta)`` (paper) or ``(rho exp(1j theta))^k`` (laguerre) from tangent offsets;
+    zero at coincident points for ``k >= 1``."""
+    if k == 0:
+        return np.ones_like(offsets)
+    if variant == "laguerre":
+        return offsets**k
+    modulus = np.abs(offsets)
+    unit = np.divide(offsets, modulus, out=np.zeros_like(offsets), where=modulus > 0)
+    return unit**k
+
+
+def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
+    return [(a, b, degree - a - b) for a in range(degree + 1) for b in range(degree + 1 - a)]
+
+
+class MahfSolver:
+    """Set up once (Laplacian, kernel, frames), then filter many signals, orders and scales.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None (point cloud)
+    normals : (N, 3) float, any non-zero length
+    kind : {"cotan", "robust", "knn", "graph"}
+    tol : float, kernel entries below ``tol`` times the row maximum are dropped
+    method : {"auto", "exact", "chebyshev", "rational"}, how kernel rows are computed
+    frames : (N, 3) float, optional, projected on the tangent planes to give ``e1``
+    operator : (L, M), optional, a precomputed Laplacian
+    workers : int, optional, processes for the kernel patches
+
+    The Laplacian, spectral bound, frames and patches are built once; each call computes the
+    kernel rows patch by patch and applies them to every signal, order and time it was asked
+    for before discarding them, so memory stays at a few patches whatever the mesh size.
+
+    Examples
+    --------
+    >>> solver = MahfSolver(vertices, faces, normals)                # doctest: +SKIP
+    >>> out = solver.responses({"n": normals}, t=[5.0, 10.0], k=[1, 2])  # doctest: +SKIP
+    >>> r2 = squared_modulus(out["n", 10.0, 1])                      # doctest: +SKIP
+    """
+
+    def __init__(self, vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, *,
+                 kind: str = "cotan", tol: float = 1e-4, method: str = "auto",
+                 frames: ArrayLike | None = None,
+                 operator: tuple[sp.spmatrix, NDArray] | None = None,
+                 workers: int | None = None) -> None:
+        started = time.perf_counter()
+        self.points = as_vertices(vertices)
+        self.normals = unit_normals(normals, len(self.points))
+        self.kernel = HeatKernel(self.points, faces, kind=kind, method=method, tol=tol,
+                                 operator=operator, workers=workers)
+        self.e1, self.e2 = tangent_frames(self.normals, frames)
+        self.figures: dict[str, Any] = {"setup_seconds": time.perf_counter() - started,
+                                        "spectral_bound": self.kernel.bound}
+
+    @property
+    def n(self) -> int:
+        return len(self.points)
+
+    # -- filters -----------------------------------------------------------------------------
+
+    def responses(self, signals: Mapping[str, ArrayLike], t: float | Sequence[float],
+                  k: int | Sequence[int] = 1, *, variant: str = "paper"
+                  ) -> dict[tuple[str, float, int], NDArray[np.complex128]]:
+        """Filter every signal at every time and order, with one pass over the kernel.
+
+        Parameters
+        ----------
+        signals : mapping name -> (N,) or (N, C) float
+        t : float or sequence of float, absolute heat times
+        k : int or sequence of int in ``[0, 8]``
+        variant : {"paper", "laguerre"}
+
+        Returns
+        -------
+        responses : dict ``(name, t, k)`` -> complex array shaped like the signal
+        """
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {', '.join(VARIANTS)}; got {variant!r}")
+        times = as_times(t)
+        orders = [check_order(order) for order in np.atleast_1d(k).tolist()]
+        if not signals:
+            raise ValueError("signals must name at least one signal")
+        arrays = {name: check_signal(value, self.n, name) for name, value in signals.items()}
+        started = time.perf_counter()
+        if variant == "laguerre":
+            out = self._laguerre(arrays, times, orders)
+        else:
+            out = self._paper(arrays, times, orders)
+        self.figures["filter_seconds"] = time.perf_counter() - started
+        return out
+
+    def response(self, signal: ArrayLike, t: float, *, k: int = 1, variant: str = "paper"
+                 ) -> NDArray[np.complex128]:
+        """The complex response of one signal at one time and order (see :meth:`responses`)."""
+        return self.responses({"signal": signal}, t, k, variant=variant)["signal", float(t),
+                                                                         check_order(k)]
+
+    def _paper(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int]) -> dict:
+        stacked = np.concatenate([a.reshape(self.n, -1) for a in arrays.values()], axis=1)
+        method = self.kernel.choose_method(times)
+        result = np.zeros((len(times), len(orders), self.n, stacked.shape[1]), np.complex128)
+        support = np.zeros(len(times))
+        if method == "exact":
+            blocks = self.kernel.blocks(times, method="exact")
+            parts = (_apply_block(self, block, stacked, orders) for block in blocks)
+        else:
+            work = [(patch, times, method) for patch in self.kernel.patches(times, method)]
+            parts = map_patches(_filter_patch, (self, stacked, orders), work,
+                                self.kernel.workers)
+        for rows, values, count in parts:
+            result[:, :, rows] = values
+            support += count
+        self.figures.update(method=method, mean_support=(support / self.n).tolist())
+        return self._unstack(arrays, times, orders, result)
+
+    def _unstack(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int],
+                 result: NDArray) -> dict:
+        out = {}
+        start = 0
+        for name, array in arrays.items():
+            width = 1 if array.ndim == 1 else array.shape[1]
+            for s, t in enumerate(times):
+                for a, order in enumerate(orders):
+                    piece = result[s, a, :, start:start + width]
+                    out[name, float(t), order] = piece[:, 0].copy() if array.ndim == 1 else \
+                        piece.copy()
+            start += width
+        return out
+
+    def _laguerre(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int]) -> dict:
+        # ((p_j - p_i)·a_i)^k with a_i = e1_i + 1j e2_i, expanded in monomials of p_j: each
+        # monomial times the signal is diffused once, for all times, channels and orders.
+        stacked = np.concatenate([a.reshape(self.n, -1) for a in arrays.values()], axis=1)
+        centre = self.points.mean(axis=0)
+        scale = float(np.abs(self.points - centre).max()) or 1.0
+        q = (self.points - centre) / scale
+        axis = self.e1 + 1j * self.e2
+        top = max(orders)
+        exponents = [e for m in range(top + 1) for e in _monomial_exponents(m)]
+        fields = np.stack([np.prod(q ** np.array(e), axis=1)[:, None] * stacked
+                           for e in exponents], axis=1)  # (N, E, C)
+        diffused = self.kernel.diffuse(fields.reshape(self.n, -1), times)
+        diffused = diffused.reshape(len(times), self.n, len(exponents), stacked.shape[1])
+        index = {e: i for i, e in enumerate(exponents)}
+        c = (q * axis).sum(axis=1)  # q_i · a_i
+        result = np.zeros((len(times), len(orders), self.n, stacked.shape[1]), np.complex128)
+        for a, order in enumerate(orders):
+            for m in range(order + 1):
+                outer = comb(order, m) * (-c) ** (order - m) * scale**order
+                for e in _monomial_exponents(m):
+                    coef = factorial(m) / (factorial(e[0]) * factorial(e[1]) * factorial(e[2]))
+                    weight = outer * coef * np.prod(axis ** np.array(e), axis=1)
+                    result[:, a] += weight[None, :, None] * diffused[:, :, index[e], :]
+        return self._unstack(arrays, times, orders, result)
+
+    def mhw(self, signal: ArrayLike, t: float | Sequence[float]) -> NDArray[np.float64]:
+        """Mexican-hat wavelet ``t M^-1 L H_t s`` (isotropic baseline).
+
+        Returns
+        -------
+        out : (N,) or (N, C) float for one time; ``(T, ...)`` for a sequence of times
+        """
+        times = as_times(t)
+        values = check_signal(signal, self.n)
+        smoothed = self.kernel.diffuse(values, times)
+        flat = smoothed.reshape(len(times), self.n, -1)
+        out = np.stack([times[s] * (self.kernel.L @ flat[s]) / self.kernel.M[:, None]
+                        for s in range(len(times))]).reshape(smoothed.shape)
+        return out[0] if np.ndim(t) == 0 else out
+
+
+def _apply_block(solver: MahfSolver, block: KernelBlock, signal: NDArray, orders: list[int]
+                 ) -> tuple[NDArray, NDArray, NDArray]:
+    """Responses of one block's rows: ``(rows, (T, K, C, channels) complex, support (T,))``."""
+    offsets = tangent_offsets(solver.points, block.rows, block.cols, solver.e1, solver.e2)
+    local_signal = signal[block.cols]
+    times = block.values.shape[0]
+    out = np.empty((times, len(orders), len(block.rows), signal.shape[1]), np.complex128)
+    for a, order in enumerate(orders):
+        weights = harmonic_weights(offsets, order, "paper")
+        for s in range(times):
+            out[s, a] = (block.values[s] * weights) @ local_signal
+    return block.rows, out, (block.values > 0).sum(axis=(1, 2))
+
+
+def _filter_patch(context: tuple[MahfSolver, NDArray, list[int]],
+                  work: tuple[Patch, NDArray, str]) -> tuple[NDArray, NDArray, NDArray]:
+    """Kernel rows of one patch, applied and discarded (runs in a worker process)."""
+    solver, signal, orders = context
+    return _apply_block(solver, solver.kernel.patch_block(*work), signal, orders)
+
+
+def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signal: ArrayLike,
+         t: float, *, k: int = 1, kind: str = "cotan", tol: float = 1e-4,
+         frames: ArrayLike | None = None, variant: str = "paper", method: str = "auto"
+         ) -> NDArray[np.complex128]:
+    """Order-``k`` multiscale anisotropic harmonic filter of a per-vertex signal.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None (point cloud)
+    normals : (N, 3) float, re-normalized; zero normals are an error
+    signal : (N,) or (N, C) float
+    t : float, > 0, absolute heat time (length²), ``sigma = sqrt(2t)``
+    k : int in [0, 8]
+    kind : {"cotan", "robust", "knn", "graph"}
+    tol : float, kernel truncation relative to each row's maximum
+    frames : (N, 3) float, optional, whose tangent projection is ``e1``
+    variant : {"paper", "laguerre"}
+    method : {"auto", "exact", "chebyshev", "rational"}, for the paper variant's kernel rows
+
+    Returns
+    -------
+    r : (N,) complex for an (N,) signal, (N, C) for (N, C); ``R² = |r|²``
+    """
+    solver = MahfSolver(vertices, faces, normals, kind=kind, tol=tol, method=method,
+                        frames=frames)
+    return solver.response(signal, t, k=k, variant=variant)
+
+
+def mhw(vertices: ArrayLike, faces: ArrayLike | None, signal: ArrayLike, t: float, *,
+        kind: str = "cotan") -> NDArray[np.float64]:
+    """Isotropic Mexican-hat wavelet ``t M^-1 L H_t s`` (``-t dH_t/dt s``), Kirgo et al.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None
+    signal : (N,) or (N, C) float
+    t : float, > 0, absolute heat time
+
+    Returns
+    -------
+    w : real array shaped like ``signal``; aggregate as ``(w**2).sum(axis=1)``
+    """
+    kernel = HeatKernel(vertices, faces, kind=kind, tol=0.0)
+    values = check_signal(signal, kernel.n)
+    smoothed = kernel.diffuse(values, [t])[0].reshape(kernel.n, -1)
+    out = float(as_times(t)[0]) * (kernel.L @ smoothed) / kernel.M[:, None]
+    return out.reshape(values.shape)

@@ -1,0 +1,110 @@
+"""Tangent frames at vertices and the azimuth of neighbours in them."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+def unit_normals(normals: ArrayLike, n_vertices: int) -> NDArray[np.float64]:
+    """Normals re-normalized to unit length.
+
+    Parameters
+    ----------
+    normals : (N, 3) float
+    n_vertices : int, the expected N
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape, NaN/inf, or a zero normal.
+    """
+    array = np.array(normals, dtype=np.float64, copy=True)
+    if array.shape != (n_vertices, 3):
+        raise ValueError(f"normals must have shape ({n_vertices}, 3), got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError("normals contain NaN or infinite values")
+    length = np.linalg.norm(array, axis=1)
+    zero = length <= 1e-12
+    if zero.any():
+        raise ValueError(f"{int(zero.sum())} normals have zero length (first: vertex "
+                         f"{int(np.flatnonzero(zero)[0])}); compute vertex normals first")
+    return array / length[:, None]
+
+
+def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """An orthonormal tangent frame ``(e1, e2)`` at each vertex, ``e1 × e2 = n``.
+
+    Parameters
+    ----------
+    normals : (N, 3) float, any non-zero length
+    reference : (N, 3) float, optional
+        ``e1`` is the normalized projection of ``reference`` on the tangent plane. Where it is
+        missing (None), or nearly parallel to the normal, the coordinate axis least aligned with
+        the normal is projected instead.
+
+    Returns
+    -------
+    e1, e2 : (N, 3) float each
+    """
+    n = unit_normals(normals, np.shape(normals)[0])
+    axes = np.eye(3)[np.argmin(np.abs(n), axis=1)]
+    if reference is None:
+        ref = axes
+    else:
+        ref = np.array(reference, dtype=np.float64, copy=True)
+        if ref.shape != n.shape:
+            raise ValueError(f"frames must have shape {n.shape}, got {ref.shape}")
+        if not np.isfinite(ref).all():
+            raise ValueError("frames contain NaN or infinite values")
+    tangent = ref - np.einsum("ij,ij->i", ref, n)[:, None] * n
+    length = np.linalg.norm(tangent, axis=1)
+    weak = length <= 1e-9 * np.maximum(np.linalg.norm(ref, axis=1), 1e-300)
+    if weak.any():
+        fallback = axes[weak] - np.einsum("ij,ij->i", axes[weak], n[weak])[:, None] * n[weak]
+        tangent[weak] = fallback
+        length[weak] = np.linalg.norm(fallback, axis=1)
+    e1 = tangent / length[:, None]
+    e2 = np.cross(n, e1)
+    return e1, e2
+
+
+def tangent_offsets(points: NDArray[np.float64], rows: NDArray[np.int64],
+                    cols: NDArray[np.int64], e1: NDArray[np.float64], e2: NDArray[np.float64]
+                    ) -> NDArray[np.complex128]:
+    """``(p_j - p_i)·e1_i + 1j (p_j - p_i)·e2_i`` for every ``i`` in ``rows``, ``j`` in ``cols``.
+
+    Its argument is ``theta_ij``, its modulus the distance in the tangent plane.
+
+    Returns
+    -------
+    offsets : (len(rows), len(cols)) complex
+    """
+    # (p_j - p_i)·e = p_j·e - p_i·e: two small matrix products instead of a (C, P, 3) array.
+    base = points[rows]
+    x = e1[rows] @ points[cols].T - np.einsum("ij,ij->i", e1[rows], base)[:, None]
+    y = e2[rows] @ points[cols].T - np.einsum("ij,ij->i", e2[rows], base)[:, None]
+    return x + 1j * y
+
+
+def azimuths(points: ArrayLike, normals: ArrayLike, rows: ArrayLike, cols: ArrayLike,
+             frames: ArrayLike | None = None) -> NDArray[np.float64]:
+    """``theta_ij = atan2((p_j - p_i)·e2_i, (p_j - p_i)·e1_i)`` for pairs ``(rows[m], cols[m])``.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    normals : (N, 3) float
+    rows, cols : (K,) int
+    frames : (N, 3) float, optional, see :func:`tangent_frames`
+
+    Returns
+    -------
+    theta : (K,) float in ``(-pi, pi]``; 0 where ``p_j = p_i``
+    """
+    p = np.asarray(points, dtype=np.float64)
+    e1, e2 = tangent_frames(normals, frames)
+    i, j = np.asarray(rows), np.asarray(cols)
+    delta = p[j] - p[i]
+    return np.arctan2(np.einsum("ij,ij->i", delta, e2[i]), np.einsum("ij,ij->i", delta, e1[i]))

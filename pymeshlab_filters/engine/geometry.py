@@ -1,0 +1,104 @@
+"""Checks and measurements of vertex and face arrays shared by the engine's modules."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+def as_vertices(vertices: ArrayLike, name: str = "vertices") -> NDArray[np.float64]:
+    """Return ``vertices`` as a new C-contiguous ``(N, 3)`` float64 array.
+
+    Raises
+    ------
+    ValueError
+        If the shape is not ``(N, 3)`` with ``N >= 1`` or a coordinate is NaN or infinite.
+    """
+    array = np.array(vertices, dtype=np.float64, copy=True)
+    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
+        raise ValueError(f"{name} must have shape (N, 3) with N >= 1, got {array.shape}")
+    bad = ~np.isfinite(array).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"{name} has {int(bad.sum())} rows with NaN or infinite coordinates "
+            f"(first at index {int(np.flatnonzero(bad)[0])})"
+        )
+    return np.ascontiguousarray(array)
+
+
+def as_faces(faces: ArrayLike, n_vertices: int) -> NDArray[np.int64]:
+    """Return ``faces`` as an ``(F, 3)`` int64 array of valid, non-repeating vertex indices.
+
+    Raises
+    ------
+    ValueError
+        If the shape is not ``(F, 3)`` with ``F >= 1``, an entry is not an integer, an index is
+        outside ``[0, n_vertices)``, or a face repeats a vertex.
+    """
+    raw = np.asarray(faces)
+    if raw.ndim != 2 or raw.shape[1] != 3 or raw.shape[0] == 0:
+        raise ValueError(f"faces must have shape (F, 3) with F >= 1, got {raw.shape}")
+    if raw.dtype.kind == "f":
+        if not (np.isfinite(raw).all() and np.all(raw == np.round(raw))):
+            raise ValueError("faces must hold integer vertex indices")
+    elif raw.dtype.kind not in "iu":
+        raise ValueError(f"faces must hold integer vertex indices, got dtype {raw.dtype}")
+    array = raw.astype(np.int64)
+    out_of_range = (array < 0) | (array >= n_vertices)
+    if out_of_range.any():
+        row = int(np.flatnonzero(out_of_range.any(axis=1))[0])
+        raise ValueError(
+            f"faces index vertices outside [0, {n_vertices}): face {row} is {array[row].tolist()}"
+        )
+    repeated = (
+        (array[:, 0] == array[:, 1]) | (array[:, 1] == array[:, 2]) | (array[:, 0] == array[:, 2])
+    )
+    if repeated.any():
+        row = int(np.flatnonzero(repeated)[0])
+        raise ValueError(
+            f"{int(repeated.sum())} faces repeat a vertex "
+            f"(first: face {row} = {array[row].tolist()})"
+        )
+    return array
+
+
+def unique_edges(faces: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Undirected edges of a triangle mesh, each once.
+
+    Parameters
+    ----------
+    faces : (F, 3) int
+
+    Returns
+    -------
+    edges : (E, 2) int, ``edges[:, 0] < edges[:, 1]``
+    """
+    pairs = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    pairs.sort(axis=1)
+    return np.unique(pairs, axis=0)
+
+
+def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> float:
+    """Mean edge length ``h`` of a mesh, or mean nearest-neighbour distance of a point cloud.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None
+        None for a point cloud.
+
+    Returns
+    -------
+    h : float
+        The length that ``t_unit="edge"`` squares: ``t_absolute = t * h**2``.
+    """
+    points = as_vertices(vertices)
+    if faces is None:
+        from scipy.spatial import cKDTree
+
+        if len(points) < 2:
+            raise ValueError("a point cloud needs at least 2 points to measure spacing")
+        distances, _ = cKDTree(points).query(points, k=2)
+        return float(distances[:, 1].mean())
+    edges = unique_edges(as_faces(faces, len(points)))
+    return float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean())

@@ -1,0 +1,464 @@
+"""The heat operator ``H_t = exp(-t M^-1 L)``: localized rows, and diffusion of whole signals.
+
+Everything goes through the symmetric form ``S = M^-1/2 L M^-1/2``:
+``H_t = M^-1/2 exp(-t S) M^1/2``, so ``H_t[i, j] = M_i^-1/2 exp(-tS)[j, i] M_j^1/2`` and a row
+of ``H_t`` is a column of ``exp(-tS)`` rescaled. Methods:
+
+``"exact"``
+    Dense eigendecomposition of ``S``: the oracle, for meshes up to a few thousand vertices.
+``"chebyshev"``
+    Per patch (see :mod:`.patches`), the Chebyshev expansion of ``exp(-t x)`` on
+    ``[0, lambda_max]`` applied to the patch's unit vectors. The coefficients are
+    ``(2 - δ_m0) (-1)^m I_m(a) e^-a`` with ``a = t lambda_max / 2``; one recursion serves every
+    ``t``. Its degree grows like ``sqrt(t lambda_max)``: fast on good meshes.
+``"rational"``
+    Per patch, ``exp(-tS) ≈ sum_l w_l (z_l + tS)^-1`` from the trapezoid rule on a hyperbolic
+    contour around the spectrum (Weideman & Trefethen 2007), one sparse LU per node. Its cost
+    does not depend on ``lambda_max``: the choice for meshes with bad triangles.
+``"auto"``
+    ``"exact"`` for tiny meshes, ``"chebyshev"`` when its degree is at most
+    :data:`MAX_CHEBYSHEV_DEGREE`, else ``"rational"``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+from scipy.special import ive
+
+from .geometry import as_vertices
+from .laplacian import laplacian
+from .parallel import default_workers, map_patches
+from .patches import Patch, make_patch, spatial_clusters
+
+METHODS = ("auto", "exact", "chebyshev", "rational")
+MAX_CHEBYSHEV_DEGREE = 300
+EXACT_MAX_VERTICES = 6000
+AUTO_EXACT_VERTICES = 400
+# Relative accuracy the localized methods aim at (row error / row maximum).
+ACCURACY = 1e-5
+RATIONAL_NODES = 12
+HALO_MARGIN = 1.0
+CLUSTER_SIZES = {"chebyshev": 64, "rational": 128, "exact": 256}
+
+
+def as_times(t: float | Sequence[float] | NDArray) -> NDArray[np.float64]:
+    """Heat times as a 1-D array of positive finite floats.
+
+    Raises
+    ------
+    ValueError
+        If a time is not positive and finite, or none is given.
+    """
+    times = np.atleast_1d(np.asarray(t, dtype=np.float64))
+    if times.ndim != 1 or times.size == 0:
+        raise ValueError(f"t must be a positive number or a 1-D sequence of them, got shape "
+                         f"{times.shape}")
+    if not (np.isfinite(times).all() and (times > 0).all()):
+        raise ValueError(f"t must be positive and finite, got {times.tolist()}")
+    return times
+
+
+def symmetric_operator(L: sp.spmatrix, M: NDArray[np.float64]) -> sp.csr_matrix:
+    """``S = M^-1/2 L M^-1/2``, symmetric PSD with the spectrum of ``M^-1 L``.
+
+    Parameters
+    ----------
+    L : (N, N) scipy.sparse
+    M : (N,) float, positive
+
+    Returns
+    -------
+    S : (N, N) scipy.sparse.csr_matrix
+    """
+    scale = sp.diags(1.0 / np.sqrt(M))
+    return (scale @ L @ scale).tocsr()
+
+
+def largest_eigenvalue(S: sp.spmatrix) -> float:
+    """An upper bound of the largest eigenvalue of symmetric PSD ``S`` (Lanczos, plus margin)."""
+    n = S.shape[0]
+    gershgorin = float(abs(S).sum(axis=1).max())
+    if n <= 200:
+        return float(np.linalg.eigvalsh(S.toarray())[-1]) * 1.001 + 1e-12
+    try:
+        value = spla.eigsh(S, k=1, which="LA", tol=1e-4, return_eigenvectors=False,
+                           v0=np.ones(n), maxiter=max(1000, n))[0]
+    except spla.ArpackNoConvergence:
+        return gershgorin
+    return min(float(value) * 1.01, gershgorin)
+
+
+def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
+                           accuracy: float | None = None) -> NDArray[np.float64]:
+    """Chebyshev coefficients of ``exp(-t x)`` on ``x in [0, bound]``, one row per time.
+
+    Returns
+    -------
+    coefficients : (T, d + 1) float, truncated where the tail falls below ``accuracy``
+    """
+    accuracy = ACCURACY if accuracy is None else accuracy
+    a = times * bound / 2.0
+    # |c_m| ~ exp(-m^2 / 2a) / sqrt(2 pi a) while m < a, faster after: this degree is enough.
+    top = int(math.sqrt(2.0 * float(a.max()) * math.log(1.0 / accuracy + 1.0))) + 12
+    top = min(top, int(float(a.max())) + 60)
+    m = np.arange(top + 1)
+    coeffs = 2.0 * ive(m[None, :], a[:, None]) * np.where(m % 2 == 0, 1.0, -1.0)
+    coeffs[:, 0] /= 2.0
+    # Keep the shortest expansion whose dropped tail is below the accuracy for every time.
+    tail = np.cumsum(np.abs(coeffs[:, ::-1]), axis=1)[:, ::-1].max(axis=0)
+    below = np.flatnonzero(tail < accuracy)
+    degree = max(1, int(below[0]) - 1) if below.size else top
+    return coeffs[:, : degree + 1]
+
+
+def chebyshev_degree(times: NDArray[np.float64], bound: float) -> int:
+    """Degree the Chebyshev method needs for ``times`` with spectral bound ``bound``."""
+    return chebyshev_coefficients(times, bound).shape[1] - 1
+
+
+def contour_nodes(n: int = RATIONAL_NODES) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
+    """Nodes ``z_l`` and weights ``w_l`` with ``exp(-x) ≈ Re sum_l w_l / (z_l + x)``, ``x >= 0``.
+
+    Trapezoid rule with ``n`` points on the hyperbola ``z(θ) = μ (1 + sin(iθ - α))`` of
+    Weideman & Trefethen (2007), in the half ``Im z >= 0`` (the other half is the conjugate):
+    error about ``3.2^-n``.
+    """
+    alpha, h = 1.1721, 1.0818 / (n / 2.0)
+    mu = 4.4920 * (n / 2.0)
+    # Bromwich: exp(-x) = 1/(2πi) ∫ e^z / (z + x) dz on a contour left of -x; midpoint nodes
+    # at θ = ±(l + 1/2) h, the lower half being the conjugates of the upper.
+    theta = (np.arange(n // 2) + 0.5) * h
+    z = mu * (1.0 + np.sin(1j * theta - alpha))
+    dz = mu * 1j * np.cos(1j * theta - alpha)
+    weights = 2.0 * h / (2j * np.pi) * np.exp(z) * dz
+    return z, weights
+
+
+@dataclass(frozen=True)
+class KernelBlock:
+    """Rows of ``H_t`` for one cluster, zero below ``tol`` times each row's maximum.
+
+    Attributes
+    ----------
+    rows : (C,) int
+    cols : (P,) int
+    values : (T, C, P) float, ``values[s, a, b] = H_{t_s}[rows[a], cols[b]]``
+    """
+
+    rows: NDArray[np.int64]
+    cols: NDArray[np.int64]
+    values: NDArray[np.float64]
+
+
+class HeatKernel:
+    """Localized heat kernel of a mesh or point cloud: set up once, rows for many times.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None
+        None for a point cloud.
+    kind : {"cotan", "robust", "knn", "graph"}
+        See :func:`pymeshlab_filters.engine.laplacian`.
+    method : {"auto", "exact", "chebyshev", "rational"}
+        See the module documentation.
+    tol : float in [0, 1)
+        Entries below ``tol`` times their row's maximum are dropped.
+    operator : (L, M), optional
+        A precomputed Laplacian, instead of ``kind``.
+    cluster_size : int, optional
+        Rows computed together (one patch); by default 64 for ``"chebyshev"`` (sparse times
+        dense blocks) and 512 for ``"rational"`` (whose cost is the factorizations).
+    workers : int or None
+        Processes for the patches (default: :func:`.parallel.default_workers`).
+
+    Attributes
+    ----------
+    L, M, S : the stiffness, mass and symmetric operator
+    bound : float, an upper bound of the spectrum of ``M^-1 L``
+    length_scale : float, length² per unit of ``t`` (1 for the metric kinds)
+    """
+
+    def __init__(self, vertices: ArrayLike, faces: ArrayLike | None = None, *,
+                 kind: str = "cotan", method: str = "auto", tol: float = 1e-4,
+                 operator: tuple[sp.spmatrix, NDArray] | None = None,
+                 cluster_size: int | None = None,
+                 workers: int | None = None) -> None:
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+        if not (0.0 <= float(tol) < 1.0):
+            raise ValueError(f"tol must be in [0, 1), got {tol}")
+        self.points = as_vertices(vertices)
+        if operator is None:
+            L, M = laplacian(self.points, faces, kind=kind)
+        else:
+            L, M = operator
+            L = sp.csr_matrix(L, dtype=np.float64)
+            M = np.asarray(M, dtype=np.float64)
+            n = len(self.points)
+            if L.shape != (n, n) or M.shape != (n,):
+                raise ValueError(f"operator must be (L, M) of shapes ({n}, {n}) and ({n},), got "
+                                 f"{L.shape} and {M.shape}")
+        self.L, self.M = L, M
+        self.S = symmetric_operator(L, M)
+        self.tol = float(tol)
+        self.method = method
+        self.cluster_size = cluster_size
+        self.workers = default_workers() if workers is None else int(workers)
+        self.bound = largest_eigenvalue(self.S)
+        self.length_scale = self._length_scale()
+        self._tree: cKDTree | None = None
+        self._eig: tuple[NDArray, NDArray] | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.points)
+
+    def _length_scale(self) -> float:
+        """Median of ``(1/4) sum_j w_ij |p_i - p_j|^2 / M_i``: the squared length one unit of
+        ``t`` diffuses over (1 for a consistent Laplacian, about ``1.5 h²`` for ``"graph"``)."""
+        W = -sp.triu(self.L, k=1).tocoo()
+        d2 = ((self.points[W.row] - self.points[W.col]) ** 2).sum(axis=1)
+        moment = np.bincount(W.row, W.data * d2, self.n) + np.bincount(W.col, W.data * d2, self.n)
+        ratio = 0.25 * moment / self.M
+        return float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
+
+    def choose_method(self, times: ArrayLike) -> str:
+        """The method ``"auto"`` resolves to for these times (others are returned as given)."""
+        if self.method != "auto":
+            return self.method
+        if self.n <= AUTO_EXACT_VERTICES:
+            return "exact"
+        if chebyshev_degree(as_times(times), self.bound) <= MAX_CHEBYSHEV_DEGREE:
+            return "chebyshev"
+        return "rational"
+
+    def halo(self, t_max: float) -> float:
+        """Radius around a cluster that the kept entries need, the zero boundary included.
+
+        Entries are kept down to ``tol`` of the peak, at radius ``r = sqrt(4 t log(1/tol))``
+        for a Gaussian; the zero boundary at ``D`` perturbs them by about its mirror image,
+        ``exp(-(2D - r)^2 / 4t)``, held below :data:`ACCURACY`.
+        """
+        spread = 4.0 * t_max * self.length_scale
+        kept = math.sqrt(spread * math.log(1.0 / max(self.tol, 1e-12)))
+        mirror = math.sqrt(spread * math.log(1.0 / ACCURACY))
+        return 0.5 * (kept + mirror) * HALO_MARGIN
+
+    def patches(self, times: ArrayLike, method: str = "chebyshev") -> list[Patch]:
+        """The units of work for these times (one per cluster)."""
+        times = as_times(times)
+        size = self.cluster_size or CLUSTER_SIZES.get(method, 64)
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        halo = self.halo(float(times.max()))
+        return [make_patch(c, self.points, self._tree, halo)
+                for c in spatial_clusters(self.points, size)]
+
+    def mean_support(self, times: ArrayLike, sample: int = 64,
+                     rng: np.random.Generator | None = None) -> NDArray[np.float64]:
+        """Mean number of entries kept per row, estimated on a sample of rows, per time."""
+        times = as_times(times)
+        rng = rng or np.random.default_rng(0)
+        rows = rng.choice(self.n, size=min(sample, self.n), replace=False)
+        block = self.block(rows, times)
+        return (block.values > 0).sum(axis=2).mean(axis=1)
+
+    # -- rows of H -------------------------------------------------------------------------
+
+    def block(self, rows: ArrayLike, times: ArrayLike, method: str | None = None) -> KernelBlock:
+        """Kernel rows for an arbitrary set of vertices (one patch around all of them)."""
+        times = as_times(times)
+        rows = np.asarray(rows, dtype=np.int64)
+        method = method or self.choose_method(times)
+        if method == "exact":
+            return self._exact_block(rows, times)
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        patch = make_patch(rows, self.points, self._tree, self.halo(float(times.max())))
+        return self.patch_block(patch, times, method)
+
+    def blocks(self, times: ArrayLike, *, method: str | None = None,
+               ) -> Iterator[KernelBlock]:
+        """All rows of ``H_t`` for every time, one :class:`KernelBlock` per cluster.
+
+        The patches are spread over processes by :func:`.parallel.map_patches`.
+        """
+        times = as_times(times)
+        method = method or self.choose_method(times)
+        if method == "exact":
+            for cluster in spatial_clusters(self.points, CLUSTER_SIZES["exact"]):
+                yield self._exact_block(cluster, times)
+            return
+        work = [(patch, times, method) for patch in self.patches(times, method)]
+        yield from map_patches(_kernel_block, self, work, self.workers)
+
+    def _finish(self, rows: NDArray, cols: NDArray, columns: NDArray) -> NDArray[np.float64]:
+        """From columns of ``exp(-tS)`` ``(T, P, C)`` to thresholded rows of ``H`` ``(T, C, P)``."""
+        values = np.swapaxes(columns, 1, 2).astype(np.float64)
+        values *= (1.0 / np.sqrt(self.M[rows]))[None, :, None]
+        values *= np.sqrt(self.M[cols])[None, None, :]
+        np.maximum(values, 0.0, out=values)
+        peak = values.max(axis=2, keepdims=True)
+        values[values < self.tol * peak] = 0.0
+        return values
+
+    def _exact_block(self, rows: NDArray[np.int64], times: NDArray) -> KernelBlock:
+        if self.n > EXACT_MAX_VERTICES:
+            raise ValueError(f"method='exact' is for meshes of at most {EXACT_MAX_VERTICES} "
+                             f"vertices, got {self.n}; use 'chebyshev' or 'rational'")
+        if self._eig is None:
+            lam, vec = scipy.linalg.eigh(self.S.toarray())
+            self._eig = (np.maximum(lam, 0.0), vec)
+        lam, vec = self._eig
+        cols = np.arange(self.n)
+        # exp(-tS)[:, rows] = V diag(exp(-t lam)) V[rows].T
+        columns = np.stack([(vec * np.exp(-t * lam)) @ vec[rows].T for t in times])
+        return KernelBlock(rows, cols, self._finish(rows, cols, columns))
+
+    def patch_block(self, patch: Patch, times: NDArray, method: str) -> KernelBlock:
+        """Kernel rows of one patch's cluster by ``"chebyshev"`` or ``"rational"``."""
+        S = self.S[patch.cols][:, patch.cols]
+        if method == "chebyshev":
+            columns = chebyshev_columns(S, patch.local_rows, times, self.bound)
+        elif method == "rational":
+            columns = rational_columns(S, patch.local_rows, times)
+        else:
+            raise ValueError(f"unknown method {method!r}")
+        return KernelBlock(patch.rows, patch.cols, self._finish(patch.rows, patch.cols, columns))
+
+    def operator(self, t: float, *, method: str | None = None) -> sp.csr_matrix:
+        """``H_t`` as a sparse matrix (entries below ``tol`` times the row maximum dropped).
+
+        Returns
+        -------
+        H : (N, N) scipy.sparse.csr_matrix
+        """
+        return self.operators([t], method=method)[0]
+
+    def operators(self, times: ArrayLike, *, method: str | None = None) -> list[sp.csr_matrix]:
+        """``H_t`` for several times in one pass."""
+        times = as_times(times)
+        parts: list[list[tuple]] = [[] for _ in times]
+        for block in self.blocks(times, method=method):
+            for s in range(len(times)):
+                a, b = np.nonzero(block.values[s])
+                parts[s].append((block.rows[a], block.cols[b], block.values[s][a, b]))
+        out = []
+        for triplets in parts:
+            r = np.concatenate([p[0] for p in triplets])
+            c = np.concatenate([p[1] for p in triplets])
+            v = np.concatenate([p[2] for p in triplets])
+            out.append(sp.csr_matrix((v, (r, c)), shape=(self.n, self.n)))
+        return out
+
+    # -- diffusion of whole signals --------------------------------------------------------
+
+    def diffuse(self, signal: ArrayLike, times: ArrayLike) -> NDArray[np.float64]:
+        """``H_t u`` for every time, without forming ``H`` (global Chebyshev recursion).
+
+        Parameters
+        ----------
+        signal : (N,) or (N, C) float
+        times : float or (T,) float
+
+        Returns
+        -------
+        out : (T, N) or (T, N, C) float
+        """
+        times = as_times(times)
+        u = np.asarray(signal, dtype=np.float64)
+        flat = u.reshape(self.n, -1)
+        root = np.sqrt(self.M)[:, None]
+        columns = chebyshev_apply(self.S, root * flat, times, self.bound, accuracy=1e-12)
+        return (columns / root[None]).reshape((len(times), *u.shape))
+
+
+def chebyshev_apply(S: sp.spmatrix, X: NDArray, times: NDArray, bound: float,
+                    accuracy: float | None = None) -> NDArray:
+    """``exp(-t S) X`` for each time by the Chebyshev recursion on ``[0, bound]``.
+
+    Parameters
+    ----------
+    S : (P, P) scipy.sparse, symmetric with spectrum in ``[0, bound]``
+    X : (P, C) float
+    times : (T,) float
+    accuracy : absolute accuracy aimed at, for unit columns of ``X``
+
+    Returns
+    -------
+    out : (T, P, C), of the dtype of ``X``
+    """
+    coeffs = chebyshev_coefficients(times, bound, accuracy).astype(X.dtype)
+    # y = (2/bound) x - 1 maps the spectrum to [-1, 1]; A = 2 Y folds the recursion's factor 2.
+    A = ((4.0 / bound) * S - 2.0 * sp.identity(S.shape[0])).astype(X.dtype).tocsr()
+    degree = coeffs.shape[1] - 1
+    prev = X
+    cur = 0.5 * (A @ X)
+    out = coeffs[:, 0, None, None] * prev[None] + coeffs[:, 1, None, None] * cur[None]
+    for m in range(2, degree + 1):
+        nxt = A @ cur
+        nxt -= prev
+        prev, cur = cur, nxt
+        for s in range(len(times)):
+            out[s] += coeffs[s, m] * cur
+    return out
+
+
+def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
+                      bound: float) -> NDArray[np.float32]:
+    """Columns ``local`` of ``exp(-t S)`` on a patch, ``(T, P, C)`` (single precision)."""
+    unit = np.zeros((S.shape[0], len(local)), dtype=np.float32)
+    unit[local, np.arange(len(local))] = 1.0
+    return chebyshev_apply(S, unit, times, bound)
+
+
+def rational_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray
+                     ) -> NDArray[np.float64]:
+    """Columns ``local`` of ``exp(-t S)`` on a patch by contour quadrature, ``(T, P, C)``."""
+    nodes, weights = contour_nodes()
+    unit = np.zeros((S.shape[0], len(local)))
+    unit[local, np.arange(len(local))] = 1.0
+    identity = sp.identity(S.shape[0], format="csc")
+    out = np.zeros((len(times), S.shape[0], len(local)))
+    S = sp.csc_matrix(S)
+    for s, t in enumerate(times):
+        for z, w in zip(nodes, weights, strict=False):
+            # exp(-tS) ≈ Re Σ w (z + tS)^-1
+            lu = spla.splu((t * S + z * identity).astype(np.complex128))
+            out[s] += (w * lu.solve(unit.astype(np.complex128))).real
+    return out
+
+
+def _kernel_block(kernel: HeatKernel, work: tuple[Patch, NDArray, str]) -> KernelBlock:
+    return kernel.patch_block(*work)
+
+
+def heat_operator(vertices: ArrayLike, faces: ArrayLike | None, t: float, *, kind: str = "cotan",
+                  tol: float = 1e-4, method: str = "auto") -> sp.csr_matrix:
+    """Localized heat operator ``H_t = exp(-t M^-1 L)``.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None
+    t : float, > 0, in the mesh's units (length²); the kernel's width is ``sigma = sqrt(2t)``
+    kind : {"cotan", "robust", "knn", "graph"}
+    tol : float, entries below ``tol`` times their row's maximum are dropped
+    method : {"auto", "exact", "chebyshev", "rational"}
+
+    Returns
+    -------
+    H : (N, N) scipy.sparse.csr_matrix, ``H @ ones = ones`` and
+        ``M @ (H @ u) = M @ u`` up to ``tol``
+    """
+    return HeatKernel(vertices, faces, kind=kind, tol=tol, method=method).operator(t)

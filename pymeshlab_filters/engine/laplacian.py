@@ -1,0 +1,284 @@
+"""Discrete Laplace–Beltrami operators as a stiffness matrix ``L`` and a lumped mass ``M``.
+
+Every kind returns ``L`` symmetric positive semi-definite with rows summing to zero and ``M`` a
+1-D array of positive vertex masses, so that ``M^-1 L`` approximates ``-Δ`` and the heat
+equation reads ``M du/dt = -L u``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from .geometry import as_faces, as_vertices, unique_edges
+
+KINDS = ("cotan", "robust", "knn", "graph")
+
+
+def face_areas(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Triangle areas.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int
+
+    Returns
+    -------
+    areas : (F,) float
+    """
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+def corner_cotangents(
+    vertices: NDArray[np.float64], faces: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """Cotangent of each triangle's angle at each corner.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int, non-degenerate
+
+    Returns
+    -------
+    cot : (F, 3) float, ``cot[f, c]`` is the cotangent at corner ``c`` of face ``f``, the angle
+        opposite the edge between the two other corners.
+    """
+    cot = np.empty(faces.shape, dtype=np.float64)
+    for corner in range(3):
+        apex = vertices[faces[:, corner]]
+        u = vertices[faces[:, (corner + 1) % 3]] - apex
+        v = vertices[faces[:, (corner + 2) % 3]] - apex
+        cot[:, corner] = np.einsum("ij,ij->i", u, v) / np.linalg.norm(np.cross(u, v), axis=1)
+    return cot
+
+
+def _stiffness_from_weights(
+    rows: NDArray[np.int64], cols: NDArray[np.int64], weights: NDArray[np.float64], n: int
+) -> sp.csr_matrix:
+    """``D - W`` for symmetric edge weights given once per undirected pair (summed if repeated)."""
+    w = sp.coo_matrix((weights, (rows, cols)), shape=(n, n)).tocsr()
+    w = w + w.T
+    degree = np.asarray(w.sum(axis=1)).ravel()
+    return (sp.diags(degree) - w).tocsr()
+
+
+def cotan_laplacian(
+    vertices: ArrayLike, faces: ArrayLike
+) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """Cotangent stiffness and lumped (barycentric) mass of a triangle mesh.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int
+
+    Returns
+    -------
+    L : (N, N) scipy.sparse.csr_matrix
+        ``L[i, j] = -(cot a_ij + cot b_ij) / 2`` for an edge, diagonal making rows sum to zero.
+    M : (N,) float
+        One third of the areas of the triangles around each vertex.
+
+    Raises
+    ------
+    ValueError
+        For bad shapes, NaN/inf coordinates, bad or zero-area faces, isolated vertices.
+    """
+    points = as_vertices(vertices)
+    tris = as_faces(faces, len(points))
+    areas = face_areas(points, tris)
+    scale = max(float(np.ptp(points, axis=0).max()), np.finfo(float).tiny)
+    degenerate = areas <= 1e-14 * scale**2
+    if degenerate.any():
+        row = int(np.flatnonzero(degenerate)[0])
+        raise ValueError(
+            f"{int(degenerate.sum())} faces have zero area (first: face {row} = "
+            f"{tris[row].tolist()}); clean the mesh or use kind='robust'"
+        )
+    mass = np.bincount(tris.ravel(), weights=np.repeat(areas / 3.0, 3), minlength=len(points))
+    isolated = mass == 0
+    if isolated.any():
+        raise ValueError(
+            f"{int(isolated.sum())} vertices belong to no face (first: vertex "
+            f"{int(np.flatnonzero(isolated)[0])}); remove unreferenced vertices"
+        )
+    cot = corner_cotangents(points, tris)
+    # The corner c weights the opposite edge (c+1, c+2).
+    rows = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
+    cols = np.concatenate([tris[:, 2], tris[:, 0], tris[:, 1]])
+    weights = 0.5 * np.concatenate([cot[:, 0], cot[:, 1], cot[:, 2]])
+    return _stiffness_from_weights(rows, cols, weights, len(points)), mass
+
+
+def robust_laplacian_of(
+    vertices: ArrayLike, faces: ArrayLike | None, *, mollify_factor: float = 1e-5
+) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """Intrinsic-Delaunay Laplacian (mesh) or tufted point-cloud Laplacian (``faces=None``).
+
+    Uses the ``robust-laplacian`` package (Sharp & Crane 2020).
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None
+    mollify_factor : float
+        Intrinsic mollification, relative to the mean edge length.
+
+    Returns
+    -------
+    L : (N, N) scipy.sparse.csr_matrix
+    M : (N,) float
+    """
+    import robust_laplacian
+
+    points = as_vertices(vertices)
+    if faces is None:
+        if len(points) < 4:
+            raise ValueError(f"a point cloud Laplacian needs at least 4 points, got {len(points)}")
+        stiffness, mass = robust_laplacian.point_cloud_laplacian(
+            points, mollify_factor=mollify_factor, n_neighbors=min(30, len(points) - 1)
+        )
+    else:
+        tris = as_faces(faces, len(points))
+        stiffness, mass = robust_laplacian.mesh_laplacian(
+            points, tris, mollify_factor=mollify_factor
+        )
+    masses = np.asarray(mass.diagonal(), dtype=np.float64)
+    isolated = masses <= 0
+    if isolated.any():
+        raise ValueError(
+            f"{int(isolated.sum())} vertices have no area (first: vertex "
+            f"{int(np.flatnonzero(isolated)[0])}); remove unreferenced vertices"
+        )
+    stiffness = sp.csr_matrix(stiffness, dtype=np.float64)
+    # Symmetrize exactly and make rows sum to zero to round-off.
+    stiffness = 0.5 * (stiffness + stiffness.T)
+    stiffness = stiffness - sp.diags(np.asarray(stiffness.sum(axis=1)).ravel())
+    return stiffness.tocsr(), masses
+
+
+def _neighbour_pairs(points: NDArray[np.float64], n_neighbors: int) -> tuple[NDArray, NDArray]:
+    """Symmetrized k-nearest-neighbour pairs ``(i, j)``, ``i < j``, each once."""
+    if len(points) <= n_neighbors:
+        raise ValueError(
+            f"n_neighbors={n_neighbors} needs more than {n_neighbors} points, got {len(points)}"
+        )
+    _, index = cKDTree(points).query(points, k=n_neighbors + 1)
+    rows = np.repeat(np.arange(len(points)), n_neighbors)
+    cols = index[:, 1:].ravel()
+    pairs = np.sort(np.stack([rows, cols], axis=1), axis=1)
+    pairs = np.unique(pairs, axis=0)
+    return pairs[:, 0], pairs[:, 1]
+
+
+def knn_laplacian(
+    vertices: ArrayLike, *, n_neighbors: int = 10
+) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """Point-cloud Laplacian with Gaussian weights of the distance between k nearest neighbours.
+
+    ``w_ij = exp(-|p_i - p_j|^2 / (4 eps))`` with ``eps`` the mean squared distance to the
+    nearest neighbour, ``L = D - W``. The mass is chosen so that ``M^-1 L`` approximates
+    ``-Δ`` (and ``t`` keeps its meaning in length²): a second-order Taylor expansion of
+    ``sum_j w_ij (f_i - f_j)`` on a surface gives ``-(1/4) sum_j w_ij |p_i - p_j|^2 Δf``, so
+    ``M_i = (1/4) sum_j w_ij |p_i - p_j|^2``.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    n_neighbors : int
+        Neighbours per point before symmetrization.
+
+    Returns
+    -------
+    L : (N, N) scipy.sparse.csr_matrix
+    M : (N,) float
+    """
+    points = as_vertices(vertices)
+    if n_neighbors < 3:
+        raise ValueError(f"n_neighbors must be at least 3, got {n_neighbors}")
+    rows, cols = _neighbour_pairs(points, n_neighbors)
+    d2 = np.einsum("ij,ij->i", points[rows] - points[cols], points[rows] - points[cols])
+    if np.any(d2 == 0):
+        raise ValueError("the point cloud has duplicate points; remove them first")
+    nearest2, _ = cKDTree(points).query(points, k=2)
+    eps = float(np.mean(nearest2[:, 1] ** 2))
+    weights = np.exp(-d2 / (4.0 * eps))
+    stiffness = _stiffness_from_weights(rows, cols, weights, len(points))
+    moment = np.bincount(rows, weights * d2, len(points)) + np.bincount(
+        cols, weights * d2, len(points)
+    )
+    return stiffness, 0.25 * moment
+
+
+def graph_laplacian(
+    vertices: ArrayLike, faces: ArrayLike | None, *, n_neighbors: int = 10
+) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """Combinatorial graph Laplacian ``D - W`` with unit weights and unit mass.
+
+    The mesh's edges, or the symmetrized k-nearest-neighbour graph of a point cloud. For
+    comparison with the paper's generic GSP form only: ``t`` is then in hops², not length².
+
+    Returns
+    -------
+    L : (N, N) scipy.sparse.csr_matrix
+    M : (N,) float, all ones
+    """
+    points = as_vertices(vertices)
+    if faces is None:
+        rows, cols = _neighbour_pairs(points, n_neighbors)
+    else:
+        edges = unique_edges(as_faces(faces, len(points)))
+        rows, cols = edges[:, 0], edges[:, 1]
+    stiffness = _stiffness_from_weights(rows, cols, np.ones(len(rows)), len(points))
+    isolated = stiffness.diagonal() == 0
+    if isolated.any():
+        raise ValueError(
+            f"{int(isolated.sum())} vertices have no edge (first: vertex "
+            f"{int(np.flatnonzero(isolated)[0])}); remove unreferenced vertices"
+        )
+    return stiffness, np.ones(len(points))
+
+
+def laplacian(
+    vertices: ArrayLike, faces: ArrayLike | None = None, *, kind: str = "cotan"
+) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """Stiffness ``L`` and lumped mass ``M`` of a mesh or point cloud.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int or None
+        None for a point cloud.
+    kind : {"cotan", "robust", "knn", "graph"}
+        ``"cotan"``: cotangent weights, barycentric mass (meshes only). ``"robust"``: intrinsic
+        Delaunay cotangent Laplacian for meshes, tufted Laplacian for point clouds (the
+        ``robust-laplacian`` package). ``"knn"``: Gaussian k-nearest-neighbour weights (point
+        clouds, or a mesh's vertices). ``"graph"``: ``D - W`` with unit weights and unit mass.
+        ``faces=None`` with ``kind="cotan"`` uses ``"robust"``.
+
+    Returns
+    -------
+    L : (N, N) scipy.sparse.csr_matrix, symmetric PSD, rows summing to 0
+    M : (N,) float, positive
+
+    Raises
+    ------
+    ValueError
+        Unknown kind, bad shapes, NaN/inf coordinates, bad or degenerate faces, isolated vertices.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
+    if kind == "cotan":
+        if faces is None:
+            return robust_laplacian_of(vertices, None)
+        return cotan_laplacian(vertices, faces)
+    if kind == "robust":
+        return robust_laplacian_of(vertices, faces)
+    if kind == "knn":
+        return knn_laplacian(vertices)
+    return graph_laplacian(vertices, faces)
