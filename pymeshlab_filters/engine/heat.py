@@ -198,6 +198,7 @@ class HeatKernel:
         if not (0.0 <= float(tol) < 1.0):
             raise ValueError(f"tol must be in [0, 1), got {tol}")
         self.points = as_vertices(vertices)
+        self.kind = kind if operator is None else "given"
         if operator is None:
             L, M = laplacian(self.points, faces, kind=kind)
         else:
@@ -307,9 +308,9 @@ class HeatKernel:
         values = np.swapaxes(columns, 1, 2).astype(np.float64)
         values *= (1.0 / np.sqrt(self.M[rows]))[None, :, None]
         values *= np.sqrt(self.M[cols])[None, None, :]
-        np.maximum(values, 0.0, out=values)
         peak = values.max(axis=2, keepdims=True)
-        values[values < self.tol * peak] = 0.0
+        if self.tol > 0:
+            values[values < self.tol * peak] = 0.0
         return values
 
     def _exact_block(self, rows: NDArray[np.int64], times: NDArray) -> KernelBlock:
@@ -317,7 +318,7 @@ class HeatKernel:
             raise ValueError(f"method='exact' is for meshes of at most {EXACT_MAX_VERTICES} "
                              f"vertices, got {self.n}; use 'chebyshev' or 'rational'")
         if self._eig is None:
-            lam, vec = scipy.linalg.eigh(self.S.toarray())
+            lam, vec = scipy.linalg.eigh(self.S.toarray(), driver="evd")
             self._eig = (np.maximum(lam, 0.0), vec)
         lam, vec = self._eig
         cols = np.arange(self.n)

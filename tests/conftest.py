@@ -1,0 +1,72 @@
+"""Shared fixtures: seeded generators, generated meshes and pymeshlab's bundled meshes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pymeshlab
+import pytest
+
+SAMPLES = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20261212)
+
+
+def grid_mesh(n: int, spacing: float = 1.0, *, lattice: str = "triangular"
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """A flat ``n x n`` vertex grid in the z = 0 plane.
+
+    ``"triangular"``: equilateral triangles of side ``spacing`` (odd rows shifted by half a
+    step), valence 6 everywhere inside: the most isotropic lattice. ``"square"``: squares cut
+    along one diagonal. Returns ``(vertices (n*n, 3), faces)``.
+    """
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    if lattice == "triangular":
+        x = (j + 0.5 * (i % 2)) * spacing
+        y = i * spacing * np.sqrt(3) / 2
+    else:
+        x, y = j * spacing, i * spacing
+    vertices = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1).astype(float)
+    faces = []
+    for r in range(n - 1):
+        for c in range(n - 1):
+            a, b, d, e = r * n + c, r * n + c + 1, (r + 1) * n + c, (r + 1) * n + c + 1
+            if lattice == "triangular" and r % 2 == 1:
+                faces += [(a, b, e), (a, e, d)]
+            else:
+                faces += [(a, b, d), (b, e, d)]
+    return vertices, np.array(faces)
+
+
+def sphere_mesh(subdiv: int = 4, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """An icosphere from pymeshlab, vertices on the sphere of ``radius``."""
+    ms = pymeshlab.MeshSet()
+    ms.create_sphere(radius=radius, subdiv=subdiv)
+    mesh = ms.current_mesh()
+    vertices = mesh.vertex_matrix().copy()
+    vertices *= radius / np.linalg.norm(vertices, axis=1, keepdims=True)
+    return vertices, mesh.face_matrix().copy()
+
+
+def load_sample(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A bundled mesh, unreferenced vertices removed, with angle-weighted vertex normals."""
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(SAMPLES / name))
+    ms.meshing_remove_unreferenced_vertices()
+    ms.compute_normal_per_vertex(weightmode="By Angle")
+    mesh = ms.current_mesh()
+    return mesh.vertex_matrix().copy(), mesh.face_matrix().copy(), mesh.vertex_normal_matrix().copy()
+
+
+@pytest.fixture(scope="session")
+def sphere() -> tuple[np.ndarray, np.ndarray]:
+    return sphere_mesh(4)
+
+
+@pytest.fixture(scope="session")
+def small_sphere() -> tuple[np.ndarray, np.ndarray]:
+    return sphere_mesh(3)

@@ -1,0 +1,118 @@
+"""The heat operator: invariants, analytic diffusion, fast methods against the exact one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import load_sample, sphere_mesh
+
+from pymeshlab_filters import engine
+from pymeshlab_filters.engine.heat import HeatKernel, chebyshev_coefficients, contour_nodes
+
+
+@pytest.fixture(scope="module")
+def sphere_kernel() -> HeatKernel:
+    vertices, faces = sphere_mesh(3)
+    return HeatKernel(vertices, faces, tol=0.0, method="exact")
+
+
+def test_exact_invariants(sphere_kernel):
+    H = sphere_kernel.operator(0.05).toarray()
+    M = sphere_kernel.M
+    np.testing.assert_allclose(H.sum(axis=1), 1.0, atol=1e-10)        # H 1 = 1
+    u = np.cos(3 * sphere_kernel.points[:, 0])
+    assert M @ (H @ u) == pytest.approx(M @ u, rel=1e-10)             # mass conservation
+    K = H / M[None, :]                                                # H = K M
+    assert np.abs(K - K.T).max() < 1e-10 * np.abs(K).max()
+    assert H.min() > -1e-12 * H.max()
+
+
+def test_identity_as_t_goes_to_zero(sphere_kernel):
+    errors = [np.abs(sphere_kernel.operator(t).toarray() - np.eye(sphere_kernel.n)).max()
+              for t in (1e-3, 1e-4, 1e-5)]
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 1e-5 * sphere_kernel.bound
+
+
+def test_diffusing_the_first_harmonic_decays_exactly():
+    vertices, faces = sphere_mesh(5, radius=1.5)
+    kernel = HeatKernel(vertices, faces)
+    z = vertices[:, 2]
+    t = np.array([0.01, 0.1, 0.5])
+    out = kernel.diffuse(z, t)
+    # z is the first spherical harmonic: -Δ z = (2 / r^2) z, so H_t z = exp(-2t / r^2) z.
+    for s in range(len(t)):
+        np.testing.assert_allclose(out[s], np.exp(-2 * t[s] / 1.5**2) * z, atol=2e-3)
+
+
+def test_truncated_rows_keep_their_mass():
+    vertices, faces = sphere_mesh(4)
+    h = engine.mean_edge_length(vertices, faces)
+    H = engine.heat_operator(vertices, faces, 10 * h**2)
+    np.testing.assert_allclose(np.asarray(H.sum(axis=1)).ravel(), 1.0, atol=2e-3)
+    peak = H.max(axis=1).toarray().ravel()
+    assert (H.tocoo().data >= 1e-4 * peak[H.tocoo().row] * (1 - 1e-6)).all()
+
+
+def test_chebyshev_expansion_is_accurate():
+    x = np.linspace(0, 1, 4001)
+    for a in (0.5, 40.0, 3000.0):
+        coeffs = chebyshev_coefficients(np.array([a]), 1.0, 1e-9)[0]
+        approx = np.polynomial.chebyshev.chebval(2 * x - 1, coeffs)
+        assert np.abs(approx - np.exp(-a * x)).max() < 1e-9
+
+
+def test_contour_quadrature_is_accurate():
+    x = np.concatenate([np.linspace(0, 60, 3001), np.logspace(-6, 8, 500)])
+    nodes, weights = contour_nodes(16)
+    approx = (weights[None, :] / (nodes[None, :] + x[:, None])).sum(axis=1).real
+    assert np.abs(approx - np.exp(-x)).max() < 1e-7
+
+
+def test_several_times_in_one_pass_match_one_at_a_time():
+    vertices, faces = sphere_mesh(4)
+    kernel = HeatKernel(vertices, faces)
+    h2 = engine.mean_edge_length(vertices, faces) ** 2
+    together = kernel.operators([5 * h2, 30 * h2], method="chebyshev")
+    alone = kernel.operator(5 * h2, method="chebyshev")
+    # the pass for both uses the larger patches of t = 30: equal within the accuracy aimed at
+    assert abs(together[0] - alone).max() < 1e-3 * alone.max()
+    assert together[1].nnz > 3 * together[0].nnz
+
+
+@pytest.fixture(scope="module", params=["cotan", "robust"])
+def bunny5k(request):
+    """pymeshlab's 5k textured bunny: skinny triangles make its cotan spectrum wide (the
+    rational method's case); its intrinsic Delaunay Laplacian is the Chebyshev method's."""
+    vertices, faces, _ = load_sample("bunny10k_textured.obj")
+    assert len(vertices) == 5051
+    kernel = HeatKernel(vertices, faces, kind=request.param)
+    h2 = engine.mean_edge_length(vertices, faces) ** 2
+    return kernel, 10 * h2
+
+
+@pytest.mark.slow
+def test_fast_method_matches_exact_on_a_5k_mesh(bunny5k):
+    kernel, t = bunny5k
+    method = kernel.choose_method([t])
+    assert method == {"cotan": "rational", "robust": "chebyshev"}[kernel.kind]
+    exact = kernel.operator(t, method="exact")
+    fast = kernel.operator(t, method=method)
+    peak = exact.max(axis=1).toarray()
+    error = abs(fast - exact).max(axis=1).toarray() / peak
+    assert error.max() <= 1e-3
+
+
+def test_bad_arguments_are_named(small_sphere):
+    vertices, faces = small_sphere
+    with pytest.raises(ValueError, match="t must be positive and finite, got \\[0.0\\]"):
+        engine.heat_operator(vertices, faces, 0.0)
+    with pytest.raises(ValueError, match="t must be positive and finite"):
+        engine.heat_operator(vertices, faces, float("nan"))
+    with pytest.raises(ValueError, match="method must be one of auto, exact, chebyshev, rational"):
+        engine.heat_operator(vertices, faces, 0.1, method="fast")
+    with pytest.raises(ValueError, match=r"tol must be in \[0, 1\), got 1.5"):
+        engine.heat_operator(vertices, faces, 0.1, tol=1.5)
+    big = sphere_mesh(6)
+    with pytest.raises(ValueError, match="method='exact' is for meshes of at most 6000 vertices"):
+        engine.heat_operator(*big, 0.1, method="exact")
