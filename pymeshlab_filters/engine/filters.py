@@ -65,7 +65,8 @@ def direction(response: NDArray[np.complex128], e1: NDArray, e2: NDArray, k: int
 
     For one channel, ``cos(phi/k) e1 + sin(phi/k) e2`` with ``phi = arg r`` (one of the ``k``
     symmetric directions). For several channels the phases are combined as a structure tensor:
-    the axis at angle ``arg(sum_c r_c^2) / (2k)``, whose sign is arbitrary. Zero where ``r = 0``.
+    the axis at angle ``arg(sum_c r_c^2) / (2k)``, whose sign is arbitrary. Zero where the
+    response vanishes (below 1e-9 of its maximum), where no direction exists.
 
     Parameters
     ----------
@@ -81,11 +82,12 @@ def direction(response: NDArray[np.complex128], e1: NDArray, e2: NDArray, k: int
         raise ValueError("direction needs an order k >= 1")
     if response.ndim == 1:
         angle = np.angle(response) / k
-        strong = np.abs(response) > 0
+        magnitude = np.abs(response)
     else:
         tensor = (response**2).sum(axis=1)
         angle = np.angle(tensor) / (2 * k)
-        strong = np.abs(tensor) > 0
+        magnitude = np.sqrt(np.abs(tensor))
+    strong = magnitude > 1e-9 * (magnitude.max() if magnitude.size else 0.0)
     out = np.cos(angle)[:, None] * e1 + np.sin(angle)[:, None] * e2
     out[~strong] = 0.0
     return out
@@ -256,13 +258,15 @@ class MahfSolver:
         -------
         out : (N,) or (N, C) float for one time; ``(T, ...)`` for a sequence of times
         """
-        times = as_times(t)
-        values = check_signal(signal, self.n)
-        smoothed = self.kernel.diffuse(values, times)
-        flat = smoothed.reshape(len(times), self.n, -1)
-        out = np.stack([times[s] * (self.kernel.L @ flat[s]) / self.kernel.M[:, None]
-                        for s in range(len(times))]).reshape(smoothed.shape)
+        out = mexican_hat(self.kernel, check_signal(signal, self.n), as_times(t))
         return out[0] if np.ndim(t) == 0 else out
+
+
+def mexican_hat(kernel: HeatKernel, signal: NDArray, times: NDArray) -> NDArray[np.float64]:
+    """``t M^-1 L H_t s`` for each time: ``(T,) + signal.shape``."""
+    smoothed = kernel.diffuse(signal, times).reshape(len(times), kernel.n, -1)
+    out = [times[s] * (kernel.L @ smoothed[s]) / kernel.M[:, None] for s in range(len(times))]
+    return np.stack(out).reshape((len(times), *signal.shape))
 
 
 def _apply_block(solver: MahfSolver, block: KernelBlock, signal: NDArray, orders: list[int]
@@ -331,7 +335,4 @@ def mhw(vertices: ArrayLike, faces: ArrayLike | None, signal: ArrayLike, t: floa
     w : real array shaped like ``signal``; aggregate as ``(w**2).sum(axis=1)``
     """
     kernel = HeatKernel(vertices, faces, kind=kind, tol=0.0)
-    values = check_signal(signal, kernel.n)
-    smoothed = kernel.diffuse(values, [t])[0].reshape(kernel.n, -1)
-    out = float(as_times(t)[0]) * (kernel.L @ smoothed) / kernel.M[:, None]
-    return out.reshape(values.shape)
+    return mexican_hat(kernel, check_signal(signal, kernel.n), as_times(t))[0]

@@ -75,7 +75,8 @@ def tangent_offsets(points: NDArray[np.float64], rows: NDArray[np.int64],
                     ) -> NDArray[np.complex128]:
     """``(p_j - p_i)·e1_i + 1j (p_j - p_i)·e2_i`` for every ``i`` in ``rows``, ``j`` in ``cols``.
 
-    Its argument is ``theta_ij``, its modulus the distance in the tangent plane.
+    Its argument is ``theta_ij``, its modulus the distance in the tangent plane; it is exactly 0
+    where ``p_j = p_i`` to round-off (``j = i`` among them).
 
     Returns
     -------
@@ -85,7 +86,12 @@ def tangent_offsets(points: NDArray[np.float64], rows: NDArray[np.int64],
     base = points[rows]
     x = e1[rows] @ points[cols].T - np.einsum("ij,ij->i", e1[rows], base)[:, None]
     y = e2[rows] @ points[cols].T - np.einsum("ij,ij->i", e2[rows], base)[:, None]
-    return x + 1j * y
+    offsets = x + 1j * y
+    # The difference of products leaves round-off where p_j = p_i (the diagonal among them):
+    # such pairs have no azimuth and must be exactly zero.
+    roundoff = 1e-12 * max(float(np.abs(points[cols]).max()), float(np.abs(base).max()))
+    offsets[np.abs(offsets) <= roundoff] = 0.0
+    return offsets
 
 
 def azimuths(points: ArrayLike, normals: ArrayLike, rows: ArrayLike, cols: ArrayLike,

@@ -1,0 +1,216 @@
+"""MAHF, its Laguerre–Gauss variant and MHW: analytic cases, invariants, a slow oracle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import grid_mesh, sphere_mesh
+
+from pymeshlab_filters import engine
+from pymeshlab_filters.engine import MahfSolver, squared_modulus
+
+
+def rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+@pytest.fixture(scope="module")
+def plane():
+    vertices, faces = grid_mesh(61)
+    x, y = vertices[:, 0], vertices[:, 1]
+    image = np.sin(0.35 * x + 0.2 * y) + (x > 30) + np.exp(-((x - 20) ** 2 + (y - 30) ** 2) / 20)
+    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
+    return vertices, faces, normals, image
+
+
+def direct_chf(vertices, mass, image, rows, t, k, laguerre=False):
+    """Circular harmonic filter of image processing by a direct 2-D sum: Gaussian radial
+    profile of variance 2t per axis (times rho^k for Laguerre–Gauss), weights = vertex areas."""
+    d = vertices[None, :, :2] - vertices[rows, None, :2]
+    gauss = np.exp(-(d**2).sum(-1) / (4 * t)) / (4 * np.pi * t) * mass[None, :]
+    z = d[..., 0] + 1j * d[..., 1]
+    if laguerre:
+        harmonic = z**k
+    else:
+        harmonic = np.exp(1j * k * np.angle(z))
+        if k:
+            harmonic[np.arange(len(rows)), rows] = 0
+    return (gauss * harmonic) @ image
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3, 4])
+def test_plane_equals_circular_harmonic_filter(plane, k):
+    vertices, faces, normals, image = plane
+    t = 5.0
+    _, mass = engine.laplacian(vertices, faces)
+    margin = 7 * np.sqrt(t)
+    lo, hi = vertices[:, :2].min(0) + margin, vertices[:, :2].max(0) - margin
+    rows = np.flatnonzero(np.all((vertices[:, :2] > lo) & (vertices[:, :2] < hi), axis=1))
+    r = engine.mahf(vertices, faces, normals, image, t, k=k)
+    expected = direct_chf(vertices, mass, image, rows, t, k)
+    assert np.abs(r[rows] - expected).max() <= 0.02 * np.abs(expected).max()
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_plane_laguerre_equals_laguerre_gauss_filter(plane, k):
+    vertices, faces, normals, image = plane
+    t = 5.0
+    _, mass = engine.laplacian(vertices, faces)
+    margin = 8 * np.sqrt(t)
+    lo, hi = vertices[:, :2].min(0) + margin, vertices[:, :2].max(0) - margin
+    rows = np.flatnonzero(np.all((vertices[:, :2] > lo) & (vertices[:, :2] < hi), axis=1))
+    r = engine.mahf(vertices, faces, normals, image, t, k=k, variant="laguerre")
+    expected = direct_chf(vertices, mass, image, rows, t, k, laguerre=True)
+    assert np.abs(r[rows] - expected).max() <= 0.02 * np.abs(expected).max()
+
+
+@pytest.fixture(scope="module")
+def bumpy():
+    """A sphere with bumps (no symmetry), its normals and a two-level signal."""
+    vertices, faces = sphere_mesh(3)
+    radius = 1 + 0.08 * np.sin(3 * vertices[:, 0]) * np.cos(2 * vertices[:, 1])
+    vertices = vertices * radius[:, None]
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertices, faces))
+    ms.compute_normal_per_vertex(weightmode="By Angle")
+    normals = ms.current_mesh().vertex_normal_matrix().copy()
+    signal = (vertices[:, 0] + 0.3 * vertices[:, 2] > 0.1).astype(float)
+    return vertices, faces, normals, signal
+
+
+def test_frame_choice_changes_nothing(bumpy, rng):
+    vertices, faces, normals, signal = bumpy
+    frames = rng.normal(size=vertices.shape)
+    for k in (1, 2, 3):
+        a = MahfSolver(vertices, faces, normals, method="exact")
+        b = MahfSolver(vertices, faces, normals, method="exact", frames=frames)
+        ra, rb = a.response(signal, 0.01, k=k), b.response(signal, 0.01, k=k)
+        np.testing.assert_allclose(np.abs(rb), np.abs(ra), rtol=1e-9, atol=1e-12)
+        da = engine.direction(ra, a.e1, a.e2, k)
+        db = engine.direction(rb, b.e1, b.e2, k)
+        # one of the k symmetric directions: the angle between them is a multiple of 2π/k
+        cross = np.einsum("ij,ij->i", np.cross(da, db), a.normals)
+        angle = np.arctan2(cross, np.einsum("ij,ij->i", da, db)) * k / (2 * np.pi)
+        np.testing.assert_allclose(angle, np.round(angle), atol=1e-6)
+        if k == 1:
+            np.testing.assert_allclose(db, da, atol=1e-8)
+    assert not np.allclose(a.e1, b.e1)
+
+
+def test_rigid_motion_and_scaling_change_nothing(bumpy, rng):
+    vertices, faces, normals, signal = bumpy
+    rot, shift, scale = rotation(rng), rng.normal(size=3), 3.7
+    moved = (vertices @ rot.T) * scale + shift
+    t = 0.02
+    for k in (0, 1, 3):
+        before = np.abs(engine.mahf(vertices, faces, normals, signal, t, k=k, method="exact"))
+        after = np.abs(engine.mahf(moved, faces, normals @ rot.T, signal, t * scale**2, k=k,
+                                   method="exact"))
+        np.testing.assert_allclose(after, before, rtol=1e-8, atol=1e-12)
+    # the fast path: the patches differ after the motion, the result within its accuracy
+    sphere_v, sphere_f = sphere_mesh(4)
+    n = sphere_v / np.linalg.norm(sphere_v, axis=1, keepdims=True)
+    s = np.sin(4 * sphere_v[:, 0]) + sphere_v[:, 1] ** 2
+    h2 = engine.mean_edge_length(sphere_v, sphere_f) ** 2
+    a = np.abs(engine.mahf(sphere_v, sphere_f, n, s, 10 * h2, k=1))
+    b = np.abs(engine.mahf(sphere_v @ rot.T * scale + shift, sphere_f, n @ rot.T, s,
+                           10 * h2 * scale**2, k=1))
+    assert np.abs(a - b).max() < 1e-3 * a.max()
+
+
+def test_order_zero_is_heat_smoothing(bumpy):
+    vertices, faces, normals, signal = bumpy
+    H = engine.heat_operator(vertices, faces, 0.03, method="exact")
+    r = engine.mahf(vertices, faces, normals, signal, 0.03, k=0, method="exact")
+    np.testing.assert_allclose(r.real, H @ signal, atol=1e-12)
+    assert np.abs(r.imag).max() == 0
+
+
+def slow_mahf(vertices, faces, normals, signal, t, k):
+    """The definition, pair by pair: r_i = sum_j H[i, j] exp(i k theta_ij) s_j (j != i for k > 0),
+    with the exact heat operator."""
+    H = engine.heat_operator(vertices, faces, t, method="exact").tocoo()
+    theta = engine.azimuths(vertices, normals, H.row, H.col)
+    out = np.zeros(len(vertices), complex)
+    for i, j, h, angle in zip(H.row, H.col, H.data, theta, strict=True):
+        if k == 0 or i != j:
+            out[i] += h * np.exp(1j * k * angle) * signal[j]
+    return out
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_fast_path_matches_slow_oracle(k):
+    vertices, faces = sphere_mesh(4)
+    normals = vertices.copy()
+    signal = np.cos(3 * vertices[:, 0]) + (vertices[:, 2] > 0.3)
+    t = 8 * engine.mean_edge_length(vertices, faces) ** 2
+    fast = engine.mahf(vertices, faces, normals, signal, t, k=k, method="chebyshev")
+    slow = slow_mahf(vertices, faces, normals, signal, t, k)
+    assert np.abs(fast - slow).max() < 1e-3 * np.abs(slow).max()
+
+
+def test_channels_add_up_and_solver_serves_many(bumpy):
+    vertices, faces, normals, signal = bumpy
+    solver = MahfSolver(vertices, faces, normals, method="exact")
+    out = solver.responses({"n": normals, "s": signal}, t=[0.01, 0.03], k=[1, 2])
+    assert set(out) == {(name, t, k) for name in "ns" for t in (0.01, 0.03) for k in (1, 2)}
+    r = out["n", 0.03, 2]
+    assert r.shape == (len(vertices), 3)
+    per_channel = [engine.mahf(vertices, faces, normals, normals[:, c], 0.03, k=2,
+                               method="exact") for c in range(3)]
+    np.testing.assert_allclose(squared_modulus(r), sum(np.abs(p) ** 2 for p in per_channel),
+                               rtol=1e-10)
+    np.testing.assert_allclose(out["s", 0.01, 1], solver.response(signal, 0.01, k=1),
+                               rtol=1e-12, atol=1e-15)
+
+
+def test_laguerre_matches_explicit_operator(bumpy):
+    vertices, faces, normals, signal = bumpy
+    t = 0.02
+    H = engine.HeatKernel(vertices, faces, tol=0.0).operator(t, method="exact").tocoo()
+    solver = MahfSolver(vertices, faces, normals)
+    offsets = np.array([complex(*(vertices[j] - vertices[i]) @ np.c_[solver.e1[i], solver.e2[i]])
+                        for i, j in zip(H.row, H.col, strict=True)])
+    for k in (1, 2, 3):
+        terms = H.data * offsets**k * signal[H.col]
+        explicit = np.bincount(H.row, terms.real, len(vertices)) + 1j * np.bincount(
+            H.row, terms.imag, len(vertices))
+        fast = solver.response(signal, t, k=k, variant="laguerre")
+        assert np.abs(fast - explicit).max() <= 1e-6 * np.abs(explicit).max()
+
+
+def test_mhw_of_first_harmonic_on_sphere():
+    vertices, faces = sphere_mesh(5, radius=2.0)
+    z = vertices[:, 2]
+    lam = 2 / 2.0**2
+    for t in (0.1, 1.0):
+        w = engine.mhw(vertices, faces, z, t)
+        np.testing.assert_allclose(w, t * lam * np.exp(-t * lam) * z, atol=2e-3 * t * lam)
+
+
+def test_bad_input_is_named(bumpy):
+    vertices, faces, normals, signal = bumpy
+    with pytest.raises(ValueError, match=r"k must be an integer in \[0, 8\], got 9"):
+        engine.mahf(vertices, faces, normals, signal, 0.01, k=9)
+    with pytest.raises(ValueError, match="k must be an integer"):
+        engine.mahf(vertices, faces, normals, signal, 0.01, k=1.5)
+    with pytest.raises(ValueError, match="variant must be one of paper, laguerre; got 'x'"):
+        engine.mahf(vertices, faces, normals, signal, 0.01, variant="x")
+    with pytest.raises(ValueError, match=rf"signal must have shape \({len(vertices)},\) or"):
+        engine.mahf(vertices, faces, normals, signal[:-1], 0.01)
+    with pytest.raises(ValueError, match="signal contains NaN or infinite values"):
+        engine.mahf(vertices, faces, normals, signal * np.nan, 0.01)
+    zero = normals.copy()
+    zero[5] = 0
+    with pytest.raises(ValueError, match="1 normals have zero length .first: vertex 5"):
+        engine.mahf(vertices, faces, zero, signal, 0.01)
+    with pytest.raises(ValueError, match=rf"normals must have shape \({len(vertices)}, 3\)"):
+        engine.mahf(vertices, faces, normals[:, :2], signal, 0.01)
+    with pytest.raises(ValueError, match=rf"frames must have shape \({len(vertices)}, 3\)"):
+        engine.mahf(vertices, faces, normals, signal, 0.01, frames=normals[:3])
+    with pytest.raises(ValueError, match=r"t must be positive and finite, got \[-1.0\]"):
+        engine.mahf(vertices, faces, normals, signal, -1.0)
