@@ -59,7 +59,8 @@ def load_sample(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ms.meshing_remove_unreferenced_vertices()
     ms.compute_normal_per_vertex(weightmode="By Angle")
     mesh = ms.current_mesh()
-    return mesh.vertex_matrix().copy(), mesh.face_matrix().copy(), mesh.vertex_normal_matrix().copy()
+    return (mesh.vertex_matrix().copy(), mesh.face_matrix().copy(),
+            mesh.vertex_normal_matrix().copy())
 
 
 @pytest.fixture(scope="session")

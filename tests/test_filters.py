@@ -206,7 +206,7 @@ def test_bad_input_is_named(bumpy):
         engine.mahf(vertices, faces, normals, signal * np.nan, 0.01)
     zero = normals.copy()
     zero[5] = 0
-    with pytest.raises(ValueError, match="1 normals have zero length .first: vertex 5"):
+    with pytest.raises(ValueError, match=r"1 normals have zero length \(first: vertex 5\)"):
         engine.mahf(vertices, faces, zero, signal, 0.01)
     with pytest.raises(ValueError, match=rf"normals must have shape \({len(vertices)}, 3\)"):
         engine.mahf(vertices, faces, normals[:, :2], signal, 0.01)

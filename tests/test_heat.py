@@ -105,7 +105,7 @@ def test_fast_method_matches_exact_on_a_5k_mesh(bunny5k):
 
 def test_bad_arguments_are_named(small_sphere):
     vertices, faces = small_sphere
-    with pytest.raises(ValueError, match="t must be positive and finite, got \\[0.0\\]"):
+    with pytest.raises(ValueError, match=r"t must be positive and finite, got \[0.0\]"):
         engine.heat_operator(vertices, faces, 0.0)
     with pytest.raises(ValueError, match="t must be positive and finite"):
         engine.heat_operator(vertices, faces, float("nan"))

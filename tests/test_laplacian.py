@@ -82,7 +82,8 @@ def test_bad_input_is_named():
         engine.laplacian(vertices[:, :2], faces)
     bad = vertices.copy()
     bad[3, 1] = np.nan
-    with pytest.raises(ValueError, match="1 rows with NaN or infinite coordinates .first at index 3"):
+    message = r"1 rows with NaN or infinite coordinates \(first at index 3\)"
+    with pytest.raises(ValueError, match=message):
         engine.laplacian(bad, faces)
     with pytest.raises(ValueError, match=r"faces index vertices outside \[0, 16\)"):
         engine.laplacian(vertices, np.vstack([faces, [0, 1, 16]]))
@@ -95,7 +96,7 @@ def test_bad_input_is_named():
     flat = np.vstack([vertices, [[0.5, 0, 0]]])
     with pytest.raises(ValueError, match="1 faces have zero area"):
         engine.laplacian(flat, np.vstack([faces, [0, 16, 1]]))
-    with pytest.raises(ValueError, match="1 vertices belong to no face .first: vertex 16"):
+    with pytest.raises(ValueError, match=r"1 vertices belong to no face \(first: vertex 16\)"):
         engine.laplacian(np.vstack([vertices, [[9.0, 9, 9]]]), faces)
     with pytest.raises(ValueError, match="kind must be one of cotan, robust, knn, graph; got 'x'"):
         engine.laplacian(vertices, faces, kind="x")
