@@ -13,7 +13,7 @@ tangent-plane distance. The pair ``j = i`` has no azimuth and contributes only f
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from math import comb, factorial
 from typing import Any
 
@@ -157,7 +157,8 @@ class MahfSolver:
     # -- filters -----------------------------------------------------------------------------
 
     def responses(self, signals: Mapping[str, ArrayLike], t: float | Sequence[float],
-                  k: int | Sequence[int] = 1, *, variant: str = "paper"
+                  k: int | Sequence[int] = 1, *, variant: str = "paper",
+                  progress: Callable[[int, int], None] | None = None
                   ) -> dict[tuple[str, float, int], NDArray[np.complex128]]:
         """Filter every signal at every time and order, with one pass over the kernel.
 
@@ -167,6 +168,7 @@ class MahfSolver:
         t : float or sequence of float, absolute heat times
         k : int or sequence of int in ``[0, 8]``
         variant : {"paper", "laguerre"}
+        progress : callable(done, total), optional, called as the kernel patches complete
 
         Returns
         -------
@@ -182,8 +184,10 @@ class MahfSolver:
         started = time.perf_counter()
         if variant == "laguerre":
             out = self._laguerre(arrays, times, orders)
+            if progress is not None:
+                progress(1, 1)
         else:
-            out = self._paper(arrays, times, orders)
+            out = self._paper(arrays, times, orders, progress)
         self.figures["filter_seconds"] = time.perf_counter() - started
         return out
 
@@ -193,21 +197,26 @@ class MahfSolver:
         return self.responses({"signal": signal}, t, k, variant=variant)["signal", float(t),
                                                                          check_order(k)]
 
-    def _paper(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int]) -> dict:
+    def _paper(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int],
+               progress: Callable[[int, int], None] | None = None) -> dict:
         stacked = np.concatenate([a.reshape(self.n, -1) for a in arrays.values()], axis=1)
         method = self.kernel.choose_method(times)
         result = np.zeros((len(times), len(orders), self.n, stacked.shape[1]), np.complex128)
         support = np.zeros(len(times))
         if method == "exact":
-            blocks = self.kernel.blocks(times, method="exact")
+            blocks = list(self.kernel.blocks(times, method="exact"))
+            total = len(blocks)
             parts = (_apply_block(self, block, stacked, orders) for block in blocks)
         else:
             work = [(patch, times, method) for patch in self.kernel.patches(times, method)]
+            total = len(work)
             parts = map_patches(_filter_patch, (self, stacked, orders), work,
                                 self.kernel.workers)
-        for rows, values, count in parts:
+        for done, (rows, values, count) in enumerate(parts, start=1):
             result[:, :, rows] = values
             support += count
+            if progress is not None:
+                progress(done, total)
         self.figures.update(method=method, mean_support=(support / self.n).tolist())
         return self._unstack(arrays, times, orders, result)
 

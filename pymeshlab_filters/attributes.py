@@ -1,0 +1,56 @@
+"""Writing per-vertex values into a pymeshlab mesh, which offers add-only attributes."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pymeshlab
+from numpy.typing import ArrayLike
+
+_scratch = itertools.count()
+
+
+def has_vertex_attribute(mesh: pymeshlab.Mesh, name: str) -> bool:
+    """Whether the mesh has a per-vertex custom scalar attribute ``name``."""
+    try:
+        mesh.vertex_custom_scalar_attribute_array(name)
+    except pymeshlab.PyMeshLabException:
+        return False
+    return True
+
+
+def set_vertex_attribute(ms: pymeshlab.MeshSet, name: str, values: ArrayLike) -> None:
+    """Set (add or overwrite) the current mesh's per-vertex scalar attribute ``name``.
+
+    pymeshlab can only add attributes; an existing one is overwritten through MeshLab's
+    attribute-expression filter reading a fresh scratch attribute.
+    """
+    mesh = ms.current_mesh()
+    array = np.ascontiguousarray(values, dtype=np.float64)
+    if array.shape != (mesh.vertex_number(),):
+        raise ValueError(f"attribute {name!r} needs shape ({mesh.vertex_number()},), got "
+                         f"{array.shape}")
+    if not has_vertex_attribute(mesh, name):
+        mesh.add_vertex_custom_scalar_attribute(array, name)
+        return
+    scratch = f"mahf_scratch_{next(_scratch)}"
+    mesh.add_vertex_custom_scalar_attribute(array, scratch)
+    ms.compute_new_custom_scalar_attribute_per_vertex(name=name, expr=scratch)
+
+
+def set_vertex_quality(ms: pymeshlab.MeshSet, values: ArrayLike) -> None:
+    """Set the current mesh's vertex quality exactly (pymeshlab has no setter)."""
+    scratch = f"mahf_scratch_{next(_scratch)}"
+    set_vertex_attribute(ms, scratch, values)
+    ms.compute_scalar_by_function_per_vertex(q=scratch)
+
+
+def set_vertex_colours(ms: pymeshlab.MeshSet, rgb: ArrayLike) -> None:
+    """Set the current mesh's vertex colours from an ``(N, 3)`` array in ``[0, 1]``."""
+    array = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
+    names = []
+    for channel in range(3):
+        names.append(f"mahf_scratch_{next(_scratch)}")
+        set_vertex_attribute(ms, names[-1], 255.0 * array[:, channel])
+    ms.compute_color_by_function_per_vertex(x=names[0], y=names[1], z=names[2], a="255")

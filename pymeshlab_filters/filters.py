@@ -1,0 +1,213 @@
+"""The MAHF and MHW filters as pymeshlab filters acting on a ``MeshSet``'s current mesh.
+
+After ``import pymeshlab_filters`` they are also ``MeshSet`` methods, so a pymeshlab script
+reads ``ms.compute_scalar_by_mahf_per_vertex(signal="normals", t=10)``. Like MeshLab's own
+filters they change the current mesh (vertex quality and custom attributes) and return a dict
+of figures.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pymeshlab
+from numpy.typing import NDArray
+
+from . import engine
+from .attributes import set_vertex_attribute
+from .engine.filters import mexican_hat
+from .signals import SIGNALS, vertex_signal
+
+T_UNITS = ("edge", "absolute")
+Progress = Callable[[int, int], None]
+
+
+def mesh_arrays(mesh: pymeshlab.Mesh) -> tuple[NDArray, NDArray | None, NDArray]:
+    """Vertices, faces (None for a point cloud) and vertex normals of a pymeshlab mesh."""
+    vertices = mesh.vertex_matrix().copy()
+    faces = mesh.face_matrix().copy() if mesh.face_number() > 0 else None
+    normals = mesh.vertex_normal_matrix().copy()
+    return vertices, faces, normals
+
+
+def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
+                   faces: NDArray | None) -> tuple[NDArray[np.float64], float]:
+    """Heat times in the mesh's units, and the mean edge length ``h`` used for ``"edge"``.
+
+    ``t_unit="edge"``: ``t`` is in units of ``h²`` (the paper's 5, 10, 30 mean the same on any
+    mesh); ``"absolute"``: passed through.
+    """
+    if t_unit not in T_UNITS:
+        raise ValueError(f"t_unit must be one of {', '.join(T_UNITS)}; got {t_unit!r}")
+    times = engine.heat.as_times(t)
+    h = engine.mean_edge_length(vertices, faces)
+    return (times * h**2 if t_unit == "edge" else times), h
+
+
+def _label(t: float) -> str:
+    """``t`` as an attribute-name suffix: 10 -> 't10', 2.5 -> 't2p5'."""
+    return "t" + f"{t:g}".replace(".", "p").replace("-", "m").replace("+", "")
+
+
+def _write_attributes(ms: pymeshlab.MeshSet, attributes: dict[str, NDArray],
+                      quality: str) -> None:
+    """Add the attributes to the current mesh and copy ``attributes[quality]`` to quality."""
+    for name, values in attributes.items():
+        set_vertex_attribute(ms, name, values)
+    # pymeshlab has no quality setter: its quality function filter copies an attribute exactly.
+    ms.compute_scalar_by_function_per_vertex(q=quality)
+
+
+def _signals_for(mesh: pymeshlab.Mesh, signal: str) -> dict[str, NDArray]:
+    if signal == "fusion":
+        return {"luminance": vertex_signal(mesh, "luminance"),
+                "normals": vertex_signal(mesh, "normals")}
+    return {signal: vertex_signal(mesh, signal)}
+
+
+def _check_common(beta: float, attribute: str) -> None:
+    if not np.isfinite(beta) or beta < 0:
+        raise ValueError(f"beta must be a finite number >= 0, got {beta}")
+    if not attribute.isidentifier():
+        raise ValueError(f"attribute must be a plain name (letters, digits, _), got "
+                         f"{attribute!r}")
+
+
+def compute_scalar_by_mahf_per_vertex(
+    ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
+    t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "cotan",
+    method: str = "auto", variant: str = "paper", tol: float = 1e-4, attribute: str = "mahf",
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Multiscale anisotropic harmonic filter of a per-vertex signal; quality = ``R²``.
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet, acts on its current mesh (vertex normals needed; see
+        :func:`pymeshlab_filters.preprocess`)
+    signal : {"normals", "luminance", "fusion", "quality"} or a custom per-vertex attribute
+        ``"normals"`` gives ``R²_N``, ``"luminance"`` ``R²_L`` (texture or vertex colour,
+        Rec. 709), ``"fusion"`` ``R²_L + beta R²_N``.
+    t : float or sequence of float, > 0; several give one set of attributes per scale and the
+        quality of the first
+    t_unit : {"edge", "absolute"}, ``t`` in mean edge lengths squared, or in the mesh's units
+    k : int in [0, 8], the harmonic order (1 edges, 2 corners, 3 forks, 4 crosses)
+    beta : float >= 0, the weight of ``R²_N`` in the fusion
+    laplacian : {"cotan", "robust", "knn", "graph"}
+    method : {"auto", "exact", "chebyshev", "rational"}, how kernel rows are computed
+    variant : {"paper", "laguerre"}
+    tol : float, kernel truncation relative to each row's maximum
+    attribute : str, prefix of the custom attributes written
+    progress : callable(done, total), optional, called as kernel patches complete
+
+    Returns
+    -------
+    figures : dict with ``t`` (absolute), ``sigma``, ``t_edge``, ``mean_edge_length``,
+        ``mean_support`` (kernel entries per row, per scale), ``method``, ``vertices``,
+        ``seconds`` and ``attributes`` (the names written)
+
+    Writes
+    ------
+    Vertex quality: ``R²`` of the first ``t``. Per scale ``<attribute>_r2_<t>``; per signal
+    channel ``<attribute>_re_<channel>_<t>`` and ``_im_``; the direction of the variation
+    ``<attribute>_dir_{x,y,z}_<t>`` (for ``k >= 1``).
+    """
+    started = time.perf_counter()
+    _check_common(beta, attribute)
+    if signal not in SIGNALS and not signal.isidentifier():
+        raise ValueError(f"unknown signal {signal!r}")
+    mesh = ms.current_mesh()
+    vertices, faces, normals = mesh_arrays(mesh)
+    times, h = absolute_times(t, t_unit, vertices, faces)
+    k = engine.filters.check_order(k)
+    signals = _signals_for(mesh, signal)
+    solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method)
+    responses = solver.responses(signals, times, k, variant=variant, progress=progress)
+    user_times = engine.heat.as_times(t)
+    attributes: dict[str, NDArray] = {}
+    quality = None
+    for t_abs, t_user in zip(times, user_times, strict=True):
+        suffix = _label(float(t_user))
+        parts = {name: responses[name, float(t_abs), k] for name in signals}
+        r2 = sum((beta if (signal == "fusion" and name == "normals") else 1.0)
+                 * engine.squared_modulus(value) for name, value in parts.items())
+        attributes[f"{attribute}_r2_{suffix}"] = r2
+        for name, value in parts.items():
+            columns = value.reshape(len(vertices), -1)
+            channels = "xyz" if name == "normals" else [""]
+            for c, channel in enumerate(channels):
+                tag = f"{name}_{channel}" if channel else name
+                attributes[f"{attribute}_re_{tag}_{suffix}"] = columns[:, c].real
+                attributes[f"{attribute}_im_{tag}_{suffix}"] = columns[:, c].imag
+        if k >= 1:
+            main = parts.get("luminance", next(iter(parts.values())))
+            if signal == "fusion":
+                main = np.concatenate([parts["luminance"][:, None], parts["normals"]], axis=1)
+            d = engine.direction(main, solver.e1, solver.e2, k)
+            for c, axis in enumerate("xyz"):
+                attributes[f"{attribute}_dir_{axis}_{suffix}"] = d[:, c]
+        quality = quality or f"{attribute}_r2_{suffix}"
+    assert quality is not None
+    _write_attributes(ms, attributes, quality)
+    return {
+        "filter": "mahf", "signal": signal, "k": k, "variant": variant,
+        "t": times.tolist(), "sigma": np.sqrt(2 * times).tolist(),
+        "t_edge": (times / h**2).tolist(), "mean_edge_length": h,
+        "mean_support": solver.figures.get("mean_support"),
+        "method": solver.figures.get("method"), "laplacian": laplacian,
+        "vertices": len(vertices), "seconds": time.perf_counter() - started,
+        "attributes": sorted(attributes),
+    }
+
+
+def compute_scalar_by_mhw_per_vertex(
+    ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
+    t_unit: str = "edge", beta: float = 1 / 3, laplacian: str = "cotan",
+    attribute: str = "mhw",
+) -> dict[str, Any]:
+    """Isotropic Mexican-hat wavelet ``t M^-1 L H_t s`` (Kirgo et al.); quality = ``sum_c w_c²``.
+
+    The baseline the paper compares MAHF with (its Fig. 7). Parameters as
+    :func:`compute_scalar_by_mahf_per_vertex`. Writes ``<attribute>_w2_<t>`` and per channel
+    ``<attribute>_<channel>_<t>``; returns the figures.
+    """
+    started = time.perf_counter()
+    _check_common(beta, attribute)
+    mesh = ms.current_mesh()
+    vertices, faces, _ = mesh_arrays(mesh)
+    times, h = absolute_times(t, t_unit, vertices, faces)
+    signals = _signals_for(mesh, signal)
+    kernel = engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
+    attributes: dict[str, NDArray] = {}
+    quality = None
+    per_signal = {name: mexican_hat(kernel, value, times) for name, value in signals.items()}
+    for s, t_user in enumerate(engine.heat.as_times(t)):
+        suffix = _label(float(t_user))
+        w2 = np.zeros(len(vertices))
+        for name, values in per_signal.items():
+            columns = values[s].reshape(len(vertices), -1)
+            weight = beta if (signal == "fusion" and name == "normals") else 1.0
+            w2 += weight * (columns**2).sum(axis=1)
+            channels = "xyz" if name == "normals" else [""]
+            for c, channel in enumerate(channels):
+                tag = f"{name}_{channel}" if channel else name
+                attributes[f"{attribute}_{tag}_{suffix}"] = columns[:, c]
+        attributes[f"{attribute}_w2_{suffix}"] = w2
+        quality = quality or f"{attribute}_w2_{suffix}"
+    assert quality is not None
+    _write_attributes(ms, attributes, quality)
+    return {
+        "filter": "mhw", "signal": signal, "t": times.tolist(),
+        "sigma": np.sqrt(2 * times).tolist(), "t_edge": (times / h**2).tolist(),
+        "mean_edge_length": h, "laplacian": laplacian, "vertices": len(vertices),
+        "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
+    }
+
+
+def register() -> None:
+    """Bind the filters onto ``pymeshlab.MeshSet`` as pymeshlab binds its own."""
+    pymeshlab.MeshSet.compute_scalar_by_mahf_per_vertex = compute_scalar_by_mahf_per_vertex
+    pymeshlab.MeshSet.compute_scalar_by_mhw_per_vertex = compute_scalar_by_mhw_per_vertex

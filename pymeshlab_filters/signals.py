@@ -1,0 +1,149 @@
+"""Per-vertex signals read off a pymeshlab mesh: normals, luminance, quality, attributes."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pymeshlab
+from numpy.typing import NDArray
+
+SIGNALS = ("normals", "luminance", "fusion", "quality")
+# Rec. 709 luma weights of gamma-encoded R, G, B.
+REC709 = np.array([0.2126, 0.7152, 0.0722])
+# Barycentric points that sample each corner's third of a triangle (the corner first): the
+# texture is averaged over the part of each face nearest the vertex, not read at one texel.
+_CORNER_SAMPLES = np.array([[1.0, 0.0, 0.0], [2 / 3, 1 / 6, 1 / 6], [0.5, 0.5, 0.0],
+                            [0.5, 0.0, 0.5], [4 / 9, 5 / 18, 5 / 18]])
+
+
+def texture_pixels(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
+    """The mesh's first texture as an ``(H, W, 3)`` float array in ``[0, 1]``.
+
+    Raises
+    ------
+    ValueError
+        If the mesh has no texture or the texture could not be read.
+    """
+    from PIL import Image
+
+    textures = mesh.textures()
+    if not textures:
+        raise ValueError("the mesh has no texture")
+    name, image = next(iter(textures.items()))
+    if image.width() <= 0 or image.height() <= 0:
+        raise ValueError(f"texture {Path(name).name!r} was not found or could not be read")
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "texture.png"
+        image.save(str(path))
+        with Image.open(path) as opened:
+            return np.asarray(opened.convert("RGB"), dtype=np.float64) / 255.0
+
+
+def bilinear(pixels: NDArray[np.float64], uv: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Sample an image at texture coordinates (``v`` up, wrapping like OpenGL's repeat).
+
+    Parameters
+    ----------
+    pixels : (H, W, C) float
+    uv : (K, 2) float
+
+    Returns
+    -------
+    values : (K, C) float
+    """
+    height, width = pixels.shape[:2]
+    x = np.mod(uv[:, 0], 1.0) * width - 0.5
+    y = (1.0 - np.mod(uv[:, 1], 1.0)) * height - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0, x1 = np.mod(x0, width), np.mod(x0 + 1, width)
+    y0, y1 = np.mod(y0, height), np.mod(y0 + 1, height)
+    top = pixels[y0, x0] * (1 - fx) + pixels[y0, x1] * fx
+    bottom = pixels[y1, x0] * (1 - fx) + pixels[y1, x1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def texture_luminance(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
+    """Rec. 709 luma of the texture, averaged over each vertex's share of its faces.
+
+    Each face corner's third of the triangle is sampled at a few barycentric points (bilinear
+    texture look-ups at the interpolated wedge coordinates) and the samples are weighted by the
+    face area, which filters the texture at the mesh's resolution instead of aliasing it.
+
+    Returns
+    -------
+    luminance : (N,) float in ``[0, 1]``
+    """
+    if not mesh.has_wedge_tex_coord() and not mesh.has_vertex_tex_coord():
+        raise ValueError("the mesh has a texture but no texture coordinates")
+    pixels = texture_pixels(mesh)
+    faces = mesh.face_matrix()
+    if mesh.has_wedge_tex_coord():
+        wedge = mesh.wedge_tex_coord_matrix().reshape(len(faces), 3, 2)
+    else:
+        wedge = mesh.vertex_tex_coord_matrix()[faces]
+    points = mesh.vertex_matrix()
+    a, b, c = (points[faces[:, i]] for i in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    total = np.zeros(mesh.vertex_number())
+    weight = np.zeros(mesh.vertex_number())
+    for corner in range(3):
+        order = [corner, (corner + 1) % 3, (corner + 2) % 3]
+        for sample in _CORNER_SAMPLES:
+            uv = np.einsum("k,fkd->fd", sample, wedge[:, order])
+            luma = bilinear(pixels, uv) @ REC709
+            np.add.at(total, faces[:, corner], area * luma)
+            np.add.at(weight, faces[:, corner], area)
+    if (weight == 0).any():
+        raise ValueError(f"{int((weight == 0).sum())} vertices belong to no face with area")
+    return total / weight
+
+
+def luminance(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
+    """Luminance of the texture at the vertices, else of the vertex colours.
+
+    Raises
+    ------
+    ValueError
+        If the mesh has neither a texture nor vertex colours, or its texture is missing.
+    """
+    if mesh.textures() and mesh.face_number() > 0:
+        return texture_luminance(mesh)
+    if mesh.has_vertex_color():
+        colours = mesh.vertex_color_matrix()[:, :3]
+        return np.clip(colours, 0.0, 1.0) @ REC709
+    raise ValueError("signal 'luminance' needs a texture or vertex colours; the mesh has "
+                     "neither (was the texture file uploaded next to the mesh?)")
+
+
+def custom_attribute(mesh: pymeshlab.Mesh, name: str) -> NDArray[np.float64]:
+    """A per-vertex custom scalar attribute by name, else ValueError naming the signal."""
+    try:
+        values = mesh.vertex_custom_scalar_attribute_array(name)
+    except Exception as error:  # pymeshlab raises its own exception type
+        raise ValueError(f"unknown signal {name!r}: not one of {', '.join(SIGNALS)} nor a "
+                         f"per-vertex attribute of the mesh") from error
+    return np.asarray(values, dtype=np.float64).copy()
+
+
+def vertex_signal(mesh: pymeshlab.Mesh, name: str) -> NDArray[np.float64]:
+    """The per-vertex signal ``name`` (not ``"fusion"``, which combines two responses).
+
+    Returns
+    -------
+    signal : (N, 3) for ``"normals"``, (N,) otherwise
+    """
+    if name == "normals":
+        normals = mesh.vertex_normal_matrix()
+        if normals.shape[0] != mesh.vertex_number():
+            raise ValueError("the mesh has no vertex normals")
+        return normals.copy()
+    if name == "luminance":
+        return luminance(mesh)
+    if name == "quality":
+        if not mesh.has_vertex_scalar():
+            raise ValueError("signal 'quality' needs vertex quality; the mesh has none")
+        return mesh.vertex_scalar_array().astype(np.float64).copy()
+    return custom_attribute(mesh, name)
