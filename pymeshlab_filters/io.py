@@ -40,7 +40,7 @@ def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
     try:
         ms.load_new_mesh(str(path))
     except pymeshlab.PyMeshLabException as error:
-        raise ValueError(f"could not read {path.name}: {str(error).strip()}") from error
+        raise ValueError(f"could not read {path.name}: {pymeshlab_reason(error, path)}") from None
     if ms.current_mesh().vertex_number() == 0:
         raise ValueError(f"{path.name} has no vertices")
     if path.suffix.lower() == ".ply":
@@ -48,6 +48,18 @@ def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
             if len(values) == ms.current_mesh().vertex_number():
                 ms.current_mesh().add_vertex_custom_scalar_attribute(values, name)
     return ms
+
+
+def pymeshlab_reason(error: Exception, path: Path) -> str:
+    """pymeshlab's error in one line, without the folder it happened in."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    details = [line for line in lines if line.startswith("Error details:")]
+    reason = details[-1].removeprefix("Error details:").strip() if details else (
+        lines[0] if lines else type(error).__name__)
+    for text in (str(path.resolve()), str(path), str(path.parent.resolve()), str(path.parent)):
+        if text not in ("", "."):
+            reason = reason.replace(text, path.name if text.endswith(path.name) else "")
+    return reason
 
 
 def extra_ply_properties(path: Path) -> dict[str, NDArray[np.float64]]:
@@ -129,5 +141,5 @@ def save_result(ms: pymeshlab.MeshSet, path: str | Path, attributes: list[str], 
     try:
         ms.save_current_mesh(str(path), save_textures=bool(mesh.textures()), **options)
     except pymeshlab.PyMeshLabException as error:
-        raise ValueError(f"could not write {path.name}: {str(error).strip()}") from error
+        raise ValueError(f"could not write {path.name}: {pymeshlab_reason(error, path)}") from None
     return path

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pymeshlab
 
 from . import engine
@@ -73,7 +74,8 @@ class Params:
 
 def default_signal(mesh: pymeshlab.Mesh) -> str:
     """``"fusion"`` for a mesh with a texture or vertex colours, else ``"normals"``."""
-    coloured = bool(mesh.textures()) or mesh.has_vertex_color()
+    colours = mesh.vertex_color_matrix() if mesh.has_vertex_color() else np.zeros((1, 4))
+    coloured = bool(mesh.textures()) or np.ptp(colours[:, :3], axis=0).max() > 0
     return "fusion" if coloured and mesh.face_number() > 0 else "normals"
 
 

@@ -74,6 +74,7 @@ def preprocess(ms: pymeshlab.MeshSet, *, min_component_faces: int = 0,
         raise ValueError("nothing is left of the mesh after cleaning")
     if not point_cloud and ms.current_mesh().face_number() == 0:
         raise ValueError("no face is left of the mesh after cleaning (all were degenerate)")
+    ms.current_mesh().compact()
     if normals:
         if point_cloud:
             ms.compute_normal_for_point_clouds(k=10, smoothiter=0)

@@ -32,8 +32,10 @@ def texture_pixels(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
     if not textures:
         raise ValueError("the mesh has no texture")
     name, image = next(iter(textures.items()))
-    if image.width() <= 0 or image.height() <= 0:
-        raise ValueError(f"texture {Path(name).name!r} was not found or could not be read")
+    # pymeshlab puts a placeholder named dummy.png where a texture file is missing
+    if name == "dummy.png" or image.width() <= 0 or image.height() <= 0:
+        raise ValueError("the texture file of the mesh was not found or could not be read "
+                         "(upload it next to the mesh, with the name its MTL/PLY gives)")
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "texture.png"
         image.save(str(path))
@@ -42,7 +44,9 @@ def texture_pixels(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
 
 
 def bilinear(pixels: NDArray[np.float64], uv: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Sample an image at texture coordinates (``v`` up, wrapping like OpenGL's repeat).
+    """Sample an image at texture coordinates, ``v`` up.
+
+    Inside ``[0, 1]`` the border texels are clamped; coordinates outside wrap (repeat).
 
     Parameters
     ----------
@@ -54,12 +58,14 @@ def bilinear(pixels: NDArray[np.float64], uv: NDArray[np.float64]) -> NDArray[np
     values : (K, C) float
     """
     height, width = pixels.shape[:2]
-    x = np.mod(uv[:, 0], 1.0) * width - 0.5
-    y = (1.0 - np.mod(uv[:, 1], 1.0)) * height - 0.5
+    u, v = uv[:, 0], uv[:, 1]
+    u = np.where((u < 0) | (u > 1), np.mod(u, 1.0), u)
+    v = np.where((v < 0) | (v > 1), np.mod(v, 1.0), v)
+    x = np.clip(u * width - 0.5, 0, width - 1)
+    y = np.clip((1.0 - v) * height - 0.5, 0, height - 1)
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x0, x1 = np.mod(x0, width), np.mod(x0 + 1, width)
-    y0, y1 = np.mod(y0, height), np.mod(y0 + 1, height)
+    x1, y1 = np.minimum(x0 + 1, width - 1), np.minimum(y0 + 1, height - 1)
     top = pixels[y0, x0] * (1 - fx) + pixels[y0, x1] * fx
     bottom = pixels[y1, x0] * (1 - fx) + pixels[y1, x1] * fx
     return top * (1 - fy) + bottom * fy
@@ -107,15 +113,18 @@ def luminance(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
     Raises
     ------
     ValueError
-        If the mesh has neither a texture nor vertex colours, or its texture is missing.
+        If the mesh has neither a texture nor varying vertex colours, or its texture file
+        is missing.
     """
     if mesh.textures() and mesh.face_number() > 0:
         return texture_luminance(mesh)
     if mesh.has_vertex_color():
         colours = mesh.vertex_color_matrix()[:, :3]
-        return np.clip(colours, 0.0, 1.0) @ REC709
-    raise ValueError("signal 'luminance' needs a texture or vertex colours; the mesh has "
-                     "neither (was the texture file uploaded next to the mesh?)")
+        # pymeshlab gives every mesh built from arrays white colours: constant is no signal
+        if np.ptp(colours, axis=0).max() > 0:
+            return np.clip(colours, 0.0, 1.0) @ REC709
+    raise ValueError("signal 'luminance' needs a texture or vertex colours that vary; the "
+                     "mesh has neither (was the texture file uploaded next to the mesh?)")
 
 
 def custom_attribute(mesh: pymeshlab.Mesh, name: str) -> NDArray[np.float64]:

@@ -1,0 +1,90 @@
+"""Time and memory of the MAHF engine on pymeshlab's bundled meshes.
+
+Each case runs in a fresh process (so its peak memory is its own): load + clean + normals with
+pymeshlab, then the Laplacian, then kernel + filter of the normal field (k = 1, paper variant),
+and, as the baseline measured in the same process, the isotropic MHW of the same signal (one
+heat diffusion of the whole signal). Usage::
+
+    python benchmarks/run.py                       # 5k, 28k, 86k at t = 5, 10, 30 h²
+    python benchmarks/run.py --meshes bunny.obj --t 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+MESHES = ("bunny10k_textured.obj", "bunny.obj", "rangemaps/face000.ply")
+
+
+def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
+    import pymeshlab
+
+    import pymeshlab_filters
+    from pymeshlab_filters import engine
+    from pymeshlab_filters.cli import bundled_mesh
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(bundled_mesh(mesh)))
+    pymeshlab_filters.preprocess(ms)
+    m = ms.current_mesh()
+    vertices, faces, normals = m.vertex_matrix(), m.face_matrix(), m.vertex_normal_matrix()
+    h = engine.mean_edge_length(vertices, faces)
+    t = t_edge * h * h
+    started = time.perf_counter()
+    solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian)
+    setup = time.perf_counter() - started
+    started = time.perf_counter()
+    response = solver.response(normals, t, k=1, variant=variant)
+    filtering = time.perf_counter() - started
+    started = time.perf_counter()
+    solver.mhw(normals, t)
+    baseline = time.perf_counter() - started
+    assert response.shape == normals.shape
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return {"mesh": mesh, "vertices": len(vertices), "t_edge": t_edge, "variant": variant,
+            "laplacian": laplacian, "method": solver.figures.get("method", "-"),
+            "support": (solver.figures.get("mean_support") or [0])[0],
+            "setup_s": setup, "filter_s": filtering, "mhw_s": baseline,
+            "peak_mb": max(peak, children)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--meshes", nargs="+", default=list(MESHES))
+    parser.add_argument("--t", type=float, nargs="+", default=[5.0, 10.0, 30.0])
+    parser.add_argument("--variant", default="paper", choices=("paper", "laguerre"))
+    parser.add_argument("--laplacian", default="cotan")
+    parser.add_argument("--case", nargs=2, metavar=("MESH", "T"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.case:
+        print(json.dumps(case(args.case[0], float(args.case[1]), args.variant, args.laplacian)))
+        return 0
+    header = (f"{'mesh':<24}{'N':>8}{'t/h²':>6}{'method':>11}{'pairs/row':>10}{'setup s':>9}"
+              f"{'filter s':>10}{'MHW s':>8}{'filter/MHW':>11}{'peak MB':>9}")
+    print(header)
+    print("-" * len(header))
+    for mesh in args.meshes:
+        for t in args.t:
+            out = subprocess.run([sys.executable, __file__, "--case", mesh, str(t), "--variant",
+                                  args.variant, "--laplacian", args.laplacian],
+                                 capture_output=True, text=True, cwd=Path(__file__).parent)
+            if out.returncode:
+                print(f"{mesh:<24} t={t:g}: failed: {out.stderr.strip().splitlines()[-1:]}")
+                continue
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"{Path(mesh).name:<24}{r['vertices']:>8}{t:>6g}{r['method']:>11}"
+                  f"{r['support']:>10.0f}{r['setup_s']:>9.2f}{r['filter_s']:>10.2f}"
+                  f"{r['mhw_s']:>8.2f}{r['filter_s'] / max(r['mhw_s'], 1e-9):>11.1f}"
+                  f"{r['peak_mb']:>9.0f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""The ``mahf`` command: the default run, outputs, and every bad input's message and status."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import sphere_mesh
+from plyfile import PlyData
+
+from pymeshlab_filters.cli import main
+
+
+@pytest.fixture
+def sphere_obj(tmp_path):
+    vertices, faces = sphere_mesh(3)
+    path = tmp_path / "sphere.obj"
+    path.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    return path
+
+
+@pytest.mark.slow
+def test_no_arguments_filters_the_bundled_bunny(tmp_path):
+    # the installed entry point when there is one, as a user runs it
+    out = subprocess.run([sys.executable, "-m", "pymeshlab_filters.cli"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    ply, png = tmp_path / "bunny10k_textured_mahf.ply", tmp_path / "bunny10k_textured_mahf.png"
+    assert str(ply) in out.stdout and str(png) in out.stdout
+    vertex = PlyData.read(str(ply))["vertex"]
+    assert len(vertex["quality"]) == 5051
+    assert {"mahf_r2_t10", "mahf_re_luminance_t10", "mahf_re_normals_x_t10"} <= {
+        p.name for p in vertex.properties}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "fusion" in out.stdout and out.stderr == ""
+
+
+def test_json_figures_and_several_scales(tmp_path, sphere_obj, capsys):
+    output = tmp_path / "result.ply"
+    status = main([str(sphere_obj), "-o", str(output), "--t", "3", "6", "--json", "--no-png"])
+    assert status == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["t_edge"] == pytest.approx([3, 6])
+    assert figures["signal"] == "normals" and figures["png"] is None
+    vertex = PlyData.read(str(output))["vertex"]
+    np.testing.assert_array_equal(vertex["quality"], vertex["mahf_r2_t3"])
+    assert "mahf_r2_t6" in {p.name for p in vertex.properties}
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["missing.ply"], "mahf: error: no such mesh file: missing.ply"),
+    (["{mesh}", "--signal", "nope"], "mahf: error: unknown signal 'nope'"),
+    (["{mesh}", "--k", "12"], "mahf: error: k must be an integer in [0, 8], got 12"),
+    (["{mesh}", "--t", "-1"], "mahf: error: t must be positive and finite, got [-1.0]"),
+    (["{mesh}", "--beta", "-2"], "mahf: error: beta must be a finite number >= 0, got -2.0"),
+    (["{mesh}", "-o", "out.stl"], "mahf: error: unsupported output format '.stl'"),
+    (["{bad}"], "mahf: error: could not read broken.ply"),
+    (["{mesh}", "--signal", "luminance"],
+     "mahf: error: signal 'luminance' needs a texture or vertex colours that vary"),
+])
+def test_bad_input_gives_one_line_and_status_1(tmp_path, sphere_obj, capsys, monkeypatch,
+                                               args, message):
+    monkeypatch.chdir(tmp_path)
+    broken = tmp_path / "broken.ply"
+    broken.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 99999999\nproperty float x\n"
+                       b"end_header\n1 2\n")
+    args = [a.format(mesh=sphere_obj, bad=broken) for a in args]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(message)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args", [["--laplacian", "bogus"], ["--t", "abc"], ["--t-unit", "px"]])
+def test_usage_errors_give_status_2(sphere_obj, capsys, args):
+    assert main([str(sphere_obj), *args]) == 2
+    assert "usage: mahf" in capsys.readouterr().err
+
+
+def test_help_lists_the_options(capsys):
+    assert main(["--help"]) == 0
+    text = capsys.readouterr().out
+    for option in ("--signal", "--t", "--t-unit", "--k", "--beta", "--laplacian", "--method",
+                   "--png", "--quiet"):
+        assert option in text
