@@ -130,7 +130,8 @@ def test_missing_texture_is_an_error_for_luminance(tmp_path):
     with pytest.raises(ValueError, match="texture file of the mesh was not found"):
         ms.compute_scalar_by_mahf_per_vertex(signal="luminance")
     ms2 = meshset(*sphere_mesh(2))
-    with pytest.raises(ValueError, match="signal 'luminance' needs a texture or vertex colours that vary"):
+    message = "signal 'luminance' needs a texture or vertex colours that vary"
+    with pytest.raises(ValueError, match=message):
         ms2.compute_scalar_by_mahf_per_vertex(signal="luminance")
 
 
@@ -153,7 +154,7 @@ def test_point_cloud_ply_end_to_end(tmp_path):
                                                             ("z", "f8")])
     source = tmp_path / "cloud.ply"
     PlyData([PlyElement.describe(element, "vertex")]).write(str(source))
-    ms, figures = run(source, tmp_path / "cloud_mahf.ply", Params(t=[4.0]))
+    _ms, figures = run(source, tmp_path / "cloud_mahf.ply", Params(t=[4.0]))
     assert figures["faces"] == 0 and figures["vertices"] == len(vertices)
     out = PlyData.read(str(tmp_path / "cloud_mahf.ply"))["vertex"]
     assert len(out["quality"]) == len(vertices)
@@ -169,7 +170,7 @@ def test_ply_property_is_a_signal(tmp_path):
     source = tmp_path / "with_property.ply"
     PlyData([PlyElement.describe(element, "vertex"), PlyElement.describe(tris, "face")]).write(
         str(source))
-    ms, figures = run(source, tmp_path / "out.ply", Params(signal="height", t=[3.0]))
+    ms, _figures = run(source, tmp_path / "out.ply", Params(signal="height", t=[3.0]))
     quality = ms.current_mesh().vertex_scalar_array()
     edge = np.abs(vertices[:, 2] - 0.2) < 0.1
     assert quality[edge].mean() > 10 * quality[np.abs(vertices[:, 2] - 0.2) > 0.5].mean()
