@@ -58,6 +58,9 @@ def parser() -> argparse.ArgumentParser:
                         "linear time")
     p.add_argument("--filter", choices=FILTERS, default="mahf",
                    help="mahf, or mhw (the isotropic Mexican-hat baseline)")
+    p.add_argument("--centred", action="store_true",
+                   help="filter s_j - s_i: no response to constant signals at borders and thin "
+                        "parts (the paper's filter has a little)")
     p.add_argument("--tol", type=float, default=1e-4, help="kernel truncation (default 1e-4)")
     p.add_argument("--min-component-faces", type=int, default=0,
                    help="drop connected components with fewer faces (default 0: keep all)")
@@ -102,7 +105,7 @@ def filter_command(args: argparse.Namespace) -> int:
     output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_mahf.ply"
     params = Params(signal=args.signal, t=args.t, t_unit=args.t_unit, k=args.k, beta=args.beta,
                     laplacian=args.laplacian, method=args.method, variant=args.variant,
-                    tol=args.tol, filter=args.filter,
+                    tol=args.tol, centred=args.centred, filter=args.filter,
                     min_component_faces=args.min_component_faces,
                     repair_non_manifold=not args.no_repair, colours=args.colours)
     progress = ProgressBar(not args.quiet and sys.stderr.isatty())

@@ -38,6 +38,7 @@ class Params:
     method: str = "auto"
     variant: str = "paper"
     tol: float = 1e-4
+    centred: bool = False
     filter: str = "mahf"
     min_component_faces: int = 0
     repair_non_manifold: bool = True
@@ -107,7 +108,8 @@ def run(input_path: str | Path, output_path: str | Path, params: Params, *,
         figures = compute_scalar_by_mahf_per_vertex(
             ms, signal=signal, t=params.t, t_unit=params.t_unit, k=params.k, beta=params.beta,
             laplacian=params.laplacian, method=params.method, variant=params.variant,
-            tol=params.tol, progress=lambda done, total: report("filter", done / total))
+            tol=params.tol, centred=params.centred,
+            progress=lambda done, total: report("filter", done / total))
     report("save", 0.0)
     save_result(ms, output_path, figures["attributes"], colours=params.colours)
     report("save", 1.0)

@@ -39,7 +39,7 @@ def colour_range(values: NDArray, percentiles: tuple[float, float]) -> tuple[flo
 def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path: str | Path, *,
            title: str = "", label: str = "", view: str = "front", colormap: str = "viridis",
            percentiles: tuple[float, float] = (1.0, 99.0), symmetric: bool = False,
-           size: float = 6.0, dpi: int = 120) -> Path:
+           range_of: ArrayLike | None = None, size: float = 6.0, dpi: int = 120) -> Path:
     """Render a mesh (or point cloud) coloured by ``values`` to a PNG with a colour bar.
 
     Triangles are drawn back to front (painter's algorithm) and lit by a head light, so the
@@ -54,6 +54,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
     view : one of :data:`VIEWS`
     percentiles : colour range, robust to outliers
     symmetric : colour range symmetric about zero (signed signals)
+    range_of : (N,) bool, optional, the vertices whose values set the colour range (say, away
+        from a scan's borders)
     """
     import matplotlib
 
@@ -65,7 +67,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
 
     points = np.asarray(vertices, dtype=float) @ view_matrix(view).T
     values = np.asarray(values, dtype=float)
-    low, high = colour_range(values, percentiles)
+    ranged = values if range_of is None else values[np.asarray(range_of, dtype=bool)]
+    low, high = colour_range(ranged if ranged.size else values, percentiles)
     if symmetric:
         bound = max(abs(low), abs(high))
         low, high = -bound, bound

@@ -87,3 +87,27 @@ def test_help_lists_the_options(capsys):
     for option in ("--signal", "--t", "--t-unit", "--k", "--beta", "--laplacian", "--method",
                    "--png", "--quiet"):
         assert option in text
+
+
+EXPECTED_FIGURES = (
+    [f"fig1_heat_kernel_t{t}.png" for t in (5, 25, 50, 100)]
+    + [f"fig3_mahf_sphere_k{k}.png" for k in range(4)]
+    + ["fig4a_two_level_signal.png", "fig4b_two_level_r2.png", "fig5a_multiscale_signal.png",
+       "fig5_multiscale_t5.png", "fig5_multiscale_t30.png"]
+    + [f"fig6_n{a}.png" for a in "xyz"] + [f"fig6_r2_{a}.png" for a in "xyz"]
+    + ["fig7a_mahf_r2n.png", "fig7b_mhw.png", "fig8a_face_mesh.png", "fig8b_face_r2n.png",
+       "fig9a_luminance.png", "fig9b_r2_luminance.png", "fig9b_r2_luminance_centred.png",
+       "fig10_fusion.png", "fig10_fusion_centred.png"])
+
+
+@pytest.mark.slow
+def test_figures_writes_every_picture_and_the_index(tmp_path, capsys):
+    assert main(["figures", str(tmp_path / "figs"), "--quiet"]) == 0
+    folder = tmp_path / "figs"
+    assert capsys.readouterr().out.strip() == str(folder / "index.html")
+    written = sorted(p.name for p in folder.glob("*.png"))
+    assert written == sorted(EXPECTED_FIGURES)
+    page = (folder / "index.html").read_text()
+    for name in EXPECTED_FIGURES:
+        assert f"src='{name}'" in page
+        assert (folder / name).read_bytes()[:4] == b"\x89PNG"

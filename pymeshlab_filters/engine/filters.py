@@ -28,6 +28,7 @@ from .parallel import map_patches
 from .patches import Patch
 
 VARIANTS = ("paper", "laguerre")
+_CONSTANT = "\0constant"
 MAX_ORDER = 8
 
 
@@ -158,7 +159,7 @@ class MahfSolver:
 
     def responses(self, signals: Mapping[str, ArrayLike], t: float | Sequence[float],
                   k: int | Sequence[int] = 1, *, variant: str = "paper",
-                  progress: Callable[[int, int], None] | None = None
+                  centred: bool = False, progress: Callable[[int, int], None] | None = None
                   ) -> dict[tuple[str, float, int], NDArray[np.complex128]]:
         """Filter every signal at every time and order, with one pass over the kernel.
 
@@ -168,6 +169,11 @@ class MahfSolver:
         t : float or sequence of float, absolute heat times
         k : int or sequence of int in ``[0, 8]``
         variant : {"paper", "laguerre"}
+        centred : bool
+            Filter ``s_j - s_i`` instead of ``s_j`` (for ``k >= 1``), which makes the response
+            to a constant signal exactly zero. The paper's definition (``False``) leaks where
+            a vertex's neighbourhood is one-sided in its tangent plane (borders, thin parts
+            such as ear tips), since ``sum_j H_ij exp(1j k theta_ij)`` is then not zero.
         progress : callable(done, total), optional, called as the kernel patches complete
 
         Returns
@@ -181,6 +187,8 @@ class MahfSolver:
         if not signals:
             raise ValueError("signals must name at least one signal")
         arrays = {name: check_signal(value, self.n, name) for name, value in signals.items()}
+        if centred:
+            arrays[_CONSTANT] = np.ones(self.n)
         started = time.perf_counter()
         if variant == "laguerre":
             out = self._laguerre(arrays, times, orders)
@@ -188,14 +196,24 @@ class MahfSolver:
                 progress(1, 1)
         else:
             out = self._paper(arrays, times, orders, progress)
+        if centred:
+            for t_value in times:
+                for order in orders:
+                    leak = out.pop((_CONSTANT, float(t_value), order))
+                    if order == 0:
+                        continue
+                    for name in signals:
+                        value = arrays[name]
+                        out[name, float(t_value), order] -= (
+                            leak * value if value.ndim == 1 else leak[:, None] * value)
         self.figures["filter_seconds"] = time.perf_counter() - started
         return out
 
-    def response(self, signal: ArrayLike, t: float, *, k: int = 1, variant: str = "paper"
-                 ) -> NDArray[np.complex128]:
+    def response(self, signal: ArrayLike, t: float, *, k: int = 1, variant: str = "paper",
+                 centred: bool = False) -> NDArray[np.complex128]:
         """The complex response of one signal at one time and order (see :meth:`responses`)."""
-        return self.responses({"signal": signal}, t, k, variant=variant)["signal", float(t),
-                                                                         check_order(k)]
+        out = self.responses({"signal": signal}, t, k, variant=variant, centred=centred)
+        return out["signal", float(t), check_order(k)]
 
     def _paper(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int],
                progress: Callable[[int, int], None] | None = None) -> dict:
@@ -301,8 +319,8 @@ def _filter_patch(context: tuple[MahfSolver, NDArray, list[int]],
 
 def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signal: ArrayLike,
          t: float, *, k: int = 1, kind: str = "cotan", tol: float = 1e-4,
-         frames: ArrayLike | None = None, variant: str = "paper", method: str = "auto"
-         ) -> NDArray[np.complex128]:
+         frames: ArrayLike | None = None, variant: str = "paper", method: str = "auto",
+         centred: bool = False) -> NDArray[np.complex128]:
     """Order-``k`` multiscale anisotropic harmonic filter of a per-vertex signal.
 
     Parameters
@@ -318,6 +336,8 @@ def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signa
     frames : (N, 3) float, optional, whose tangent projection is ``e1``
     variant : {"paper", "laguerre"}
     method : {"auto", "exact", "chebyshev", "rational"}, for the paper variant's kernel rows
+    centred : bool, filter ``s_j - s_i`` (zero response to constants; see
+        :meth:`MahfSolver.responses`)
 
     Returns
     -------
@@ -325,7 +345,7 @@ def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signa
     """
     solver = MahfSolver(vertices, faces, normals, kind=kind, tol=tol, method=method,
                         frames=frames)
-    return solver.response(signal, t, k=k, variant=variant)
+    return solver.response(signal, t, k=k, variant=variant, centred=centred)
 
 
 def mhw(vertices: ArrayLike, faces: ArrayLike | None, signal: ArrayLike, t: float, *,
