@@ -1,0 +1,1 @@
+"""The MAHF web service: FastAPI app over the pymeshlab filter, with durable jobs."""

@@ -1,0 +1,34 @@
+"""Settings from the environment (prefix ``MAHF_``), with documented defaults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Limits and places of the service; each field is the env var ``MAHF_<NAME>``."""
+
+    model_config = SettingsConfigDict(env_prefix="MAHF_")
+
+    data_dir: Path = Field(Path("mahf-data"), description="jobs database, inputs and results")
+    workers: int = Field(2, ge=1, le=64, description="computations run at once")
+    max_upload_bytes: int = Field(200 * 2**20, ge=1, description="total size of one request")
+    max_files: int = Field(32, ge=1, description="files in one upload, zip members included")
+    max_unpacked_bytes: int = Field(500 * 2**20, ge=1, description="total size once unzipped")
+    max_zip_ratio: float = Field(100.0, ge=1, description="largest compression ratio allowed")
+    max_vertices: int = Field(2_000_000, ge=3, description="vertices a mesh may declare")
+    max_faces: int = Field(4_000_000, ge=1, description="faces a mesh may declare")
+    max_texture_pixels: int = Field(64 * 2**20, ge=1, description="pixels of one texture")
+    max_support: int = Field(20_000, ge=10, description="kernel entries per vertex allowed")
+    sync_max_bytes: int = Field(20 * 2**20, ge=1,
+                                description="largest upload /v1/filter takes (else use jobs)")
+    sync_max_vertices: int = Field(100_000, ge=3,
+                                   description="largest mesh /v1/filter takes (else use jobs)")
+    memory_limit_mb: int = Field(6144, ge=256, description="address space of one computation")
+    time_limit_s: float = Field(1800.0, gt=0, description="wall time of one computation")
+    sync_time_limit_s: float = Field(120.0, gt=0, description="wall time of /v1/filter")
+    result_ttl_s: float = Field(7 * 24 * 3600.0, gt=0, description="results kept this long")
+    max_attempts: int = Field(2, ge=1, description="runs of a job interrupted by a restart")

@@ -1,0 +1,136 @@
+"""One computation, in its own process, under memory and time limits.
+
+The API process never loads a mesh: :func:`compute` runs in a child (see
+:mod:`service.runner`) that sets its address-space limit, runs the pipeline on the checked
+upload, writes the result and a ``status.json`` beside it, and reports progress through the
+jobs database when it has a job id.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import sqlite3
+import time
+import traceback
+import zipfile
+from pathlib import Path
+from typing import Any
+
+STATUS_FILE = "status.json"
+
+
+def _limit_memory(megabytes: int) -> None:
+    limit = megabytes * 2**20
+    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+
+
+def estimated_support(vertices: int, area: float, t: float, tol: float) -> float:
+    """Kernel entries per row of a Gaussian kernel cut at ``tol`` of its peak: the vertices
+    within ``sqrt(4 t log(1/tol))`` at the mesh's mean density."""
+    radius2 = 4.0 * t * math.log(1.0 / tol)
+    return min(float(vertices), math.pi * radius2 * vertices / max(area, 1e-300))
+
+
+def _write_status(folder: Path, status: dict[str, Any]) -> None:
+    tmp = folder / (STATUS_FILE + ".tmp")
+    tmp.write_text(json.dumps(status))
+    tmp.replace(folder / STATUS_FILE)
+
+
+class _Progress:
+    """Writes stage and fraction to the job's row, at most every half second."""
+
+    def __init__(self, database: str | None, job_id: str | None) -> None:
+        self.connection = sqlite3.connect(database, timeout=5) if database and job_id else None
+        self.job_id = job_id
+        self.last = 0.0
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        now = time.monotonic()
+        if self.connection is None or (now - self.last < 0.5 and fraction < 1.0):
+            return
+        self.last = now
+        try:
+            with self.connection:
+                self.connection.execute(
+                    "UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "
+                    "state = 'running'", (stage, round(min(max(fraction, 0), 1), 4), time.time(),
+                                          self.job_id))
+        except sqlite3.Error:
+            pass  # progress is advisory
+
+
+def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
+            memory_mb: int, max_support: int, database: str | None = None,
+            job_id: str | None = None) -> None:
+    """Run the pipeline on ``folder/input/mesh``; write ``folder/result.*`` and the status."""
+    work = Path(folder)
+    os.environ["MAHF_WORKERS"] = os.environ.get("MAHF_ENGINE_WORKERS", "1")
+    status: dict[str, Any]
+    try:
+        _limit_memory(memory_mb)
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+        from pymeshlab_filters import engine
+        from pymeshlab_filters.engine.laplacian import face_areas
+        from pymeshlab_filters.io import load_mesh
+        from pymeshlab_filters.pipeline import Params, run
+
+        progress = _Progress(database, job_id)
+        options = Params(**params)
+        options.check()
+        source = work / "input" / mesh
+        # The support a kernel row will have, from the mesh's size, before the long part.
+        probe_set = load_mesh(source)  # the mesh lives as long as its MeshSet
+        probe = probe_set.current_mesh()
+        if options.filter == "mahf" and options.variant == "paper" and probe.face_number():
+            vertices, faces = probe.vertex_matrix(), probe.face_matrix()
+            area = float(face_areas(vertices, faces).sum())
+            h = engine.mean_edge_length(vertices, faces)
+            scale = h * h if options.t_unit == "edge" else 1.0
+            support = estimated_support(len(vertices), area, max(options.t) * scale,
+                                        options.tol)
+            if support > max_support:
+                raise ValueError(
+                    f"t = {max(options.t):g} would give about {support:.0f} kernel entries per "
+                    f"vertex (limit {max_support}): use a smaller t, variant 'laguerre' (linear "
+                    "time), or a job")
+        del probe, probe_set
+        result = work / "result.ply"
+        ms, figures = run(source, result, options, stage=progress)
+        if output_format == "obj":
+            from pymeshlab_filters.io import save_result
+
+            folder_obj = work / "obj"
+            folder_obj.mkdir(exist_ok=True)
+            save_result(ms, folder_obj / f"{source.stem}_mahf.obj", figures["attributes"])
+            result = work / "result.zip"
+            with zipfile.ZipFile(result, "w", zipfile.ZIP_DEFLATED) as archive:
+                for item in sorted(folder_obj.iterdir()):
+                    archive.write(item, item.name)
+        status = {"ok": True, "figures": figures, "result": result.name}
+    except MemoryError:
+        status = {"ok": False, "status": 422,
+                  "detail": f"the computation needs more memory than the limit "
+                            f"({memory_mb} MiB): use a smaller mesh, a smaller t or variant "
+                            "'laguerre'"}
+    except (ValueError, FileNotFoundError) as error:
+        status = {"ok": False, "status": 422, "detail": str(error)}
+    except Exception as error:  # a bug: log it for the operator, tell the client little
+        traceback.print_exc()
+        status = {"ok": False, "status": 500,
+                  "detail": f"internal error ({type(error).__name__})"}
+    _write_status(work, status)
+
+
+def read_status(folder: Path) -> dict[str, Any] | None:
+    """The status a finished computation left, or None if it died before writing one."""
+    try:
+        return json.loads((folder / STATUS_FILE).read_text())
+    except (OSError, ValueError):
+        return None

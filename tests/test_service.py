@@ -1,0 +1,362 @@
+"""The web service: every endpoint, the job life cycle, restarts, and hostile uploads."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+import zipfile
+import zlib
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from conftest import SAMPLES, sphere_mesh
+from fastapi.testclient import TestClient
+from plyfile import PlyData
+
+from service.app import create_app
+from service.config import Settings
+
+BUNNY = ["bunny10k_textured.obj", "bunny10k_textured.mtl", "TextureDouble_A.png"]
+
+
+def sphere_obj() -> bytes:
+    vertices, faces = sphere_mesh(3)
+    return ("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
+            + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)).encode()
+
+
+@pytest.fixture
+def client(tmp_path):
+    settings = Settings(data_dir=tmp_path / "data", workers=2, sync_time_limit_s=300)
+    with TestClient(create_app(settings)) as test_client:
+        test_client.data_dir = settings.data_dir
+        yield test_client
+
+
+def problem_of(response, status: int) -> str:
+    assert response.status_code == status, response.text[:500]
+    assert response.headers["content-type"].startswith("application/problem+json")
+    body = response.json()
+    assert body["status"] == status and body["title"]
+    return body["detail"]
+
+
+def wait_done(client, job_id: str, timeout: float = 300) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status = client.get(f"/v1/jobs/{job_id}").json()
+        if status["state"] in ("done", "failed", "cancelled"):
+            return status
+        time.sleep(0.2)
+    raise AssertionError(f"job {job_id} did not finish: {status}")
+
+
+def test_health(client):
+    body = client.get("/healthz").json()
+    assert body["status"] == "ok" and body["queued"] == 0 and body["running"] == 0
+
+
+def test_filter_returns_ply_with_quality_and_figures(client):
+    response = client.post("/v1/filter", files=[("files", ("ball.obj", sphere_obj()))],
+                           data={"params": json.dumps({"t": [4, 8], "k": 1})})
+    assert response.status_code == 200, response.text
+    vertex = PlyData.read(io.BytesIO(response.content))["vertex"]
+    assert len(vertex["quality"]) == 642 and vertex["quality"].max() > 0
+    np.testing.assert_array_equal(vertex["quality"], vertex["mahf_r2_t4"])
+    assert len(response.headers["x-mahf-t"].split(",")) == 2
+    assert response.headers["x-mahf-vertices"] == "642"
+    cleaning = json.loads(response.headers["x-mahf-cleaning"])
+    assert cleaning[0][0] == "remove duplicate vertices"
+    assert 'filename="ball_mahf.ply"' in response.headers["content-disposition"]
+    assert list((client.data_dir / "tmp").iterdir()) == []   # nothing left behind
+
+
+def test_filter_obj_format_answers_a_zip(client):
+    response = client.post("/v1/filter", files=[("files", ("ball.obj", sphere_obj()))],
+                           data={"params": json.dumps({"format": "obj", "t": [3]})})
+    assert response.status_code == 200, response.text
+    names = zipfile.ZipFile(io.BytesIO(response.content)).namelist()
+    assert "ball_mahf.obj" in names
+
+
+def test_job_life_cycle(client):
+    response = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))],
+                           data={"params": json.dumps({"t": [3], "k": 2})})
+    assert response.status_code == 202
+    job = response.json()
+    assert response.headers["location"].endswith(f"/v1/jobs/{job['job_id']}")
+    assert job["state"] in ("queued", "running")
+    early = client.get(f"/v1/jobs/{job['job_id']}/result")
+    if early.status_code != 200:
+        assert "is queued" in problem_of(early, 409) or "is running" in early.json()["detail"]
+    done = wait_done(client, job["job_id"])
+    assert done["state"] == "done" and done["progress"] == 1.0 and done["attempts"] == 1
+    assert done["figures"]["k"] == 2 and done["result"].endswith("/result")
+    result = client.get(f"/v1/jobs/{job['job_id']}/result")
+    assert result.status_code == 200
+    assert len(PlyData.read(io.BytesIO(result.content))["vertex"]["quality"]) == 642
+    assert client.delete(f"/v1/jobs/{job['job_id']}").status_code == 204
+    problem_of(client.get(f"/v1/jobs/{job['job_id']}"), 404)
+    problem_of(client.get("/v1/jobs/not-a-job"), 404)
+
+
+def test_cancel_a_running_job(client):
+    # the 28k bunny at a large t runs for a while
+    data = (SAMPLES / "bunny.obj").read_bytes()
+    job = client.post("/v1/jobs", files=[("files", ("bunny.obj", data))],
+                      data={"params": json.dumps({"t": [30]})}).json()
+    for _ in range(100):
+        if client.get(f"/v1/jobs/{job['job_id']}").json()["state"] == "running":
+            break
+        time.sleep(0.1)
+    cancelled = client.delete(f"/v1/jobs/{job['job_id']}")
+    assert cancelled.status_code == 200 and cancelled.json()["state"] == "cancelled"
+    assert "is cancelled" in problem_of(client.get(f"/v1/jobs/{job['job_id']}/result"), 409)
+    assert client.get("/healthz").json()["running"] == 0
+
+
+def test_a_failed_job_says_why(client):
+    job = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))],
+                      data={"params": json.dumps({"signal": "luminance"})}).json()
+    done = wait_done(client, job["job_id"])
+    assert done["state"] == "failed"
+    assert "needs a texture or vertex colours" in done["error"]
+    assert str(client.data_dir) not in done["error"]
+
+
+def test_sync_size_limit_points_at_jobs(tmp_path):
+    settings = Settings(data_dir=tmp_path / "d", sync_max_vertices=100)
+    with TestClient(create_app(settings)) as small:
+        detail = problem_of(small.post("/v1/filter", files=[("files", ("b.obj", sphere_obj()))]),
+                            413)
+    assert "/v1/jobs" in detail
+
+
+def test_support_cap_refuses_with_a_suggestion(tmp_path):
+    with TestClient(create_app(Settings(data_dir=tmp_path / "d", max_support=300))) as capped:
+        detail = problem_of(capped.post("/v1/filter", files=[("files", ("b.obj", sphere_obj()))],
+                                        data={"params": json.dumps({"t": [50]})}), 422)
+        assert "kernel entries per vertex (limit 300)" in detail and "laguerre" in detail
+        ok = capped.post("/v1/filter", files=[("files", ("b.obj", sphere_obj()))],
+                         data={"params": json.dumps({"t": [50], "variant": "laguerre"})})
+        assert ok.status_code == 200
+
+
+# -- hostile uploads ------------------------------------------------------------------------
+
+def zip_of(members: dict[str, bytes], links: tuple[str, ...] = ()) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in members.items():
+            info = zipfile.ZipInfo(name)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            if name in links:
+                info.external_attr = (0o120777 << 16)
+            archive.writestr(info, data)
+    return buffer.getvalue()
+
+
+def png_header(width: int, height: int) -> bytes:
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    chunk = b"IHDR" + ihdr
+    return (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", len(ihdr)) + chunk
+            + struct.pack(">I", zlib.crc32(chunk)) + struct.pack(">I", 0) + b"IEND"
+            + struct.pack(">I", zlib.crc32(b"IEND")))
+
+
+OBJ = sphere_obj()
+HOSTILE = {
+    "zip slip": ([("files", ("a.zip", zip_of({"../evil.obj": OBJ})))], 400, "outside"),
+    "absolute member": ([("files", ("a.zip", zip_of({"/tmp/evil.obj": OBJ})))], 400, "outside"),
+    "link member": ([("files", ("a.zip", zip_of({"m.obj": OBJ, "x.png": b"/etc/passwd"},
+                                                links=("x.png",))))], 400, "is a link"),
+    "zip in zip": ([("files", ("a.zip", zip_of({"m.obj": OBJ, "in.zip": zip_of({})})))], 400,
+                   "itself a zip"),
+    "zip bomb": ([("files", ("a.zip", zip_of({"m.obj": b"\n" * 60_000_000})))], 413,
+                 "expands more than"),
+    "many members": ([("files", ("a.zip", zip_of({f"d/{i}.mtl": b"" for i in range(40)})))],
+                     413, "holds more than"),
+    "not a zip": ([("files", ("a.zip", b"PK\x03\x04 nothing"))], 400, "not a readable zip"),
+    "path in name": ([("files", ("../m.obj", OBJ))], 400, "not a plain file name"),
+    "unsupported type": ([("files", ("m.exe", b"MZ"))], 415, "unsupported file type"),
+    "no mesh": ([("files", ("t.png", png_header(4, 4)))], 415, "no .ply or .obj"),
+    "two meshes": ([("files", ("a.obj", OBJ)), ("files", ("b.obj", OBJ))], 400, "2 meshes"),
+    "mtllib outside": ([("files", ("m.obj", b"mtllib ../../etc/passwd\n" + OBJ))], 400,
+                       "refers to material library 'passwd'"),
+    "map_Kd absolute": ([("files", ("m.obj", b"mtllib m.mtl\n" + OBJ)),
+                         ("files", ("m.mtl", b"newmtl a\nmap_Kd /etc/shadow\n"))], 400,
+                        "refers to texture 'shadow'"),
+    "huge texture": ([("files", ("m.obj", OBJ)), ("files", ("t.png", png_header(30000, 30000)))],
+                     413, "has more pixels than the limit"),
+    "large texture": ([("files", ("m.obj", OBJ)), ("files", ("t.png", png_header(9000, 9000)))],
+                      413, "9000x9000 pixels (limit"),
+    "fake png": ([("files", ("m.obj", OBJ)), ("files", ("t.png", b"GIF89a...."))], 400,
+                 "is not a PNG image"),
+    "obj index out of range": ([("files", ("m.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"))],
+                               400, "face index 9 is out of range"),
+    "obj index zero": ([("files", ("m.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n"))], 400,
+                       "face index 0 is out of range"),
+    "obj call": ([("files", ("m.obj", b"call other.obj\n" + OBJ))], 400, "'call' statements"),
+    "ply count beyond body": (
+        [("files", ("m.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000\n"
+                             b"property float x\nproperty float y\nproperty float z\n"
+                             b"end_header\n" + b"\0" * 120))], 400, "too short"),
+    "ply count beyond cap": (
+        [("files", ("m.ply", b"ply\nformat ascii 1.0\nelement vertex 999999999\n"
+                             b"property float x\nend_header\n0\n"))], 413, "999999999 vertices"),
+    "ply no header end": ([("files", ("m.ply", b"ply\nformat ascii 1.0\n" + b"x" * 70000))], 400,
+                          "no valid header"),
+    "ply texture outside": (
+        [("files", ("m.ply", b"ply\nformat ascii 1.0\ncomment TextureFile ../../secret.png\n"
+                             b"element vertex 1\nproperty float x\nend_header\n0\n"))], 400,
+        "refers to texture 'secret.png'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE))
+def test_hostile_upload_is_refused(client, case):
+    files, status, message = HOSTILE[case]
+    started = time.monotonic()
+    detail = problem_of(client.post("/v1/filter", files=files), status)
+    assert message in detail
+    assert str(client.data_dir) not in detail and "Traceback" not in detail
+    assert time.monotonic() - started < 10
+    assert list((client.data_dir / "tmp").iterdir()) == []
+    assert not (client.data_dir / "evil.obj").exists()
+    assert not (client.data_dir.parent / "evil.obj").exists()
+    assert client.get("/healthz").status_code == 200
+
+
+@pytest.mark.parametrize(("params", "message"), [
+    ("not json", "params is not valid JSON"),
+    ("[1, 2]", "params must be a JSON object"),
+    (json.dumps({"t": [-1]}), "every t must be positive"),
+    (json.dumps({"k": 9}), "params.k: Input should be less than or equal to 8"),
+    (json.dumps({"laplacian": "magic"}), "params.laplacian"),
+    (json.dumps({"surprise": 1}), "params.surprise: Extra inputs are not permitted"),
+    (json.dumps({"signal": "../etc"}), "params.signal"),
+])
+def test_bad_params_are_422(client, params, message):
+    detail = problem_of(client.post("/v1/filter", files=[("files", ("m.obj", OBJ))],
+                                    data={"params": params}), 422)
+    assert message in detail
+
+
+def test_body_over_the_limit_is_413(tmp_path):
+    with TestClient(create_app(Settings(data_dir=tmp_path / "d", max_upload_bytes=1000))) as c:
+        problem_of(c.post("/v1/filter", files=[("files", ("m.obj", OBJ))]), 413)
+
+
+def test_openapi_file_is_current():
+    from service.openapi import TARGET, schema_text
+
+    assert TARGET.read_text() == schema_text(), "run: python -m service.openapi"
+
+
+# -- a real server ---------------------------------------------------------------------------
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_service(data_dir: Path, port: int) -> subprocess.Popen:
+    command = [sys.executable, "-c", "from service.main import main; main()", "--port",
+               str(port), "--data-dir", str(data_dir), "--log-level", "warning"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
+                return process
+        except httpx.TransportError:
+            time.sleep(0.2)
+    process.kill()
+    raise AssertionError(f"the service did not start: {process.stderr.read().decode()[-2000:]}")
+
+
+def stop_service(process: subprocess.Popen, how: int = signal.SIGTERM) -> None:
+    process.send_signal(how)
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+@pytest.mark.slow
+def test_real_service_matches_the_command_line(tmp_path):
+    from pymeshlab_filters.cli import main as cli
+
+    expected_path = tmp_path / "cli.ply"
+    assert cli([str(SAMPLES / BUNNY[0]), "-o", str(expected_path), "--signal", "luminance",
+                "--t", "5", "--no-png", "--quiet"]) == 0
+    expected = PlyData.read(str(expected_path))["vertex"]["quality"]
+    port = free_port()
+    process = start_service(tmp_path / "data", port)
+    try:
+        base = f"http://127.0.0.1:{port}"
+        params = {"params": json.dumps({"signal": "luminance", "t": [5]})}
+        separate = [("files", (name, (SAMPLES / name).read_bytes())) for name in BUNNY]
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w") as archive:
+            for name in BUNNY:
+                archive.write(SAMPLES / name, f"bunny/{name}")
+        zipped = [("files", ("bunny.zip", buffer.getvalue()))]
+        for files in (separate, zipped):
+            response = httpx.post(f"{base}/v1/filter", files=files, data=params, timeout=300)
+            assert response.status_code == 200, response.text
+            quality = PlyData.read(io.BytesIO(response.content))["vertex"]["quality"]
+            np.testing.assert_allclose(quality, expected, rtol=1e-9, atol=1e-15)
+            assert response.headers["x-mahf-signal"] == "luminance"
+    finally:
+        stop_service(process)
+
+
+@pytest.mark.slow
+def test_jobs_survive_a_restart_and_a_kill(tmp_path):
+    port = free_port()
+    data_dir = tmp_path / "data"
+    process = start_service(data_dir, port)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        job = httpx.post(f"{base}/v1/jobs", files=[("files", ("ball.obj", OBJ))],
+                         data={"params": '{"t": [3]}'}).json()
+        for _ in range(300):
+            if httpx.get(f"{base}/v1/jobs/{job['job_id']}").json()["state"] == "done":
+                break
+            time.sleep(0.2)
+        before = httpx.get(f"{base}/v1/jobs/{job['job_id']}/result").content
+        # a long job, then the service is killed while it runs
+        long_job = httpx.post(f"{base}/v1/jobs", files=[("files", ("bunny.obj", (
+            SAMPLES / "bunny.obj").read_bytes()))], data={"params": '{"t": [10]}'}).json()
+        for _ in range(300):
+            if httpx.get(f"{base}/v1/jobs/{long_job['job_id']}").json()["state"] == "running":
+                break
+            time.sleep(0.1)
+    finally:
+        stop_service(process, signal.SIGKILL)
+    os.system(f"pkill -9 -f {data_dir} >/dev/null 2>&1")   # its orphaned worker, if any
+    process = start_service(data_dir, port)
+    try:
+        assert httpx.get(f"{base}/v1/jobs/{job['job_id']}/result").content == before
+        state = httpx.get(f"{base}/v1/jobs/{long_job['job_id']}").json()
+        assert state["state"] in ("queued", "running")     # re-run, not lost, not stuck
+        for _ in range(600):
+            state = httpx.get(f"{base}/v1/jobs/{long_job['job_id']}").json()
+            if state["state"] not in ("queued", "running"):
+                break
+            time.sleep(0.2)
+        assert state["state"] == "done" and state["attempts"] == 2
+    finally:
+        stop_service(process)
