@@ -233,3 +233,37 @@ def test_centred_filter_ignores_constants_and_equals_the_definition(bumpy, varia
         np.ones(len(vertices)), t, k=2, variant=variant), atol=1e-12)
     np.testing.assert_allclose(solver.response(signal, t, k=0, centred=True).real,
                                H @ signal, atol=1e-12)
+
+
+def test_laguerre_is_invariant_to_frames_motion_and_scale(bumpy, rng):
+    vertices, faces, normals, signal = bumpy
+    rot, shift, scale = rotation(rng), rng.normal(size=3) * 10, 2.5
+    t = 0.02
+    for k in (1, 3, 6):
+        base = np.abs(engine.mahf(vertices, faces, normals, signal, t, k=k, variant="laguerre"))
+        framed = np.abs(engine.mahf(vertices, faces, normals, signal, t, k=k, variant="laguerre",
+                                    frames=rng.normal(size=vertices.shape)))
+        moved = np.abs(engine.mahf((vertices @ rot.T) * scale + shift, faces, normals @ rot.T,
+                                   signal, t * scale**2, k=k, variant="laguerre"))
+        np.testing.assert_allclose(framed, base, rtol=1e-8, atol=1e-12 * base.max())
+        # rho^k scales with the mesh: |r| gains scale**k
+        np.testing.assert_allclose(moved, base * scale**k, rtol=1e-6, atol=1e-9 * moved.max())
+
+
+def test_laguerre_order_one_is_2t_times_the_tangential_gradient_on_a_plane():
+    """On a plane, sum_j H_ij (p_j - p_i) s_j = 2t grad(H s) (a Gaussian's derivative)."""
+    vertices, faces = grid_mesh(61, lattice="square")
+    x, y = vertices[:, 0], vertices[:, 1]
+    image = np.sin(0.3 * x + 0.2 * y) + np.exp(-((x - 25) ** 2 + (y - 35) ** 2) / 30)
+    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
+    t = 5.0
+    r = engine.mahf(vertices, faces, normals, image, t, k=1, variant="laguerre")
+    smooth = engine.HeatKernel(vertices, faces).diffuse(image, [t])[0].reshape(61, 61)
+    gy, gx = np.gradient(smooth)       # vertex (i, j) is at x = j, y = i
+    inside = (slice(18, 43), slice(18, 43))
+    expected = (2 * t * (gx + 1j * gy))[inside]
+    frame = MahfSolver(vertices, faces, normals)
+    # the response is in the tangent frame (e1, e2) = (x, y) up to a rotation fixed per vertex
+    rotation_ = (frame.e1[:, 0] + 1j * frame.e1[:, 1]).reshape(61, 61)[inside]
+    got = r.reshape(61, 61)[inside] * rotation_
+    assert np.abs(got - expected).max() < 0.03 * np.abs(expected).max()

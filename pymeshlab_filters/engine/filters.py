@@ -25,7 +25,6 @@ from .frames import tangent_frames, tangent_offsets, unit_normals
 from .geometry import as_vertices
 from .heat import HeatKernel, KernelBlock, as_times
 from .parallel import map_patches
-from .patches import Patch
 
 VARIANTS = ("paper", "laguerre")
 _CONSTANT = "\0constant"
@@ -226,7 +225,7 @@ class MahfSolver:
             total = len(blocks)
             parts = (_apply_block(self, block, stacked, orders) for block in blocks)
         else:
-            work = [(patch, times, method) for patch in self.kernel.patches(times, method)]
+            work = [(rows, times, method) for rows in self.kernel.clusters(method)]
             total = len(work)
             parts = map_patches(_filter_patch, (self, stacked, orders), work,
                                 self.kernel.workers)
@@ -311,7 +310,7 @@ def _apply_block(solver: MahfSolver, block: KernelBlock, signal: NDArray, orders
 
 
 def _filter_patch(context: tuple[MahfSolver, NDArray, list[int]],
-                  work: tuple[Patch, NDArray, str]) -> tuple[NDArray, NDArray, NDArray]:
+                  work: tuple[NDArray, NDArray, str]) -> tuple[NDArray, NDArray, NDArray]:
     """Kernel rows of one patch, applied and discarded (runs in a worker process)."""
     solver, signal, orders = context
     return _apply_block(solver, solver.kernel.patch_block(*work), signal, orders)

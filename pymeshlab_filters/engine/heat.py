@@ -255,15 +255,24 @@ class HeatKernel:
         mirror = math.sqrt(spread * math.log(1.0 / ACCURACY))
         return 0.5 * (kept + mirror) * HALO_MARGIN
 
-    def patches(self, times: ArrayLike, method: str = "chebyshev") -> list[Patch]:
-        """The units of work for these times (one per cluster)."""
-        times = as_times(times)
-        size = self.cluster_size or CLUSTER_SIZES.get(method, 64)
+    def clusters(self, method: str = "chebyshev") -> list[NDArray[np.int64]]:
+        """The units of work: clusters of nearby rows, each computed over its own patch.
+
+        Only the row indices are listed; a worker makes the patch (a ball query), so the list
+        stays small however large the mesh.
+        """
+        self.tree()  # built once, before any worker is forked
+        return spatial_clusters(self.points, self.cluster_size or CLUSTER_SIZES.get(method, 64))
+
+    def tree(self) -> cKDTree:
+        """The k-d tree of the vertices (built on first use)."""
         if self._tree is None:
             self._tree = cKDTree(self.points)
-        halo = self.halo(float(times.max()))
-        return [make_patch(c, self.points, self._tree, halo)
-                for c in spatial_clusters(self.points, size)]
+        return self._tree
+
+    def patch(self, rows: NDArray[np.int64], times: NDArray) -> Patch:
+        """The patch the rows' kernel needs for these times."""
+        return make_patch(rows, self.points, self.tree(), self.halo(float(times.max())))
 
     def mean_support(self, times: ArrayLike, sample: int = 64,
                      rng: np.random.Generator | None = None) -> NDArray[np.float64]:
@@ -283,10 +292,7 @@ class HeatKernel:
         method = method or self.choose_method(times)
         if method == "exact":
             return self._exact_block(rows, times)
-        if self._tree is None:
-            self._tree = cKDTree(self.points)
-        patch = make_patch(rows, self.points, self._tree, self.halo(float(times.max())))
-        return self.patch_block(patch, times, method)
+        return self.patch_block(rows, times, method)
 
     def blocks(self, times: ArrayLike, *, method: str | None = None,
                ) -> Iterator[KernelBlock]:
@@ -300,7 +306,7 @@ class HeatKernel:
             for cluster in spatial_clusters(self.points, CLUSTER_SIZES["exact"]):
                 yield self._exact_block(cluster, times)
             return
-        work = [(patch, times, method) for patch in self.patches(times, method)]
+        work = [(rows, times, method) for rows in self.clusters(method)]
         yield from map_patches(_kernel_block, self, work, self.workers)
 
     def _finish(self, rows: NDArray, cols: NDArray, columns: NDArray) -> NDArray[np.float64]:
@@ -326,8 +332,9 @@ class HeatKernel:
         columns = np.stack([(vec * np.exp(-t * lam)) @ vec[rows].T for t in times])
         return KernelBlock(rows, cols, self._finish(rows, cols, columns))
 
-    def patch_block(self, patch: Patch, times: NDArray, method: str) -> KernelBlock:
-        """Kernel rows of one patch's cluster by ``"chebyshev"`` or ``"rational"``."""
+    def patch_block(self, rows: NDArray[np.int64], times: NDArray, method: str) -> KernelBlock:
+        """Kernel rows of a cluster, over its patch, by ``"chebyshev"`` or ``"rational"``."""
+        patch = self.patch(rows, times)
         S = self.S[patch.cols][:, patch.cols]
         if method == "chebyshev":
             columns = chebyshev_columns(S, patch.local_rows, times, self.bound)
@@ -440,7 +447,7 @@ def rational_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray
     return out
 
 
-def _kernel_block(kernel: HeatKernel, work: tuple[Patch, NDArray, str]) -> KernelBlock:
+def _kernel_block(kernel: HeatKernel, work: tuple[NDArray, NDArray, str]) -> KernelBlock:
     return kernel.patch_block(*work)
 
 
