@@ -7,6 +7,10 @@ heat diffusion of the whole signal). Usage::
 
     python benchmarks/run.py                       # 5k, 28k, 86k at t = 5, 10, 30 h²
     python benchmarks/run.py --meshes bunny.obj --t 10
+    python benchmarks/run.py --meshes rangemaps/face000.ply@2 --t 10 --variant laguerre
+
+``NAME@K`` is the bundled mesh subdivided K times (midpoint: 4^K times the faces): face000@2
+has about 1.34 million vertices.
 """
 
 from __future__ import annotations
@@ -29,8 +33,13 @@ def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
     from pymeshlab_filters import engine
     from pymeshlab_filters.cli import bundled_mesh
 
+    name, _, times = mesh.partition("@")
     ms = pymeshlab.MeshSet()
-    ms.load_new_mesh(str(bundled_mesh(mesh)))
+    ms.load_new_mesh(str(bundled_mesh(name)))
+    pymeshlab_filters.preprocess(ms, normals=False)
+    if times:
+        ms.meshing_surface_subdivision_midpoint(iterations=int(times),
+                                                threshold=pymeshlab.PercentageValue(0))
     pymeshlab_filters.preprocess(ms)
     m = ms.current_mesh()
     vertices, faces, normals = m.vertex_matrix(), m.face_matrix(), m.vertex_normal_matrix()
@@ -42,10 +51,11 @@ def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
     started = time.perf_counter()
     response = solver.response(normals, t, k=1, variant=variant)
     filtering = time.perf_counter() - started
+    assert response.shape == normals.shape
     started = time.perf_counter()
     solver.mhw(normals, t)
     baseline = time.perf_counter() - started
-    assert response.shape == normals.shape
+    del response
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     return {"mesh": mesh, "vertices": len(vertices), "t_edge": t_edge, "variant": variant,

@@ -84,7 +84,7 @@ class ProgressBar:
             from tqdm import tqdm
 
             self.bar = tqdm(total=100, file=sys.stderr, leave=False, unit="%",
-                            bar_format="{desc:<8} {bar} {percentage:3.0f}% {elapsed}")
+                            bar_format="{desc:<8} {bar} {percentage:3.0f}% {elapsed}<{remaining}")
         self.weights = {"load": (0, 5), "clean": (5, 10), "filter": (10, 92), "save": (92, 100)}
 
     def __call__(self, stage: str, fraction: float) -> None:

@@ -27,7 +27,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     id TEXT PRIMARY KEY, state TEXT NOT NULL, stage TEXT, progress REAL NOT NULL DEFAULT 0,
     created REAL NOT NULL, updated REAL NOT NULL, attempts INTEGER NOT NULL DEFAULT 0,
     mesh TEXT NOT NULL, params TEXT NOT NULL, format TEXT NOT NULL,
-    figures TEXT, error TEXT, error_status INTEGER, result TEXT, finished REAL)
+    figures TEXT, error TEXT, error_status INTEGER, result TEXT, finished REAL, pid INTEGER)
 """
 
 
@@ -91,11 +91,14 @@ class Runner:
 def outcome(folder: Path, exitcode: int | None, settings: Settings) -> Finished:
     status = read_status(folder)
     if status is None:
+        # The child only dies without a word when its input broke the reader or the limits
+        # (SIGSEGV in a mesh reader, SIGKILL at the memory cap): the client's to fix.
         how = f"signal {-exitcode}" if exitcode is not None and exitcode < 0 else \
             f"exit status {exitcode}"
-        return Finished(False, status=422 if exitcode == -9 else 500,
-                        detail=f"the worker process died ({how}); a mesh this large may need "
-                               f"more than the memory limit ({settings.memory_limit_mb} MiB)")
+        return Finished(False, status=422,
+                        detail=f"the worker process died ({how}) while reading or filtering "
+                               f"this mesh: it may be malformed, or need more than the memory "
+                               f"limit ({settings.memory_limit_mb} MiB)")
     if status["ok"]:
         return Finished(True, figures=status["figures"], result=status["result"])
     return Finished(False, status=int(status["status"]), detail=status["detail"])
@@ -258,6 +261,7 @@ class Dispatcher:
                 process = self.runner.start(
                     folder, row["mesh"], json.loads(row["params"]), row["format"], row["id"],
                     self.store.database)
+                self.store.update(row["id"], pid=process.pid)
                 self.running[row["id"]] = (process, time.monotonic())
         if time.time() - self.last_expiry > 60:
             self.last_expiry = time.time()

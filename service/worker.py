@@ -72,6 +72,8 @@ def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
     os.environ["MAHF_WORKERS"] = os.environ.get("MAHF_ENGINE_WORKERS", "1")
     status: dict[str, Any]
     try:
+        # below the API process, so that it answers while computations take the cores
+        os.nice(10)
         _limit_memory(memory_mb)
         from threadpoolctl import threadpool_limits
 
