@@ -26,10 +26,26 @@ Progress = Callable[[int, int], None]
 
 
 def mesh_arrays(mesh: pymeshlab.Mesh) -> tuple[NDArray, NDArray | None, NDArray]:
-    """Vertices, faces (None for a point cloud) and vertex normals of a pymeshlab mesh."""
+    """Vertices, faces (None for a point cloud) and tangent-frame normals of a pymeshlab mesh.
+
+    Where the angle-weighted normals of a vertex cancel (two faces folded back on each other
+    along an edge), the vertex takes the normal of its largest face, so that it has a tangent
+    plane; the ``normals`` signal itself is left as pymeshlab computed it.
+    """
     vertices = mesh.vertex_matrix().copy()
     faces = mesh.face_matrix().copy() if mesh.face_number() > 0 else None
     normals = mesh.vertex_normal_matrix().copy()
+    length = np.linalg.norm(normals, axis=1)
+    weak = ~(length > 1e-12)
+    if weak.any() and faces is not None:
+        corners = vertices[faces]
+        face_normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        area = np.linalg.norm(face_normal, axis=1)
+        order = np.argsort(area)  # larger faces written last win
+        best = np.zeros_like(normals)
+        for corner in range(3):
+            best[faces[order, corner]] = face_normal[order]
+        normals[weak] = best[weak]
     return vertices, faces, normals
 
 

@@ -360,3 +360,74 @@ def test_jobs_survive_a_restart_and_a_kill(tmp_path):
         assert state["state"] == "done" and state["attempts"] == 2
     finally:
         stop_service(process)
+
+
+def _rng_bytes(size: int, seed: int) -> bytes:
+    return np.random.default_rng(seed).integers(0, 256, size, dtype=np.uint8).tobytes()
+
+
+TRI = b"v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+MALFORMED = {
+    "empty ply": ("m.ply", b""),
+    "empty obj": ("m.obj", b""),
+    "random ply": ("m.ply", b"ply\n" + _rng_bytes(4000, 1)),
+    "random obj": ("m.obj", _rng_bytes(4000, 2)),
+    "ascii ply with nan": ("m.ply", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                                    b"property float y\nproperty float z\nelement face 1\n"
+                                    b"property list uchar int vertex_indices\nend_header\n"
+                                    b"0 0 0\nnan 1 0\n0 inf 0\n3 0 1 2\n"),
+    "negative list length": ("m.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n"
+                                      b"property float x\nproperty float y\nproperty float z\n"
+                                      b"element face 1\nproperty list int int vertex_indices\n"
+                                      b"end_header\n" + np.zeros(9, "<f4").tobytes()
+                                      + np.array([-1, 0, 1, 2], "<i4").tobytes()),
+    "all faces degenerate": ("m.obj", TRI + b"f 1 1 2\nf 2 2 3\n"),
+    "collinear faces only": ("m.obj", b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n"),
+    "a single vertex": ("m.obj", b"v 0 0 0\n"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_malformed_mesh_gets_a_4xx_problem(client, case):
+    name, data = MALFORMED[case]
+    started = time.monotonic()
+    response = client.post("/v1/filter", files=[("files", (name, data))])
+    assert response.status_code in (400, 413, 415, 422), response.text[:300]
+    assert response.headers["content-type"].startswith("application/problem+json")
+    assert str(client.data_dir) not in response.text
+    assert time.monotonic() - started < 30
+    assert client.get("/healthz").status_code == 200
+
+
+def nested_zip() -> bytes:
+    return zip_of({"a/" * 12 + "ball.obj": OBJ, "x/y/readme.mtl": b"newmtl a\n"})
+
+
+def fan_obj() -> bytes:
+    # three triangles on one edge (non-manifold) next to a proper sphere
+    vertices, faces = sphere_mesh(2)
+    n = len(vertices)
+    text = "".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
+    text += "v 3 0 0\nv 3 1 0\nv 3.5 0.5 1\nv 3.5 0.5 -1\nv 2.5 0.5 1\n"
+    text += "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+    text += f"f {n + 1} {n + 2} {n + 3}\nf {n + 1} {n + 2} {n + 4}\nf {n + 1} {n + 2} {n + 5}\n"
+    return text.encode()
+
+
+def two_components() -> bytes:
+    vertices, faces = sphere_mesh(2)
+    both = np.vstack([vertices, vertices + [3.0, 0, 0]])
+    tris = np.vstack([faces, faces + len(vertices)])
+    return ("".join(f"v {x} {y} {z}\n" for x, y, z in both)
+            + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tris)).encode()
+
+
+@pytest.mark.parametrize(("name", "data"), [("deep.zip", nested_zip()),
+                                            ("fan.obj", fan_obj()),
+                                            ("two.obj", two_components())])
+def test_odd_but_valid_uploads_are_filtered(client, name, data):
+    response = client.post("/v1/filter", files=[("files", (name, data))],
+                           data={"params": '{"t": [3]}'})
+    assert response.status_code == 200, response.text[:300]
+    quality = PlyData.read(io.BytesIO(response.content))["vertex"]["quality"]
+    assert np.isfinite(quality).all()
