@@ -40,29 +40,23 @@ def direct_chf(vertices, mass, image, rows, t, k, laguerre=False):
     return (gauss * harmonic) @ image
 
 
-@pytest.mark.parametrize("k", [0, 1, 2, 3, 4])
-def test_plane_equals_circular_harmonic_filter(plane, k):
+def interior(vertices: np.ndarray, margin: float) -> np.ndarray:
+    lo, hi = vertices[:, :2].min(0) + margin, vertices[:, :2].max(0) - margin
+    return np.flatnonzero(np.all((vertices[:, :2] > lo) & (vertices[:, :2] < hi), axis=1))
+
+
+@pytest.mark.parametrize(("k", "variant"), [(0, "paper"), (1, "paper"), (2, "paper"),
+                                            (3, "paper"), (4, "paper"), (1, "laguerre"),
+                                            (2, "laguerre")])
+def test_plane_equals_the_image_filter(plane, k, variant):
+    """Paper variant: the circular harmonic filter with a Gaussian profile of variance 2t;
+    Laguerre variant: the Laguerre–Gauss one (rho^k times the Gaussian). Direct 2-D sums."""
     vertices, faces, normals, image = plane
     t = 5.0
     _, mass = engine.laplacian(vertices, faces)
-    margin = 7 * np.sqrt(t)
-    lo, hi = vertices[:, :2].min(0) + margin, vertices[:, :2].max(0) - margin
-    rows = np.flatnonzero(np.all((vertices[:, :2] > lo) & (vertices[:, :2] < hi), axis=1))
-    r = engine.mahf(vertices, faces, normals, image, t, k=k)
-    expected = direct_chf(vertices, mass, image, rows, t, k)
-    assert np.abs(r[rows] - expected).max() <= 0.02 * np.abs(expected).max()
-
-
-@pytest.mark.parametrize("k", [1, 2])
-def test_plane_laguerre_equals_laguerre_gauss_filter(plane, k):
-    vertices, faces, normals, image = plane
-    t = 5.0
-    _, mass = engine.laplacian(vertices, faces)
-    margin = 8 * np.sqrt(t)
-    lo, hi = vertices[:, :2].min(0) + margin, vertices[:, :2].max(0) - margin
-    rows = np.flatnonzero(np.all((vertices[:, :2] > lo) & (vertices[:, :2] < hi), axis=1))
-    r = engine.mahf(vertices, faces, normals, image, t, k=k, variant="laguerre")
-    expected = direct_chf(vertices, mass, image, rows, t, k, laguerre=True)
+    rows = interior(vertices, (7 if variant == "paper" else 8) * np.sqrt(t))
+    r = engine.mahf(vertices, faces, normals, image, t, k=k, variant=variant)
+    expected = direct_chf(vertices, mass, image, rows, t, k, laguerre=variant == "laguerre")
     assert np.abs(r[rows] - expected).max() <= 0.02 * np.abs(expected).max()
 
 
