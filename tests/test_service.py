@@ -416,7 +416,7 @@ def fan_obj() -> bytes:
 
 def two_components() -> bytes:
     vertices, faces = sphere_mesh(2)
-    both = np.vstack([vertices, vertices + [3.0, 0, 0]])
+    both = np.vstack([vertices, vertices + np.array([3.0, 0.0, 0.0])])
     tris = np.vstack([faces, faces + len(vertices)])
     return ("".join(f"v {x} {y} {z}\n" for x, y, z in both)
             + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tris)).encode()
