@@ -169,7 +169,7 @@ def test_laguerre_matches_explicit_operator(bumpy):
     solver = MahfSolver(vertices, faces, normals)
     offsets = np.array([complex(*(vertices[j] - vertices[i]) @ np.c_[solver.e1[i], solver.e2[i]])
                         for i, j in zip(H.row, H.col, strict=True)])
-    for k in (1, 2, 3):
+    for k in range(1, 9):
         terms = H.data * offsets**k * signal[H.col]
         explicit = np.bincount(H.row, terms.real, len(vertices)) + 1j * np.bincount(
             H.row, terms.imag, len(vertices))
@@ -261,3 +261,27 @@ def test_laguerre_order_one_is_2t_times_the_tangential_gradient_on_a_plane():
     rotation_ = (frame.e1[:, 0] + 1j * frame.e1[:, 1]).reshape(61, 61)[inside]
     got = r.reshape(61, 61)[inside] * rotation_
     assert np.abs(got - expected).max() < 0.03 * np.abs(expected).max()
+
+
+@pytest.mark.slow
+def test_laguerre_accuracy_on_a_scan_for_the_orders_it_states(monkeypatch):
+    """The expansion cancels like (mesh size / sigma)^k: on the 86k face scan at t = 10 h² it
+    holds 1e-4 up to k = 3 (the docstring's statement), against kernel rows computed apart."""
+    from conftest import load_sample
+
+    import pymeshlab_filters.engine.heat as heat
+
+    vertices, faces, normals = load_sample("rangemaps/face000.ply")
+    h = engine.mean_edge_length(vertices, faces)
+    t = 10 * h * h
+    signal = np.sin(vertices[:, 0] / (20 * h)) + (vertices[:, 1] > np.median(vertices[:, 1]))
+    solver = MahfSolver(vertices, faces, normals, tol=1e-12)
+    rows = np.random.default_rng(0).choice(len(vertices), 20, replace=False)
+    with monkeypatch.context() as patch:  # reference rows far more accurate than the default
+        patch.setattr(heat, "ACCURACY", 1e-12)
+        block = solver.kernel.block(rows, [t], method="chebyshev")
+    offsets = engine.frames.tangent_offsets(vertices, rows, block.cols, solver.e1, solver.e2)
+    out = solver.responses({"s": signal}, t, [1, 2, 3], variant="laguerre")
+    for k in (1, 2, 3):
+        explicit = (block.values[0] * offsets**k) @ signal[block.cols]
+        assert np.abs(out["s", t, k][rows] - explicit).max() < 1e-4 * np.abs(explicit).max()

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .frames import tangent_frames, tangent_offsets, unit_normals
 from .geometry import as_vertices
-from .heat import HeatKernel, KernelBlock, as_times
+from .heat import DIFFUSION_ACCURACY, HeatKernel, KernelBlock, as_times, chebyshev_degree
 from .parallel import map_patches
 
 VARIANTS = ("paper", "laguerre")
@@ -254,6 +254,10 @@ class MahfSolver:
     def _laguerre(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int]) -> dict:
         # ((p_j - p_i)·a_i)^k with a_i = e1_i + 1j e2_i, expanded in monomials of p_j: each
         # monomial times the signal is diffused once, for all times, channels and orders.
+        # Coordinates are centred and scaled to the unit box; the expansion still cancels
+        # like (mesh radius / sigma)^k times the diffusion's 1e-12: measured on the 86k face
+        # scan at t = 10 h², 5e-6 (k = 1), 1e-4 (k = 3), 1e-3 (k = 6), 3e-3 (k = 8); on
+        # meshes a few sigma across, 3e-8 up to k = 8.
         stacked = np.concatenate([a.reshape(self.n, -1) for a in arrays.values()], axis=1)
         centre = self.points.mean(axis=0)
         scale = float(np.abs(self.points - centre).max()) or 1.0
@@ -264,6 +268,8 @@ class MahfSolver:
         fields = np.stack([np.prod(q ** np.array(e), axis=1)[:, None] * stacked
                            for e in exponents], axis=1)  # (N, E, C)
         diffused = self.kernel.diffuse(fields.reshape(self.n, -1), times)
+        degree = chebyshev_degree(times, self.kernel.bound, DIFFUSION_ACCURACY)
+        self.figures["method"] = f"chebyshev diffusion (degree {degree})"
         diffused = diffused.reshape(len(times), self.n, len(exponents), stacked.shape[1])
         index = {e: i for i, e in enumerate(exponents)}
         c = (q * axis).sum(axis=1)  # q_i · a_i

@@ -47,6 +47,8 @@ AUTO_EXACT_VERTICES = 400
 ACCURACY = 1e-5
 RATIONAL_NODES = 12
 HALO_MARGIN = 1.0
+# Relative accuracy of whole-signal diffusion (the Laguerre variant and MHW).
+DIFFUSION_ACCURACY = 1e-12
 CLUSTER_SIZES = {"chebyshev": 64, "rational": 128, "exact": 256}
 
 
@@ -90,11 +92,13 @@ def largest_eigenvalue(S: sp.spmatrix) -> float:
     if n <= 200:
         return float(np.linalg.eigvalsh(S.toarray())[-1]) * 1.001 + 1e-12
     try:
-        value = spla.eigsh(S, k=1, which="LA", tol=1e-4, return_eigenvectors=False,
+        # The Ritz value is within tol (relative) of the top eigenvalue; the margin is 20
+        # times that, since a bound below the spectrum makes the Chebyshev terms grow.
+        value = spla.eigsh(S, k=1, which="LA", tol=1e-3, return_eigenvectors=False,
                            v0=np.ones(n), maxiter=max(1000, n))[0]
     except spla.ArpackNoConvergence:
         return gershgorin
-    return min(float(value) * 1.01, gershgorin)
+    return min(float(value) * 1.02, gershgorin)
 
 
 def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
@@ -120,9 +124,10 @@ def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
     return coeffs[:, : degree + 1]
 
 
-def chebyshev_degree(times: NDArray[np.float64], bound: float) -> int:
+def chebyshev_degree(times: NDArray[np.float64], bound: float,
+                     accuracy: float | None = None) -> int:
     """Degree the Chebyshev method needs for ``times`` with spectral bound ``bound``."""
-    return chebyshev_coefficients(times, bound).shape[1] - 1
+    return chebyshev_coefficients(times, bound, accuracy).shape[1] - 1
 
 
 def contour_nodes(n: int = RATIONAL_NODES) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
@@ -337,7 +342,10 @@ class HeatKernel:
         patch = self.patch(rows, times)
         S = self.S[patch.cols][:, patch.cols]
         if method == "chebyshev":
-            columns = chebyshev_columns(S, patch.local_rows, times, self.bound)
+            # The patch's spectrum lies inside the mesh's (Cauchy interlacing) and is often
+            # narrower away from the worst triangles: a tighter bound is a lower degree.
+            bound = min(self.bound, largest_eigenvalue(S))
+            columns = chebyshev_columns(S, patch.local_rows, times, bound)
         elif method == "rational":
             columns = rational_columns(S, patch.local_rows, times)
         else:
@@ -387,7 +395,8 @@ class HeatKernel:
         u = np.asarray(signal, dtype=np.float64)
         flat = u.reshape(self.n, -1)
         root = np.sqrt(self.M)[:, None]
-        columns = chebyshev_apply(self.S, root * flat, times, self.bound, accuracy=1e-12)
+        columns = chebyshev_apply(self.S, root * flat, times, self.bound,
+                                  accuracy=DIFFUSION_ACCURACY)
         return (columns / root[None]).reshape((len(times), *u.shape))
 
 
