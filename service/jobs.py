@@ -114,6 +114,7 @@ class JobStore:
         (self.root / "tmp").mkdir(parents=True, exist_ok=True)
         self.database = str(self.root / "jobs.sqlite")
         self.lock = threading.Lock()
+        self.local = threading.local()
         self.connection = sqlite3.connect(self.database, check_same_thread=False, timeout=10)
         self.connection.row_factory = sqlite3.Row
         with self.lock, self.connection:
@@ -138,10 +139,17 @@ class JobStore:
                 "(?, 'queued', ?, ?, ?, ?, ?)", (job_id, now, now, mesh, json.dumps(params),
                                                   output_format))
 
+    def reader(self) -> sqlite3.Connection:
+        """This thread's own connection for reads: in WAL mode they wait for no writer."""
+        connection = getattr(self.local, "connection", None)
+        if connection is None:
+            connection = sqlite3.connect(self.database, timeout=10)
+            connection.row_factory = sqlite3.Row
+            self.local.connection = connection
+        return connection
+
     def get(self, job_id: str) -> sqlite3.Row | None:
-        with self.lock:
-            return self.connection.execute("SELECT * FROM jobs WHERE id = ?",
-                                           (job_id,)).fetchone()
+        return self.reader().execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
 
     def update(self, job_id: str, **values: Any) -> None:
         values["updated"] = time.time()
@@ -156,14 +164,12 @@ class JobStore:
         shutil.rmtree(self.folder(job_id), ignore_errors=True)
 
     def in_state(self, state: str) -> list[sqlite3.Row]:
-        with self.lock:
-            return self.connection.execute(
-                "SELECT * FROM jobs WHERE state = ? ORDER BY created", (state,)).fetchall()
+        return self.reader().execute(
+            "SELECT * FROM jobs WHERE state = ? ORDER BY created", (state,)).fetchall()
 
     def counts(self) -> dict[str, int]:
-        with self.lock:
-            rows = self.connection.execute(
-                "SELECT state, COUNT(*) AS n FROM jobs GROUP BY state").fetchall()
+        rows = self.reader().execute(
+            "SELECT state, COUNT(*) AS n FROM jobs GROUP BY state").fetchall()
         return {row["state"]: row["n"] for row in rows}
 
     def recover(self) -> None:
@@ -181,10 +187,9 @@ class JobStore:
     def expire(self, now: float | None = None) -> int:
         """Remove finished jobs older than the results' time to live."""
         cutoff = (now or time.time()) - self.settings.result_ttl_s
-        with self.lock:
-            rows = self.connection.execute(
-                "SELECT id FROM jobs WHERE state IN ('done', 'failed', 'cancelled') AND "
-                "finished IS NOT NULL AND finished < ?", (cutoff,)).fetchall()
+        rows = self.reader().execute(
+            "SELECT id FROM jobs WHERE state IN ('done', 'failed', 'cancelled') AND "
+            "finished IS NOT NULL AND finished < ?", (cutoff,)).fetchall()
         for row in rows:
             self.delete(row["id"])
         return len(rows)

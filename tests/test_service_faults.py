@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import errno
+import json
 import os
 import signal
 import socket
 import statistics
 import subprocess
 import sys
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -116,20 +116,28 @@ def test_a_client_that_disconnects_mid_upload_leaves_nothing(server):
     assert response.status_code == 200
 
 
+PROBE = """
+import json, sys, time, os, httpx
+url, stop = sys.argv[1], sys.argv[2]
+seconds = []
+with httpx.Client(timeout=10) as client:
+    while not os.path.exists(stop):
+        started = time.perf_counter()
+        assert client.get(url).status_code == 200
+        seconds.append(time.perf_counter() - started)
+        time.sleep(0.05)
+print(json.dumps(seconds))
+"""
+
+
 @pytest.mark.slow
-def test_load_fifty_jobs_and_polls_with_a_responsive_health_check(server, capsys):
+def test_load_fifty_jobs_and_polls_with_a_responsive_health_check(server, capsys, tmp_path):
     base, _ = server
     mesh = sphere_obj()
-    health: list[float] = []
-    stop = threading.Event()
-
-    def probe() -> None:
-        with httpx.Client(timeout=10) as client:
-            while not stop.is_set():
-                started = time.perf_counter()
-                assert client.get(f"{base}/healthz").status_code == 200
-                health.append(time.perf_counter() - started)
-                time.sleep(0.05)
+    # the probe runs in a process of its own, so that the load's threads here do not delay it
+    stop_file = tmp_path / "stop"
+    probe = subprocess.Popen([sys.executable, "-c", PROBE, f"{base}/healthz", str(stop_file)],
+                             stdout=subprocess.PIPE, text=True)
 
     def submit(_: int) -> str:
         with httpx.Client(timeout=60) as client:
@@ -138,8 +146,6 @@ def test_load_fifty_jobs_and_polls_with_a_responsive_health_check(server, capsys
             assert response.status_code == 202, response.text
             return response.json()["job_id"]
 
-    watcher = threading.Thread(target=probe)
-    watcher.start()
     started = time.perf_counter()
     try:
         with ThreadPoolExecutor(16) as pool:
@@ -149,8 +155,8 @@ def test_load_fifty_jobs_and_polls_with_a_responsive_health_check(server, capsys
         assert polls.count(200) == 200
         finals = [wait(base, job_id) for job_id in ids]
     finally:
-        stop.set()
-        watcher.join()
+        stop_file.touch()
+        health = json.loads(probe.communicate(timeout=60)[0])
     elapsed = time.perf_counter() - started
     assert [f["state"] for f in finals] == ["done"] * 50
     result = httpx.get(f"{base}/v1/jobs/{ids[0]}/result")
