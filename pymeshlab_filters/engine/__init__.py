@@ -5,7 +5,6 @@ from .filters import (
                       VARIANTS,
                       MahfSolver,
                       direction,
-                      harmonic_weights,
                       mahf,
                       mhw,
                       squared_modulus,
@@ -17,6 +16,6 @@ from .laplacian import KINDS, laplacian
 
 __all__ = [
     "KINDS", "MAX_ORDER", "METHODS", "VARIANTS", "HeatKernel", "MahfSolver", "azimuths",
-    "direction", "harmonic_weights", "heat_operator", "laplacian", "mahf", "mean_edge_length",
+    "direction", "heat_operator", "laplacian", "mahf", "mean_edge_length",
     "mhw", "squared_modulus", "tangent_frames", "unit_normals",
 ]

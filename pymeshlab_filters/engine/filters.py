@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from .frames import tangent_frames, tangent_offsets, unit_normals
+from .frames import tangent_coordinates, tangent_frames, unit_normals
 from .geometry import as_vertices
 from .heat import DIFFUSION_ACCURACY, HeatKernel, KernelBlock, as_times, chebyshev_degree
 from .parallel import map_patches
@@ -91,19 +91,6 @@ def direction(response: NDArray[np.complex128], e1: NDArray, e2: NDArray, k: int
     out = np.cos(angle)[:, None] * e1 + np.sin(angle)[:, None] * e2
     out[~strong] = 0.0
     return out
-
-
-def harmonic_weights(offsets: NDArray[np.complex128], k: int, variant: str
-                     ) -> NDArray[np.complex128]:
-    """``exp(1j k theta)`` (paper) or ``(rho exp(1j theta))^k`` (laguerre) from tangent offsets;
-    zero at coincident points for ``k >= 1``."""
-    if k == 0:
-        return np.ones_like(offsets)
-    if variant == "laguerre":
-        return offsets**k
-    modulus = np.abs(offsets)
-    unit = np.divide(offsets, modulus, out=np.zeros_like(offsets), where=modulus > 0)
-    return unit**k
 
 
 def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
@@ -225,7 +212,7 @@ class MahfSolver:
             total = len(blocks)
             parts = (_apply_block(self, block, stacked, orders) for block in blocks)
         else:
-            work = [(rows, times, method) for rows in self.kernel.clusters(method)]
+            work = [(rows, times, method) for rows in self.kernel.clusters(method, times)]
             total = len(work)
             parts = map_patches(_filter_patch, (self, stacked, orders), work,
                                 self.kernel.workers)
@@ -303,15 +290,34 @@ def mexican_hat(kernel: HeatKernel, signal: NDArray, times: NDArray) -> NDArray[
 
 def _apply_block(solver: MahfSolver, block: KernelBlock, signal: NDArray, orders: list[int]
                  ) -> tuple[NDArray, NDArray, NDArray]:
-    """Responses of one block's rows: ``(rows, (T, K, C, channels) complex, support (T,))``."""
-    offsets = tangent_offsets(solver.points, block.rows, block.cols, solver.e1, solver.e2)
+    """Responses of one block's rows: ``(rows, (T, K, C, channels) complex, support (T,))``.
+
+    ``cos k theta`` and ``sin k theta`` by the angle-addition recurrence from ``cos theta``,
+    ``sin theta``, in real arithmetic (a complex product would cost four times the flops).
+    """
+    x, y = tangent_coordinates(solver.points, block.rows, block.cols, solver.e1, solver.e2)
+    inverse = np.hypot(x, y)
+    np.divide(1.0, inverse, out=inverse, where=inverse > 0)
+    cos1, sin1 = np.multiply(x, inverse, out=x), np.multiply(y, inverse, out=y)
     local_signal = signal[block.cols]
-    times = block.values.shape[0]
-    out = np.empty((times, len(orders), len(block.rows), signal.shape[1]), np.complex128)
-    for a, order in enumerate(orders):
-        weights = harmonic_weights(offsets, order, "paper")
+    times, rows = block.values.shape[0], len(block.rows)
+    out = np.empty((times, len(orders), rows, signal.shape[1]), np.complex128)
+    weighted = np.empty((2 * rows, len(block.cols)))
+    cos_k, sin_k, k_now = cos1, sin1, 1
+    for a, order in sorted(enumerate(orders), key=lambda pair: pair[1]):
+        while k_now < order:
+            cos_k, sin_k = cos_k * cos1 - sin_k * sin1, sin_k * cos1 + cos_k * sin1
+            k_now += 1
         for s in range(times):
-            out[s, a] = (block.values[s] * weights) @ local_signal
+            if order == 0:
+                out[s, a] = block.values[s] @ local_signal
+                continue
+            # real and imaginary parts in one real product
+            np.multiply(block.values[s], cos_k, out=weighted[:rows])
+            np.multiply(block.values[s], sin_k, out=weighted[rows:])
+            both = weighted @ local_signal
+            out[s, a].real = both[:rows]
+            out[s, a].imag = both[rows:]
     return block.rows, out, (block.values > 0).sum(axis=(1, 2))
 
 

@@ -70,28 +70,42 @@ def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
     return e1, e2
 
 
-def tangent_offsets(points: NDArray[np.float64], rows: NDArray[np.int64],
-                    cols: NDArray[np.int64], e1: NDArray[np.float64], e2: NDArray[np.float64]
-                    ) -> NDArray[np.complex128]:
-    """``(p_j - p_i)·e1_i + 1j (p_j - p_i)·e2_i`` for every ``i`` in ``rows``, ``j`` in ``cols``.
+def tangent_coordinates(points: NDArray[np.float64], rows: NDArray[np.int64],
+                        cols: NDArray[np.int64], e1: NDArray[np.float64],
+                        e2: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """``x = (p_j - p_i)·e1_i`` and ``y = (p_j - p_i)·e2_i`` for ``i`` in rows, ``j`` in cols.
 
-    Its argument is ``theta_ij``, its modulus the distance in the tangent plane; it is exactly 0
-    where ``p_j = p_i`` to round-off (``j = i`` among them).
+    Both are exactly 0 where ``p_j = p_i`` to round-off (``j = i`` among them).
 
     Returns
     -------
-    offsets : (len(rows), len(cols)) complex
+    x, y : (len(rows), len(cols)) float each
     """
     # (p_j - p_i)·e = p_j·e - p_i·e: two small matrix products instead of a (C, P, 3) array.
     base = points[rows]
     x = e1[rows] @ points[cols].T - np.einsum("ij,ij->i", e1[rows], base)[:, None]
     y = e2[rows] @ points[cols].T - np.einsum("ij,ij->i", e2[rows], base)[:, None]
-    offsets = x + 1j * y
-    # The difference of products leaves round-off where p_j = p_i (the diagonal among them):
-    # such pairs have no azimuth and must be exactly zero.
+    # The difference of products leaves round-off where p_j = p_i: such pairs have no
+    # azimuth and must be exactly zero.
     roundoff = 1e-12 * max(float(np.abs(points[cols]).max()), float(np.abs(base).max()))
-    offsets[np.abs(offsets) <= roundoff] = 0.0
-    return offsets
+    coincident = np.hypot(x, y) <= roundoff
+    x[coincident] = 0.0
+    y[coincident] = 0.0
+    return x, y
+
+
+def tangent_offsets(points: NDArray[np.float64], rows: NDArray[np.int64],
+                    cols: NDArray[np.int64], e1: NDArray[np.float64], e2: NDArray[np.float64]
+                    ) -> NDArray[np.complex128]:
+    """``x + 1j y`` of :func:`tangent_coordinates`: its argument is ``theta_ij``, its modulus
+    the distance in the tangent plane.
+
+    Returns
+    -------
+    offsets : (len(rows), len(cols)) complex
+    """
+    x, y = tangent_coordinates(points, rows, cols, e1, e2)
+    return x + 1j * y
 
 
 def azimuths(points: ArrayLike, normals: ArrayLike, rows: ArrayLike, cols: ArrayLike,

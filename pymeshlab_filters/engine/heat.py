@@ -49,6 +49,9 @@ RATIONAL_NODES = 12
 HALO_MARGIN = 1.0
 # Relative accuracy of whole-signal diffusion (the Laguerre variant and MHW).
 DIFFUSION_ACCURACY = 1e-12
+# Patches get their own spectral bound when a sample's median is below this share of the
+# mesh's: sqrt(0.8) = 0.89 of the steps saved pays for a Lanczos estimate per patch.
+LOCAL_BOUND_RATIO = 0.8
 CLUSTER_SIZES = {"chebyshev": 64, "rational": 128, "exact": 256}
 
 
@@ -223,6 +226,7 @@ class HeatKernel:
         self.bound = largest_eigenvalue(self.S)
         self.length_scale = self._length_scale()
         self._tree: cKDTree | None = None
+        self._local_bounds: bool | None = None
         self._eig: tuple[NDArray, NDArray] | None = None
 
     @property
@@ -260,14 +264,33 @@ class HeatKernel:
         mirror = math.sqrt(spread * math.log(1.0 / ACCURACY))
         return 0.5 * (kept + mirror) * HALO_MARGIN
 
-    def clusters(self, method: str = "chebyshev") -> list[NDArray[np.int64]]:
+    def clusters(self, method: str = "chebyshev", times: ArrayLike | None = None
+                 ) -> list[NDArray[np.int64]]:
         """The units of work: clusters of nearby rows, each computed over its own patch.
 
         Only the row indices are listed; a worker makes the patch (a ball query), so the list
-        stays small however large the mesh.
+        stays small however large the mesh. Decided here, before any worker is forked: the
+        k-d tree, and whether patches get their own spectral bound.
         """
-        self.tree()  # built once, before any worker is forked
-        return spatial_clusters(self.points, self.cluster_size or CLUSTER_SIZES.get(method, 64))
+        self.tree()
+        clusters = spatial_clusters(self.points, self.cluster_size or
+                                    CLUSTER_SIZES.get(method, 64))
+        if method == "chebyshev" and times is not None and self._local_bounds is None:
+            self._local_bounds = self._patch_bounds_pay(clusters, as_times(times))
+        return clusters
+
+    def _patch_bounds_pay(self, clusters: list[NDArray], times: NDArray) -> bool:
+        """Whether patches' own top eigenvalues are low enough (on a sample) to save more
+        Chebyshev steps than their Lanczos estimates cost: the case of meshes whose worst
+        triangles are in a few places."""
+        sample = clusters[:: max(1, len(clusters) // 8)][:8]
+        if len(clusters) < 16:
+            return False
+        ratios = []
+        for rows in sample:
+            patch = self.patch(rows, times)
+            ratios.append(largest_eigenvalue(self.S[patch.cols][:, patch.cols]) / self.bound)
+        return float(np.median(ratios)) < LOCAL_BOUND_RATIO
 
     def tree(self) -> cKDTree:
         """The k-d tree of the vertices (built on first use)."""
@@ -311,7 +334,7 @@ class HeatKernel:
             for cluster in spatial_clusters(self.points, CLUSTER_SIZES["exact"]):
                 yield self._exact_block(cluster, times)
             return
-        work = [(rows, times, method) for rows in self.clusters(method)]
+        work = [(rows, times, method) for rows in self.clusters(method, times)]
         yield from map_patches(_kernel_block, self, work, self.workers)
 
     def _finish(self, rows: NDArray, cols: NDArray, columns: NDArray) -> NDArray[np.float64]:
@@ -344,7 +367,7 @@ class HeatKernel:
         if method == "chebyshev":
             # The patch's spectrum lies inside the mesh's (Cauchy interlacing) and is often
             # narrower away from the worst triangles: a tighter bound is a lower degree.
-            bound = min(self.bound, largest_eigenvalue(S))
+            bound = min(self.bound, largest_eigenvalue(S)) if self._local_bounds else self.bound
             columns = chebyshev_columns(S, patch.local_rows, times, bound)
         elif method == "rational":
             columns = rational_columns(S, patch.local_rows, times)
