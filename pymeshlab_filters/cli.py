@@ -95,6 +95,12 @@ class ProgressBar:
         self.bar.n = int(low + (high - low) * min(max(fraction, 0.0), 1.0))
         self.bar.refresh()
 
+    def write(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr)
+
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
@@ -109,8 +115,13 @@ def filter_command(args: argparse.Namespace) -> int:
                     min_component_faces=args.min_component_faces,
                     repair_non_manifold=not args.no_repair, colours=args.colours)
     progress = ProgressBar(not args.quiet and sys.stderr.isatty())
+
+    def show(cost) -> None:
+        if not args.quiet and cost.seconds > 10:
+            progress.write(f"mahf: {cost.describe()}")
+
     try:
-        ms, figures = run(source, output, params, stage=progress)
+        ms, figures = run(source, output, params, stage=progress, budget=show)
         picture = None
         if not args.no_png:
             progress("save", 0.5)

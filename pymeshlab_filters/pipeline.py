@@ -81,14 +81,52 @@ def default_signal(mesh: pymeshlab.Mesh) -> str:
 
 
 Stage = Callable[[str, float], None]
+# Seconds per kernel entry of the paper variant on one core of this project's machines
+# (measured: 28k bunny and 86k face scan at t = 10 h², Chebyshev method); an order of
+# magnitude for meshes the rational method needs, which cost a few times more.
+SECONDS_PER_ENTRY = 3.5e-7
+
+
+@dataclass
+class Estimate:
+    """What a run will cost, from the mesh's size and the kernel's support, before it runs."""
+
+    vertices: int
+    support: float
+    seconds: float
+
+    def describe(self) -> str:
+        return (f"about {self.support:.0f} kernel entries per vertex over {self.vertices} "
+                f"vertices: roughly {self.seconds:.0f} s")
+
+
+def estimate(ms: pymeshlab.MeshSet, params: Params) -> Estimate:
+    """The support of a kernel row cut at ``tol``: the vertices within
+    ``sqrt(4 t log(1/tol))`` at the mesh's mean density; the time, from the entries to compute
+    (the Laguerre variant and MHW cost a few diffusions: a second or so per million)."""
+    from .engine.laplacian import face_areas
+    from .engine.parallel import default_workers
+
+    mesh = ms.current_mesh()
+    n = mesh.vertex_number()
+    if mesh.face_number() == 0 or params.filter == "mhw" or params.variant == "laguerre":
+        return Estimate(n, 0.0, 1e-5 * n * len(params.t))
+    vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
+    area = float(face_areas(vertices, faces).sum())
+    scale = engine.mean_edge_length(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
+    radius2 = 4.0 * max(params.t) * scale * np.log(1.0 / max(params.tol, 1e-12))
+    support = min(float(n), np.pi * radius2 * n / max(area, 1e-300))
+    return Estimate(n, support, SECONDS_PER_ENTRY * n * support / default_workers())
 
 
 def run(input_path: str | Path, output_path: str | Path, params: Params, *,
-        stage: Stage | None = None) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
+        stage: Stage | None = None, budget: Callable[[Estimate], None] | None = None
+        ) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
     """Load, clean, compute normals, filter and save; returns the MeshSet and the figures.
 
     ``stage(name, fraction)`` is told the progress: a stage name from :data:`STAGES` and the
-    fraction of it done.
+    fraction of it done. ``budget(estimate)`` is shown the :class:`Estimate` before the
+    filter runs, and may refuse it by raising.
     """
     params.check()
     report = stage or (lambda name, fraction: None)
@@ -99,6 +137,9 @@ def run(input_path: str | Path, output_path: str | Path, params: Params, *,
     cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
                           repair_non_manifold=params.repair_non_manifold)
     signal = params.signal or default_signal(ms.current_mesh())
+    cost = estimate(ms, params)
+    if budget is not None:
+        budget(cost)
     report("filter", 0.0)
     if params.filter == "mhw":
         figures = compute_scalar_by_mhw_per_vertex(
@@ -114,6 +155,7 @@ def run(input_path: str | Path, output_path: str | Path, params: Params, *,
     save_result(ms, output_path, figures["attributes"], colours=params.colours)
     report("save", 1.0)
     figures["cleaning"] = cleaning
+    figures["estimate"] = {"support": cost.support, "seconds": cost.seconds}
     figures["faces"] = ms.current_mesh().face_number()
     figures["total_seconds"] = time.perf_counter() - started
     return ms, figures

@@ -60,11 +60,12 @@ class Runner:
         self.slots = threading.BoundedSemaphore(settings.workers)
 
     def start(self, folder: Path, mesh: str, params: dict, output_format: str,
-              job_id: str | None = None, database: str | None = None):
+              job_id: str | None = None, database: str | None = None,
+              max_seconds: float | None = None):
         process = self.context.Process(
             target=compute, daemon=False,
             args=(str(folder), mesh, params, output_format, self.settings.memory_limit_mb,
-                  self.settings.max_support, database, job_id))
+                  self.settings.max_support, database, job_id, max_seconds))
         process.start()
         return process
 
@@ -75,7 +76,7 @@ class Runner:
             return Finished(False, status=503, detail="all workers are busy; retry, or use "
                                                       "/v1/jobs")
         try:
-            process = self.start(folder, mesh, params, output_format)
+            process = self.start(folder, mesh, params, output_format, max_seconds=timeout)
             process.join(timeout)
             if process.is_alive():
                 process.kill()

@@ -9,7 +9,6 @@ jobs database when it has a job id.
 from __future__ import annotations
 
 import json
-import math
 import os
 import resource
 import sqlite3
@@ -26,13 +25,6 @@ def _limit_memory(megabytes: int) -> None:
     limit = megabytes * 2**20
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-
-
-def estimated_support(vertices: int, area: float, t: float, tol: float) -> float:
-    """Kernel entries per row of a Gaussian kernel cut at ``tol`` of its peak: the vertices
-    within ``sqrt(4 t log(1/tol))`` at the mesh's mean density."""
-    radius2 = 4.0 * t * math.log(1.0 / tol)
-    return min(float(vertices), math.pi * radius2 * vertices / max(area, 1e-300))
 
 
 def _write_status(folder: Path, status: dict[str, Any]) -> None:
@@ -66,7 +58,7 @@ class _Progress:
 
 def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
             memory_mb: int, max_support: int, database: str | None = None,
-            job_id: str | None = None) -> None:
+            job_id: str | None = None, max_seconds: float | None = None) -> None:
     """Run the pipeline on ``folder/input/mesh``; write ``folder/result.*`` and the status."""
     work = Path(folder)
     os.environ["MAHF_WORKERS"] = os.environ.get("MAHF_ENGINE_WORKERS", "1")
@@ -78,33 +70,27 @@ def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
-        from pymeshlab_filters import engine
-        from pymeshlab_filters.engine.laplacian import face_areas
-        from pymeshlab_filters.io import load_mesh
-        from pymeshlab_filters.pipeline import Params, run
+        from pymeshlab_filters.pipeline import Estimate, Params, run
 
         progress = _Progress(database, job_id)
         options = Params(**params)
         options.check()
         source = work / "input" / mesh
-        # The support a kernel row will have, from the mesh's size, before the long part.
-        probe_set = load_mesh(source)  # the mesh lives as long as its MeshSet
-        probe = probe_set.current_mesh()
-        if options.filter == "mahf" and options.variant == "paper" and probe.face_number():
-            vertices, faces = probe.vertex_matrix(), probe.face_matrix()
-            area = float(face_areas(vertices, faces).sum())
-            h = engine.mean_edge_length(vertices, faces)
-            scale = h * h if options.t_unit == "edge" else 1.0
-            support = estimated_support(len(vertices), area, max(options.t) * scale,
-                                        options.tol)
-            if support > max_support:
+
+        def budget(cost: Estimate) -> None:
+            if cost.support > max_support:
                 raise ValueError(
-                    f"t = {max(options.t):g} would give about {support:.0f} kernel entries per "
-                    f"vertex (limit {max_support}): use a smaller t, variant 'laguerre' (linear "
-                    "time), or a job")
-        del probe, probe_set
+                    f"t = {max(options.t):g} would give about {cost.support:.0f} kernel entries "
+                    f"per vertex (limit {max_support}): use a smaller t, or variant 'laguerre' "
+                    "(linear time)")
+            if max_seconds is not None and cost.seconds > max_seconds:
+                raise ValueError(
+                    f"this would take {cost.describe().split(': ')[1]} (limit {max_seconds:g} s "
+                    "for /v1/filter): POST it to /v1/jobs, use a smaller t, or variant "
+                    "'laguerre'")
+
         result = work / "result.ply"
-        ms, figures = run(source, result, options, stage=progress)
+        ms, figures = run(source, result, options, stage=progress, budget=budget)
         if output_format == "obj":
             from pymeshlab_filters.io import save_result
 

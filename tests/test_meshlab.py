@@ -214,3 +214,14 @@ def test_mhw_filter_and_bad_parameters():
         ms.compute_scalar_by_mahf_per_vertex(beta=-1)
     with pytest.raises(ValueError, match=r"k must be an integer in \[0, 8\]"):
         ms.compute_scalar_by_mahf_per_vertex(k=12)
+
+
+def test_textured_ply_gives_the_same_luminance_as_the_obj(tmp_path):
+    ms = load_mesh(SAMPLES / "bunny10k_textured.obj")
+    pymeshlab_filters.preprocess(ms)
+    from_obj = luminance(ms.current_mesh())
+    path = save_result(ms, tmp_path / "bunny.ply", [])
+    assert b"comment TextureFile TextureDouble_A.png" in path.read_bytes()[:400]
+    assert (tmp_path / "TextureDouble_A.png").is_file()
+    loaded = load_mesh(path)
+    np.testing.assert_allclose(luminance(loaded.current_mesh()), from_obj, atol=1e-6)

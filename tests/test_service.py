@@ -431,3 +431,15 @@ def test_odd_but_valid_uploads_are_filtered(client, name, data):
     assert response.status_code == 200, response.text[:300]
     quality = PlyData.read(io.BytesIO(response.content))["vertex"]["quality"]
     assert np.isfinite(quality).all()
+
+
+def test_a_synchronous_request_over_its_time_budget_is_refused_up_front(tmp_path):
+    settings = Settings(data_dir=tmp_path / "d", sync_time_limit_s=5)
+    with TestClient(create_app(settings)) as client:
+        started = time.monotonic()
+        response = client.post("/v1/filter", files=[("files", (
+            "bunny.obj", (SAMPLES / "bunny.obj").read_bytes()))],
+            data={"params": json.dumps({"t": [30]})})
+        detail = problem_of(response, 422)
+        assert "limit 5 s for /v1/filter" in detail and "/v1/jobs" in detail
+        assert time.monotonic() - started < 5
