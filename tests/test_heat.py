@@ -116,3 +116,16 @@ def test_bad_arguments_are_named(small_sphere):
     big = sphere_mesh(6)
     with pytest.raises(ValueError, match="method='exact' is for meshes of at most 6000 vertices"):
         engine.heat_operator(*big, 0.1, method="exact")
+
+
+def test_whole_signal_diffusion_methods_agree():
+    vertices, faces = sphere_mesh(3)
+    kernel = HeatKernel(vertices, faces)
+    signal = np.c_[np.cos(3 * vertices[:, 0]), vertices[:, 1] > 0.2]
+    times = [0.005, 0.05]
+    chebyshev = kernel.diffuse(signal, times, method="chebyshev")
+    rational = kernel.diffuse(signal, times, method="rational")
+    np.testing.assert_allclose(rational, chebyshev, atol=1e-10)
+    assert kernel.diffusion_method(times) == "chebyshev"
+    with pytest.raises(ValueError, match="method must be chebyshev or rational, got 'x'"):
+        kernel.diffuse(signal, times, method="x")

@@ -443,3 +443,17 @@ def test_a_synchronous_request_over_its_time_budget_is_refused_up_front(tmp_path
         detail = problem_of(response, 422)
         assert "limit 5 s for /v1/filter" in detail and "/v1/jobs" in detail
         assert time.monotonic() - started < 5
+
+
+def test_results_expire_after_their_time_to_live(tmp_path):
+    settings = Settings(data_dir=tmp_path / "d", result_ttl_s=60)
+    with TestClient(create_app(settings)) as client:
+        job = client.post("/v1/jobs", files=[("files", ("ball.obj", OBJ))],
+                          data={"params": '{"t": [3]}'}).json()
+        assert wait_done(client, job["job_id"])["state"] == "done"
+        store = client.app.state.store
+        assert store.expire(now=time.time() + 30) == 0      # still within its time
+        assert client.get(f"/v1/jobs/{job['job_id']}/result").status_code == 200
+        assert store.expire(now=time.time() + 61) == 1
+        problem_of(client.get(f"/v1/jobs/{job['job_id']}"), 404)
+        assert not store.folder(job["job_id"]).exists()

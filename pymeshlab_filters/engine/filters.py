@@ -254,9 +254,13 @@ class MahfSolver:
         exponents = [e for m in range(top + 1) for e in _monomial_exponents(m)]
         fields = np.stack([np.prod(q ** np.array(e), axis=1)[:, None] * stacked
                            for e in exponents], axis=1)  # (N, E, C)
-        diffused = self.kernel.diffuse(fields.reshape(self.n, -1), times)
-        degree = chebyshev_degree(times, self.kernel.bound, DIFFUSION_ACCURACY)
-        self.figures["method"] = f"chebyshev diffusion (degree {degree})"
+        method = self.kernel.diffusion_method(times)
+        diffused = self.kernel.diffuse(fields.reshape(self.n, -1), times, method=method)
+        if method == "chebyshev":
+            degree = chebyshev_degree(times, self.kernel.bound, DIFFUSION_ACCURACY)
+            self.figures["method"] = f"chebyshev diffusion (degree {degree})"
+        else:
+            self.figures["method"] = "rational diffusion (24-node contour, sparse LU)"
         diffused = diffused.reshape(len(times), self.n, len(exponents), stacked.shape[1])
         index = {e: i for i, e in enumerate(exponents)}
         c = (q * axis).sum(axis=1)  # q_i · a_i

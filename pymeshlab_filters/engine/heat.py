@@ -47,8 +47,11 @@ AUTO_EXACT_VERTICES = 400
 ACCURACY = 1e-5
 RATIONAL_NODES = 12
 HALO_MARGIN = 1.0
-# Relative accuracy of whole-signal diffusion (the Laguerre variant and MHW).
+# Relative accuracy of whole-signal diffusion (the Laguerre variant and MHW), the Chebyshev
+# degree above which it switches to the rational method, and that method's nodes (24: 2e-12).
 DIFFUSION_ACCURACY = 1e-12
+MAX_DIFFUSION_DEGREE = 1500
+DIFFUSION_NODES = 24
 # Patches get their own spectral bound when a sample's median is below this share of the
 # mesh's: sqrt(0.8) = 0.89 of the steps saved pays for a Lanczos estimate per patch.
 LOCAL_BOUND_RATIO = 0.8
@@ -402,24 +405,40 @@ class HeatKernel:
 
     # -- diffusion of whole signals --------------------------------------------------------
 
-    def diffuse(self, signal: ArrayLike, times: ArrayLike) -> NDArray[np.float64]:
-        """``H_t u`` for every time, without forming ``H`` (global Chebyshev recursion).
+    def diffusion_method(self, times: ArrayLike) -> str:
+        """How :meth:`diffuse` works for these times: ``"chebyshev"`` (one recursion shared
+        by every column and time) unless its degree passes :data:`MAX_DIFFUSION_DEGREE`
+        (skinny triangles, a wide spectrum), then ``"rational"`` (one sparse LU per
+        quadrature node, whatever the spectrum)."""
+        degree = chebyshev_degree(as_times(times), self.bound, DIFFUSION_ACCURACY)
+        return "chebyshev" if degree <= MAX_DIFFUSION_DEGREE else "rational"
+
+    def diffuse(self, signal: ArrayLike, times: ArrayLike, *, method: str | None = None
+                ) -> NDArray[np.float64]:
+        """``H_t u`` for every time, without forming ``H``, to about 1e-12 relative.
 
         Parameters
         ----------
         signal : (N,) or (N, C) float
         times : float or (T,) float
+        method : {"chebyshev", "rational"}, default :meth:`diffusion_method`
 
         Returns
         -------
         out : (T, N) or (T, N, C) float
         """
         times = as_times(times)
+        method = method or self.diffusion_method(times)
         u = np.asarray(signal, dtype=np.float64)
         flat = u.reshape(self.n, -1)
         root = np.sqrt(self.M)[:, None]
-        columns = chebyshev_apply(self.S, root * flat, times, self.bound,
-                                  accuracy=DIFFUSION_ACCURACY)
+        if method == "chebyshev":
+            columns = chebyshev_apply(self.S, root * flat, times, self.bound,
+                                      accuracy=DIFFUSION_ACCURACY)
+        elif method == "rational":
+            columns = rational_apply(self.S, root * flat, times, DIFFUSION_NODES)
+        else:
+            raise ValueError(f"method must be chebyshev or rational, got {method!r}")
         return (columns / root[None]).reshape((len(times), *u.shape))
 
 
@@ -462,21 +481,32 @@ def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
     return chebyshev_apply(S, unit, times, bound)
 
 
+def rational_apply(S: sp.spmatrix, X: NDArray, times: NDArray, nodes: int = RATIONAL_NODES
+                   ) -> NDArray[np.float64]:
+    """``exp(-t S) X`` for each time by contour quadrature: ``Re sum_l w_l (z_l + tS)^-1 X``.
+
+    Returns
+    -------
+    out : (T, P, C) float
+    """
+    points, weights = contour_nodes(nodes)
+    identity = sp.identity(S.shape[0], format="csc")
+    S = sp.csc_matrix(S)
+    rhs = np.asarray(X, dtype=np.complex128)
+    out = np.zeros((len(times), *X.shape))
+    for s, t in enumerate(times):
+        for z, w in zip(points, weights, strict=True):
+            lu = spla.splu((t * S + z * identity).astype(np.complex128))
+            out[s] += (w * lu.solve(rhs)).real
+    return out
+
+
 def rational_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray
                      ) -> NDArray[np.float64]:
     """Columns ``local`` of ``exp(-t S)`` on a patch by contour quadrature, ``(T, P, C)``."""
-    nodes, weights = contour_nodes()
     unit = np.zeros((S.shape[0], len(local)))
     unit[local, np.arange(len(local))] = 1.0
-    identity = sp.identity(S.shape[0], format="csc")
-    out = np.zeros((len(times), S.shape[0], len(local)))
-    S = sp.csc_matrix(S)
-    for s, t in enumerate(times):
-        for z, w in zip(nodes, weights, strict=False):
-            # exp(-tS) ≈ Re Σ w (z + tS)^-1
-            lu = spla.splu((t * S + z * identity).astype(np.complex128))
-            out[s] += (w * lu.solve(unit.astype(np.complex128))).real
-    return out
+    return rational_apply(S, unit, times)
 
 
 def _kernel_block(kernel: HeatKernel, work: tuple[NDArray, NDArray, str]) -> KernelBlock:
