@@ -39,13 +39,6 @@ def set_vertex_attribute(ms: pymeshlab.MeshSet, name: str, values: ArrayLike) ->
     ms.compute_new_custom_scalar_attribute_per_vertex(name=name, expr=scratch)
 
 
-def set_vertex_quality(ms: pymeshlab.MeshSet, values: ArrayLike) -> None:
-    """Set the current mesh's vertex quality exactly (pymeshlab has no setter)."""
-    scratch = f"mahf_scratch_{next(_scratch)}"
-    set_vertex_attribute(ms, scratch, values)
-    ms.compute_scalar_by_function_per_vertex(q=scratch)
-
-
 def set_vertex_colours(ms: pymeshlab.MeshSet, rgb: ArrayLike) -> None:
     """Set the current mesh's vertex colours from an ``(N, 3)`` array in ``[0, 1]``."""
     array = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)

@@ -102,11 +102,6 @@ def colour_by_quality(ms: pymeshlab.MeshSet, *, colormap: str = "viridis",
     return float(low), float(high)
 
 
-def custom_attribute_names(figures: dict) -> list[str]:
-    """The attribute names a filter call reported writing."""
-    return list(figures.get("attributes", []))
-
-
 def save_result(ms: pymeshlab.MeshSet, path: str | Path, attributes: list[str], *,
                 colours: bool = False) -> Path:
     """Write the current mesh with its quality and the given custom attributes.

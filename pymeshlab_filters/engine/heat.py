@@ -305,15 +305,6 @@ class HeatKernel:
         """The patch the rows' kernel needs for these times."""
         return make_patch(rows, self.points, self.tree(), self.halo(float(times.max())))
 
-    def mean_support(self, times: ArrayLike, sample: int = 64,
-                     rng: np.random.Generator | None = None) -> NDArray[np.float64]:
-        """Mean number of entries kept per row, estimated on a sample of rows, per time."""
-        times = as_times(times)
-        rng = rng or np.random.default_rng(0)
-        rows = rng.choice(self.n, size=min(sample, self.n), replace=False)
-        block = self.block(rows, times)
-        return (block.values > 0).sum(axis=2).mean(axis=1)
-
     # -- rows of H -------------------------------------------------------------------------
 
     def block(self, rows: ArrayLike, times: ArrayLike, method: str | None = None) -> KernelBlock:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import time
 from datetime import datetime, timezone
 from typing import Annotated
 
@@ -13,6 +14,7 @@ from fastapi.responses import FileResponse, JSONResponse
 
 from ..schemas import JobStatus, Problem
 from .deps import PARAMS_HELP, parse_params, receive, settings_of, store_of
+from .filter import figure_headers
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 _ID = re.compile(r"^[0-9a-f]{32}$")
@@ -88,8 +90,6 @@ def job_result(request: Request, job_id: str):
     figures = json.loads(row["figures"])
     stem = row["mesh"].rsplit(".", 1)[0]
     zipped = row["format"] == "obj"
-    from .filter import figure_headers
-
     return FileResponse(path, filename=f"{stem}_mahf.{'zip' if zipped else 'ply'}",
                         media_type="application/zip" if zipped else "application/octet-stream",
                         headers=figure_headers(figures))
@@ -103,7 +103,7 @@ def delete_job(request: Request, job_id: str):
     store = store_of(request)
     if row["state"] in ("queued", "running"):
         request.app.state.dispatcher.cancel(job_id)
-        store.update(job_id, state="cancelled", finished=__import__("time").time())
+        store.update(job_id, state="cancelled", finished=time.time())
         shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
         return status_of(request, store.get(job_id))
     store.delete(job_id)
