@@ -331,15 +331,20 @@ class HeatKernel:
         work = [(rows, times, method) for rows in self.clusters(method, times)]
         yield from map_patches(_kernel_block, self, work, self.workers)
 
-    def _finish(self, rows: NDArray, cols: NDArray, columns: NDArray) -> NDArray[np.float64]:
-        """From columns of ``exp(-tS)`` ``(T, P, C)`` to thresholded rows of ``H`` ``(T, C, P)``."""
+    def _finish(self, rows: NDArray, cols: NDArray, columns: NDArray) -> KernelBlock:
+        """From columns of ``exp(-tS)`` ``(T, P, C)`` to the block of thresholded rows of ``H``,
+        without the patch's columns that no row reaches."""
         values = np.swapaxes(columns, 1, 2).astype(np.float64)
         values *= (1.0 / np.sqrt(self.M[rows]))[None, :, None]
         values *= np.sqrt(self.M[cols])[None, None, :]
         peak = values.max(axis=2, keepdims=True)
         if self.tol > 0:
             values[values < self.tol * peak] = 0.0
-        return values
+            reached = values.any(axis=(0, 1))
+            if not reached.all():
+                return KernelBlock(rows, cols[reached], np.ascontiguousarray(
+                    values[:, :, reached]))
+        return KernelBlock(rows, cols, values)
 
     def _exact_block(self, rows: NDArray[np.int64], times: NDArray) -> KernelBlock:
         if self.n > EXACT_MAX_VERTICES:
@@ -352,7 +357,7 @@ class HeatKernel:
         cols = np.arange(self.n)
         # exp(-tS)[:, rows] = V diag(exp(-t lam)) V[rows].T
         columns = np.stack([(vec * np.exp(-t * lam)) @ vec[rows].T for t in times])
-        return KernelBlock(rows, cols, self._finish(rows, cols, columns))
+        return self._finish(rows, cols, columns)
 
     def patch_block(self, rows: NDArray[np.int64], times: NDArray, method: str) -> KernelBlock:
         """Kernel rows of a cluster, over its patch, by ``"chebyshev"`` or ``"rational"``."""
@@ -367,7 +372,7 @@ class HeatKernel:
             columns = rational_columns(S, patch.local_rows, times)
         else:
             raise ValueError(f"unknown method {method!r}")
-        return KernelBlock(patch.rows, patch.cols, self._finish(patch.rows, patch.cols, columns))
+        return self._finish(patch.rows, patch.cols, columns)
 
     def operator(self, t: float, *, method: str | None = None) -> sp.csr_matrix:
         """``H_t`` as a sparse matrix (entries below ``tol`` times the row maximum dropped).
@@ -466,10 +471,30 @@ def chebyshev_apply(S: sp.spmatrix, X: NDArray, times: NDArray, bound: float,
 
 def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
                       bound: float) -> NDArray[np.float32]:
-    """Columns ``local`` of ``exp(-t S)`` on a patch, ``(T, P, C)`` (single precision)."""
-    unit = np.zeros((S.shape[0], len(local)), dtype=np.float32)
-    unit[local, np.arange(len(local))] = 1.0
-    return chebyshev_apply(S, unit, times, bound)
+    """Columns ``local`` of ``exp(-t S)`` on a patch, ``(T, P, C)`` (single precision).
+
+    For one time, Clenshaw's recurrence ``b_k = c_k E + A b_{k+1} - b_{k+2}`` with ``A = 2Y``:
+    the unit columns ``E`` touch one entry each, so a step is one sparse product and one
+    subtraction, against three passes over the block for the forward recursion.
+    """
+    columns = np.arange(len(local))
+    if len(times) > 1:
+        unit = np.zeros((S.shape[0], len(local)), dtype=np.float32)
+        unit[local, columns] = 1.0
+        return chebyshev_apply(S, unit, times, bound)
+    coeffs = chebyshev_coefficients(times, bound)[0].astype(np.float32)
+    A = ((4.0 / bound) * S - 2.0 * sp.identity(S.shape[0])).astype(np.float32).tocsr()
+    later = np.zeros((S.shape[0], len(local)), dtype=np.float32)   # b_{k+2}
+    current = np.zeros_like(later)                                  # b_{k+1}
+    for k in range(len(coeffs) - 1, 0, -1):
+        step = A @ current
+        step -= later
+        step[local, columns] += coeffs[k]
+        later, current = current, step
+    out = 0.5 * (A @ current)
+    out -= later
+    out[local, columns] += coeffs[0]
+    return out[None]
 
 
 def rational_apply(S: sp.spmatrix, X: NDArray, times: NDArray, nodes: int = RATIONAL_NODES
