@@ -64,7 +64,7 @@ def test_filter_is_a_meshset_method_writing_quality_and_attributes():
                                engine.squared_modulus(engine.mahf(
                                    mesh.vertex_matrix(), mesh.face_matrix(),
                                    mesh.vertex_normal_matrix(), mesh.vertex_normal_matrix(),
-                                   figures["t"][1])), rtol=1e-9)
+                                   figures["t"][1])), rtol=1e-5)  # float32 kernel rows
     # running again overwrites instead of failing on existing attribute names
     again = ms.compute_scalar_by_mahf_per_vertex(signal="normals", t=5, k=2)
     assert again["k"] == 2
