@@ -58,8 +58,11 @@ def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
     del response
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    method = str(solver.figures.get("method", "-"))
+    if method.startswith(("chebyshev diffusion", "rational diffusion")):
+        method = "diffusion"  # the Laguerre variant: whole-signal heat diffusions
     return {"mesh": mesh, "vertices": len(vertices), "t_edge": t_edge, "variant": variant,
-            "laplacian": laplacian, "method": solver.figures.get("method", "-"),
+            "laplacian": laplacian, "method": method,
             "support": (solver.figures.get("mean_support") or [0])[0],
             "setup_s": setup, "filter_s": filtering, "mhw_s": baseline,
             "peak_mb": max(peak, children)}
