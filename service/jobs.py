@@ -8,9 +8,12 @@ they expire.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
+import os
 import shutil
+import signal
 import sqlite3
 import threading
 import time
@@ -105,6 +108,19 @@ def outcome(folder: Path, exitcode: int | None, settings: Settings) -> Finished:
     return Finished(False, status=int(status["status"]), detail=status["detail"])
 
 
+def stop_orphan(pid: int | None) -> None:
+    """Kill a previous service's worker process, if that pid is still one."""
+    if not pid:
+        return
+    try:
+        command = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return
+    if b"multiprocessing" in command or b"forkserver" in command:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+
 class JobStore:
     """Jobs in SQLite (``data_dir/jobs.sqlite``) and folders (``data_dir/jobs/<id>``)."""
 
@@ -174,8 +190,13 @@ class JobStore:
         return {row["state"]: row["n"] for row in rows}
 
     def recover(self) -> None:
-        """After a restart: re-queue interrupted jobs, or fail them with the reason."""
+        """After a restart: re-queue interrupted jobs, or fail them with the reason.
+
+        A worker of the previous service may outlive it (it was forked from the fork server):
+        it is stopped first, so that two processes never write one job's folder.
+        """
         for row in self.in_state("running"):
+            stop_orphan(row["pid"])
             if row["attempts"] < self.settings.max_attempts:
                 self.update(row["id"], state="queued", stage=None, progress=0.0)
             else:

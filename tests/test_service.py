@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import signal
 import socket
 import struct
@@ -346,7 +345,6 @@ def test_jobs_survive_a_restart_and_a_kill(tmp_path):
             time.sleep(0.1)
     finally:
         stop_service(process, signal.SIGKILL)
-    os.system(f"pkill -9 -f {data_dir} >/dev/null 2>&1")   # its orphaned worker, if any
     process = start_service(data_dir, port)
     try:
         assert httpx.get(f"{base}/v1/jobs/{job['job_id']}/result").content == before
