@@ -129,3 +129,23 @@ def test_whole_signal_diffusion_methods_agree():
     assert kernel.diffusion_method(times) == "chebyshev"
     with pytest.raises(ValueError, match="method must be chebyshev or rational, got 'x'"):
         kernel.diffuse(signal, times, method="x")
+
+
+def test_hop_ordered_patches_change_nothing():
+    """Restricting each Chebyshev step to the rows its terms can reach is exact."""
+    from pymeshlab_filters.engine.heat import chebyshev_columns
+    from pymeshlab_filters.engine.patches import hop_levels
+
+    vertices, faces = sphere_mesh(3)
+    kernel = HeatKernel(vertices, faces)
+    local = np.array([0, 5, 17])
+    levels = hop_levels(kernel.S, local)
+    assert (levels[local] == 0).all() and (levels >= 0).all()
+    order = np.argsort(levels, kind="stable")
+    position = np.empty_like(order)
+    position[order] = np.arange(len(order))
+    for times in ([0.01], [0.01, 0.05]):
+        plain = chebyshev_columns(kernel.S, local, np.array(times), kernel.bound)
+        ordered = chebyshev_columns(kernel.S[order][:, order], position[local], np.array(times),
+                                    kernel.bound, levels[order])
+        np.testing.assert_allclose(ordered[:, position], plain, atol=1e-6)

@@ -37,7 +37,7 @@ from scipy.special import ive
 from .geometry import as_vertices
 from .laplacian import laplacian
 from .parallel import default_workers, map_patches
-from .patches import Patch, make_patch, spatial_clusters
+from .patches import Patch, hop_levels, make_patch, spatial_clusters
 
 METHODS = ("auto", "exact", "chebyshev", "rational")
 MAX_CHEBYSHEV_DEGREE = 300
@@ -367,7 +367,15 @@ class HeatKernel:
             # The patch's spectrum lies inside the mesh's (Cauchy interlacing) and is often
             # narrower away from the worst triangles: a tighter bound is a lower degree.
             bound = min(self.bound, largest_eigenvalue(S)) if self._local_bounds else self.bound
-            columns = chebyshev_columns(S, patch.local_rows, times, bound)
+            # Order the patch by hops from the cluster; what no path reaches stays zero.
+            levels = hop_levels(S, patch.local_rows)
+            reached = np.flatnonzero(levels >= 0)
+            order = reached[np.argsort(levels[reached], kind="stable")]
+            position = np.empty(len(levels), np.int64)
+            position[order] = np.arange(len(order))
+            columns = chebyshev_columns(S[order][:, order], position[patch.local_rows], times,
+                                        bound, levels[order])
+            return self._finish(patch.rows, patch.cols[order], columns)
         elif method == "rational":
             columns = rational_columns(S, patch.local_rows, times)
         else:
@@ -469,31 +477,59 @@ def chebyshev_apply(S: sp.spmatrix, X: NDArray, times: NDArray, bound: float,
     return out
 
 
+def _row_prefix(A: sp.csr_matrix, rows: int) -> sp.csr_matrix:
+    """The first ``rows`` rows of a CSR matrix, sharing its arrays (no copy)."""
+    end = A.indptr[rows]
+    return sp.csr_matrix((A.data[:end], A.indices[:end], A.indptr[: rows + 1]),
+                         shape=(rows, A.shape[1]))
+
+
 def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
-                      bound: float) -> NDArray[np.float32]:
+                      bound: float, levels: NDArray[np.int64] | None = None
+                      ) -> NDArray[np.float32]:
     """Columns ``local`` of ``exp(-t S)`` on a patch, ``(T, P, C)`` (single precision).
 
-    For one time, Clenshaw's recurrence ``b_k = c_k E + A b_{k+1} - b_{k+2}`` with ``A = 2Y``:
-    the unit columns ``E`` touch one entry each, so a step is one sparse product and one
-    subtraction, against three passes over the block for the forward recursion.
+    ``levels``, when given, are the patch vertices' hop distances from ``local``, sorted
+    (the patch ordered by them): a degree-``m`` term of a unit column reaches ``m`` hops, so
+    each step multiplies only the rows it can reach — exact, and the early steps are cheap.
+    For one time, Clenshaw's recurrence ``b_k = c_k E + A b_{k+1} - b_{k+2}`` (``A = 2Y``,
+    ``E`` the unit columns): a step is one sparse product and one subtraction.
     """
-    columns = np.arange(len(local))
-    if len(times) > 1:
-        unit = np.zeros((S.shape[0], len(local)), dtype=np.float32)
-        unit[local, columns] = 1.0
-        return chebyshev_apply(S, unit, times, bound)
-    coeffs = chebyshev_coefficients(times, bound)[0].astype(np.float32)
-    A = ((4.0 / bound) * S - 2.0 * sp.identity(S.shape[0])).astype(np.float32).tocsr()
-    later = np.zeros((S.shape[0], len(local)), dtype=np.float32)   # b_{k+2}
-    current = np.zeros_like(later)                                  # b_{k+1}
-    for k in range(len(coeffs) - 1, 0, -1):
-        step = A @ current
-        step -= later
-        step[local, columns] += coeffs[k]
-        later, current = current, step
+    P, width = S.shape[0], len(local)
+    columns = np.arange(width)
+    coeffs = chebyshev_coefficients(times, bound).astype(np.float32)
+    degree = coeffs.shape[1] - 1
+    A = ((4.0 / bound) * S - 2.0 * sp.identity(P)).astype(np.float32).tocsr()
+    if levels is None:
+        reach = np.full(degree + 2, P)
+    else:
+        reach = np.searchsorted(levels, np.arange(degree + 2), side="right")
+    if len(times) > 1:  # the forward recursion, shared by every time
+        prev = np.zeros((P, width), np.float32)
+        prev[local, columns] = 1.0
+        cur = np.zeros_like(prev)
+        cur[: reach[1]] = 0.5 * (_row_prefix(A, reach[1]) @ prev)
+        out = coeffs[:, 0, None, None] * prev[None] + coeffs[:, 1, None, None] * cur[None]
+        for m in range(2, degree + 1):
+            rows = reach[m]
+            # prev's buffer (m - 2 hops) becomes T_m: rows beyond `rows` are still zero
+            np.subtract(_row_prefix(A, rows) @ cur, prev[:rows], out=prev[:rows])
+            prev, cur = cur, prev
+            for s in range(len(times)):
+                out[s, :rows] += coeffs[s, m] * cur[:rows]
+        return out
+    c = coeffs[0]
+    later = np.zeros((P, width), np.float32)    # b_{k+2}
+    current = np.zeros_like(later)              # b_{k+1}
+    for step, k in enumerate(range(degree, 0, -1)):
+        rows = reach[step]
+        # later's buffer (step - 2 hops) becomes b_k
+        np.subtract(_row_prefix(A, rows) @ current, later[:rows], out=later[:rows])
+        later[local, columns] += c[k]
+        later, current = current, later
     out = 0.5 * (A @ current)
     out -= later
-    out[local, columns] += coeffs[0]
+    out[local, columns] += c[0]
     return out[None]
 
 

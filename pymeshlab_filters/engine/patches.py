@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
@@ -84,3 +85,31 @@ def make_patch(cluster: NDArray[np.int64], points: NDArray[np.float64], tree: cK
     cols.sort()
     local = np.searchsorted(cols, cluster)
     return Patch(rows=cluster, cols=cols, local_rows=local)
+
+
+def hop_levels(S: sp.spmatrix, sources: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Hops from ``sources`` over the sparsity graph of ``S``; -1 where no path leads.
+
+    Parameters
+    ----------
+    S : (P, P) scipy.sparse
+    sources : (C,) int
+
+    Returns
+    -------
+    levels : (P,) int
+    """
+    pattern = sp.csr_matrix((np.ones(S.nnz, np.float32), S.indices, S.indptr), shape=S.shape) \
+        if sp.isspmatrix_csr(S) else sp.csr_matrix(S != 0, dtype=np.float32)
+    levels = np.full(S.shape[0], -1, dtype=np.int64)
+    levels[sources] = 0
+    frontier = np.zeros(S.shape[0], np.float32)
+    frontier[sources] = 1.0
+    hop = 0
+    while True:
+        hop += 1
+        found = (pattern @ frontier > 0) & (levels < 0)
+        if not found.any():
+            return levels
+        levels[found] = hop
+        frontier = found.astype(np.float32)
