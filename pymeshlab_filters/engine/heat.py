@@ -230,6 +230,7 @@ class HeatKernel:
         self.length_scale = self._length_scale()
         self._tree: cKDTree | None = None
         self._local_bounds: bool | None = None
+        self._lookup: NDArray[np.int64] | None = None
         self._eig: tuple[NDArray, NDArray] | None = None
 
     @property
@@ -292,7 +293,7 @@ class HeatKernel:
         ratios = []
         for rows in sample:
             patch = self.patch(rows, times)
-            ratios.append(largest_eigenvalue(self.S[patch.cols][:, patch.cols]) / self.bound)
+            ratios.append(largest_eigenvalue(self.submatrix(patch.cols)) / self.bound)
         return float(np.median(ratios)) < LOCAL_BOUND_RATIO
 
     def tree(self) -> cKDTree:
@@ -300,6 +301,25 @@ class HeatKernel:
         if self._tree is None:
             self._tree = cKDTree(self.points)
         return self._tree
+
+    def submatrix(self, cols: NDArray[np.int64]) -> sp.csr_matrix:
+        """``S[cols][:, cols]`` in time proportional to its rows' entries.
+
+        scipy's column indexing costs a pass over all N columns, which on a million-vertex
+        mesh is more than the patch's own work: the columns go through a lookup table instead.
+        """
+        if self._lookup is None:
+            self._lookup = np.full(self.n, -1, dtype=np.int64)
+        rows = self.S[cols]
+        self._lookup[cols] = np.arange(len(cols))
+        local = self._lookup[rows.indices]
+        self._lookup[cols] = -1
+        keep = local >= 0
+        # kept entries before each row's start: the new row pointer
+        indptr = np.concatenate([[0], np.cumsum(keep)])[rows.indptr]
+        out = sp.csr_matrix((rows.data[keep], local[keep], indptr), shape=(len(cols), len(cols)))
+        out.sort_indices()
+        return out
 
     def patch(self, rows: NDArray[np.int64], times: NDArray) -> Patch:
         """The patch the rows' kernel needs for these times."""
@@ -362,7 +382,7 @@ class HeatKernel:
     def patch_block(self, rows: NDArray[np.int64], times: NDArray, method: str) -> KernelBlock:
         """Kernel rows of a cluster, over its patch, by ``"chebyshev"`` or ``"rational"``."""
         patch = self.patch(rows, times)
-        S = self.S[patch.cols][:, patch.cols]
+        S = self.submatrix(patch.cols)
         if method == "chebyshev":
             # The patch's spectrum lies inside the mesh's (Cauchy interlacing) and is often
             # narrower away from the worst triangles: a tighter bound is a lower degree.
