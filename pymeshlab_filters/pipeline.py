@@ -84,7 +84,7 @@ Stage = Callable[[str, float], None]
 # Seconds per kernel entry of the paper variant on one core of this project's machines
 # (measured: 28k bunny and 86k face scan at t = 10 h², Chebyshev method); an order of
 # magnitude for meshes the rational method needs, which cost a few times more.
-SECONDS_PER_ENTRY = 3.5e-7
+SECONDS_PER_ENTRY = 2.5e-7
 
 
 @dataclass
