@@ -231,6 +231,7 @@ class HeatKernel:
         self._tree: cKDTree | None = None
         self._local_bounds: bool | None = None
         self._lookup: NDArray[np.int64] | None = None
+        self._renumbered: tuple[sp.csr_matrix, NDArray[np.int64]] | None = None
         self._eig: tuple[NDArray, NDArray] | None = None
 
     @property
@@ -277,6 +278,7 @@ class HeatKernel:
         k-d tree, and whether patches get their own spectral bound.
         """
         self.tree()
+        self._spatial()
         clusters = spatial_clusters(self.points, self.cluster_size or
                                     CLUSTER_SIZES.get(method, 64))
         if method == "chebyshev" and times is not None and self._local_bounds is None:
@@ -308,18 +310,30 @@ class HeatKernel:
         scipy's column indexing costs a pass over all N columns, which on a million-vertex
         mesh is more than the patch's own work: the columns go through a lookup table instead.
         """
+        spatial, rank = self._spatial()
         if self._lookup is None:
             self._lookup = np.full(self.n, -1, dtype=np.int64)
-        rows = self.S[cols]
-        self._lookup[cols] = np.arange(len(cols))
+        # rows of a spatially numbered copy: a patch's rows lie close together in memory
+        ids = rank[cols]
+        rows = spatial[ids]
+        self._lookup[ids] = np.arange(len(cols))
         local = self._lookup[rows.indices]
-        self._lookup[cols] = -1
+        self._lookup[ids] = -1
         keep = local >= 0
         # kept entries before each row's start: the new row pointer
         indptr = np.concatenate([[0], np.cumsum(keep)])[rows.indptr]
         out = sp.csr_matrix((rows.data[keep], local[keep], indptr), shape=(len(cols), len(cols)))
         out.sort_indices()
         return out
+
+    def _spatial(self) -> tuple[sp.csr_matrix, NDArray[np.int64]]:
+        """``S`` renumbered in spatial order (k-d leaves), and each vertex's new number."""
+        if self._renumbered is None:
+            order = np.concatenate(spatial_clusters(self.points, 64))
+            rank = np.empty(self.n, np.int64)
+            rank[order] = np.arange(self.n)
+            self._renumbered = (self.S[order][:, order].tocsr(), rank)
+        return self._renumbered
 
     def patch(self, rows: NDArray[np.int64], times: NDArray) -> Patch:
         """The patch the rows' kernel needs for these times."""
