@@ -89,18 +89,19 @@ def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
                     "for /v1/filter): POST it to /v1/jobs, use a smaller t, or variant "
                     "'laguerre'")
 
-        result = work / "result.ply"
-        ms, figures = run(source, result, options, stage=progress, budget=budget)
         if output_format == "obj":
-            from pymeshlab_filters.io import save_result
-
+            # the OBJ with its MTL and texture is written once, into a folder to zip
             folder_obj = work / "obj"
             folder_obj.mkdir(exist_ok=True)
-            save_result(ms, folder_obj / f"{source.stem}_mahf.obj", figures["attributes"])
+            _, figures = run(source, folder_obj / f"{source.stem}_mahf.obj", options,
+                             stage=progress, budget=budget)
             result = work / "result.zip"
             with zipfile.ZipFile(result, "w", zipfile.ZIP_DEFLATED) as archive:
                 for item in sorted(folder_obj.iterdir()):
                     archive.write(item, item.name)
+        else:
+            result = work / "result.ply"
+            _, figures = run(source, result, options, stage=progress, budget=budget)
         status = {"ok": True, "figures": figures, "result": result.name}
     except MemoryError:
         status = {"ok": False, "status": 422,
