@@ -39,7 +39,7 @@ def set_vertex_attribute(ms: pymeshlab.MeshSet, name: str, values: ArrayLike) ->
     ms.compute_new_custom_scalar_attribute_per_vertex(name=name, expr=scratch)
 
 
-def set_vertex_colours(ms: pymeshlab.MeshSet, rgb: ArrayLike) -> None:
+def set_vertex_colors(ms: pymeshlab.MeshSet, rgb: ArrayLike) -> None:
     """Set the current mesh's vertex colours from an ``(N, 3)`` array in ``[0, 1]``."""
     array = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
     names = []

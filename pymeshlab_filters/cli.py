@@ -7,11 +7,14 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Literal, get_args, get_origin
 
-from . import engine
-from .pipeline import FILTERS, Params, run
+from pydantic import ValidationError
+
+from mahf.params import RunParams
+
+from .pipeline import run
 from .render import VIEWS, render
-from .signals import SIGNALS
 
 DEFAULT_MESH = "bunny10k_textured.obj"
 
@@ -26,6 +29,34 @@ def bundled_mesh(name: str = DEFAULT_MESH) -> Path:
     return path
 
 
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """One option per field of :class:`mahf.params.RunParams`: its name with dashes, its
+    type, choices, default and description (the model is the only definition)."""
+    for name, info in RunParams.model_fields.items():
+        flag = "--" + name.replace("_", "-")
+        kind, default = info.annotation, info.default
+        text = info.description or ""
+        if get_origin(kind) is Literal:
+            p.add_argument(flag, choices=get_args(kind), default=default,
+                           help=f"{text} (default {default})")
+        elif kind is bool:
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                           help=text)
+        elif get_origin(kind) is list:
+            p.add_argument(flag, type=float, nargs="+", default=default, metavar="T",
+                           help=f"{text} (default {' '.join(f'{v:g}' for v in default)})")
+        elif kind in (int, float):
+            p.add_argument(flag, type=kind, default=default,
+                           help=f"{text} (default {default:g})")
+        else:
+            p.add_argument(flag, default=default, help=text)
+
+
+def run_params(args: argparse.Namespace) -> RunParams:
+    """The parsed options as :class:`RunParams` (pydantic checks every limit)."""
+    return RunParams(**{name: getattr(args, name) for name in RunParams.model_fields})
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="mahf",
@@ -38,35 +69,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="output .ply (quality + attributes) or .obj "
                                           "(texture + vertex colours); default "
                                           "<name>_mahf.ply in the working directory")
-    p.add_argument("--signal", help=f"{', '.join(SIGNALS)} or a per-vertex attribute / PLY "
-                                    "property name (default: fusion for textured or coloured "
-                                    "meshes, else normals)")
-    p.add_argument("--t", type=float, nargs="+", default=[10.0], metavar="T",
-                   help="heat time(s), several for several scales (default: 10)")
-    p.add_argument("--t-unit", choices=("edge", "absolute"), default="edge",
-                   help="t in mean edge lengths squared (default) or in the mesh's units²")
-    p.add_argument("--k", type=int, default=1, help="harmonic order 0..8 (1 edges, 2 corners, "
-                                                    "3 forks, 4 crosses; default 1)")
-    p.add_argument("--beta", type=float, default=1 / 3,
-                   help="weight of R²_N in the fusion R²_L + beta R²_N (default 1/3)")
-    p.add_argument("--laplacian", choices=engine.KINDS, default="cotan",
-                   help="Laplace–Beltrami discretization (default cotan; robust for poor scans)")
-    p.add_argument("--method", choices=engine.METHODS, default="auto",
-                   help="how the heat kernel is computed (default auto)")
-    p.add_argument("--variant", choices=engine.VARIANTS, default="paper",
-                   help="paper: heat kernel x exp(ik theta); laguerre: x (rho e^i theta)^k, "
-                        "linear time")
-    p.add_argument("--filter", choices=FILTERS, default="mahf",
-                   help="mahf, or mhw (the isotropic Mexican-hat baseline)")
-    p.add_argument("--centred", action="store_true",
-                   help="filter s_j - s_i: no response to constant signals at borders and thin "
-                        "parts (the paper's filter has a little)")
-    p.add_argument("--tol", type=float, default=1e-4, help="kernel truncation (default 1e-4)")
-    p.add_argument("--min-component-faces", type=int, default=0,
-                   help="drop connected components with fewer faces (default 0: keep all)")
-    p.add_argument("--no-repair", action="store_true", help="skip non-manifold repair")
-    p.add_argument("--colours", action="store_true",
-                   help="also store vertex colours from the quality in a PLY output")
+    add_run_options(p)
     p.add_argument("--png", help="picture path (default: the output's name with .png)")
     p.add_argument("--no-png", action="store_true", help="do not render a picture")
     p.add_argument("--view", choices=tuple(VIEWS), default="front", help="picture view")
@@ -109,11 +112,13 @@ class ProgressBar:
 def filter_command(args: argparse.Namespace) -> int:
     source = Path(args.input) if args.input else bundled_mesh()
     output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_mahf.ply"
-    params = Params(signal=args.signal, t=args.t, t_unit=args.t_unit, k=args.k, beta=args.beta,
-                    laplacian=args.laplacian, method=args.method, variant=args.variant,
-                    tol=args.tol, centred=args.centred, filter=args.filter,
-                    min_component_faces=args.min_component_faces,
-                    repair_non_manifold=not args.no_repair, colours=args.colours)
+    try:
+        params = run_params(args)
+    except ValidationError as error:
+        first = error.errors()[0]
+        flag = "--" + "-".join(str(part) for part in first["loc"][:1]).replace("_", "-")
+        print(f"mahf: error: {flag}: {first['msg']}", file=sys.stderr)
+        return 2
     progress = ProgressBar(not args.quiet and sys.stderr.isatty())
 
     def show(cost) -> None:

@@ -203,15 +203,15 @@ def make_figures(folder: Path, log: Callable[[str], None] = print) -> Path:
     lum = luminance(bunny.ms.current_mesh())
     book.add("Fig. 9 — luminance of the texture", "fig9a_luminance.png", bunny, lum,
              "texture luminance (Rec. 709)", "TextureDouble_A.png", label="Y", colormap="gray")
-    for centred in (False, True):
-        out = solver.responses({"lum": lum, "n": bunny.normals}, t10, 1, centred=centred)
+    for centered in (False, True):
+        out = solver.responses({"lum": lum, "n": bunny.normals}, t10, 1, centered=centered)
         r2l = engine.squared_modulus(out["lum", t10, 1])
         r2n = engine.squared_modulus(out["n", t10, 1])
-        how, tag = ("centred: s_j - s_i", "_centred") if centred else ("the paper's filter", "")
+        how, tag = ("centered: s_j - s_i", "_centered") if centered else ("the paper's filter", "")
         book.add("Fig. 9 — luminance of the texture", f"fig9b_r2_luminance{tag}.png", bunny,
-                 r2l, f"R²_L, t = 10 ({how})", f"t=10, k=1, centred={centred}", label="R²_L")
+                 r2l, f"R²_L, t = 10 ({how})", f"t=10, k=1, centered={centered}", label="R²_L")
         book.add("Fig. 10 — fusion", f"fig10_fusion{tag}.png", bunny, r2l + r2n / 3,
-                 f"R²_L + β R²_N, β = 1/3 ({how})", f"t=10, k=1, beta=1/3, centred={centred}")
+                 f"R²_L + β R²_N, β = 1/3 ({how})", f"t=10, k=1, beta=1/3, centered={centered}")
     return book.write_index()
 
 

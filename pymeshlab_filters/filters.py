@@ -95,8 +95,8 @@ def _check_common(beta: float, attribute: str) -> None:
 def compute_scalar_by_mahf_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
     t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "cotan",
-    method: str = "auto", variant: str = "paper", tol: float = 1e-4, centred: bool = False,
-    attribute: str = "mahf", progress: Progress | None = None,
+    method: str = "auto", variant: str = "paper", tol: float = 1e-4, centered: bool = False,
+    attribute: str = "mahf", progress: Progress | None = None, workers: int | None = None,
 ) -> dict[str, Any]:
     """Multiscale anisotropic harmonic filter of a per-vertex signal; quality = ``R²``.
 
@@ -116,10 +116,11 @@ def compute_scalar_by_mahf_per_vertex(
     method : {"auto", "exact", "chebyshev", "rational"}, how kernel rows are computed
     variant : {"paper", "laguerre"}
     tol : float, kernel truncation relative to each row's maximum
-    centred : bool, filter ``s_j - s_i`` so that constant signals give exactly zero (the
+    centered : bool, filter ``s_j - s_i`` so that constant signals give exactly zero (the
         paper's filter, ``False``, responds a little to constants at borders and thin parts)
     attribute : str, prefix of the custom attributes written
     progress : callable(done, total), optional, called as kernel patches complete
+    workers : int, optional, processes for the kernel patches (default: the usable cores)
 
     Returns
     -------
@@ -142,8 +143,9 @@ def compute_scalar_by_mahf_per_vertex(
     times, h = absolute_times(t, t_unit, vertices, faces)
     k = engine.filters.check_order(k)
     signals = _signals_for(mesh, signal)
-    solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method)
-    responses = solver.responses(signals, times, k, variant=variant, centred=centred,
+    solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method,
+                                 workers=workers)
+    responses = solver.responses(signals, times, k, variant=variant, centered=centered,
                                  progress=progress)
     user_times = engine.heat.as_times(t)
     attributes: dict[str, NDArray] = {}
@@ -172,7 +174,7 @@ def compute_scalar_by_mahf_per_vertex(
     assert quality is not None
     _write_attributes(ms, attributes, quality)
     return {
-        "filter": "mahf", "signal": signal, "k": k, "variant": variant, "centred": centred,
+        "filter": "mahf", "signal": signal, "k": k, "variant": variant, "centered": centered,
         "t": times.tolist(), "sigma": np.sqrt(2 * times).tolist(),
         "t_edge": (times / h**2).tolist(), "mean_edge_length": h,
         "mean_support": solver.figures.get("mean_support"),

@@ -8,7 +8,7 @@ import numpy as np
 import pymeshlab
 from numpy.typing import NDArray
 
-from .attributes import set_vertex_colours
+from .attributes import set_vertex_colors
 
 MESH_SUFFIXES = (".ply", ".obj")
 # PLY vertex properties pymeshlab itself reads; any other numeric one becomes an attribute.
@@ -98,17 +98,17 @@ def colour_by_quality(ms: pymeshlab.MeshSet, *, colormap: str = "viridis",
     if high <= low:
         high = low + 1.0
     rgba = colormaps[colormap](np.clip((quality - low) / (high - low), 0.0, 1.0))
-    set_vertex_colours(ms, rgba[:, :3])
+    set_vertex_colors(ms, rgba[:, :3])
     return float(low), float(high)
 
 
 def save_result(ms: pymeshlab.MeshSet, path: str | Path, attributes: list[str], *,
-                colours: bool = False) -> Path:
+                colors: bool = False) -> Path:
     """Write the current mesh with its quality and the given custom attributes.
 
     ``.ply``: binary, ``property double quality`` plus one double property per attribute,
     normals, texture coordinates and the texture name kept; vertex colours from the quality
-    when ``colours``. ``.obj``: vertex colours from the quality, the texture (MTL + image)
+    when ``colors``. ``.obj``: vertex colours from the quality, the texture (MTL + image)
     kept beside it.
 
     Raises
@@ -121,9 +121,9 @@ def save_result(ms: pymeshlab.MeshSet, path: str | Path, attributes: list[str], 
     if suffix not in MESH_SUFFIXES:
         raise ValueError(f"unsupported output format {path.suffix!r}: use .ply or .obj")
     mesh = ms.current_mesh()
-    if colours or suffix == ".obj":
+    if colors or suffix == ".obj":
         colour_by_quality(ms)
-    options: dict[str, object] = {"save_vertex_color": colours or suffix == ".obj",
+    options: dict[str, object] = {"save_vertex_color": colors or suffix == ".obj",
                                   "save_vertex_normal": True}
     point_cloud = mesh.face_number() == 0
     has_wedge = mesh.has_wedge_tex_coord() and not point_cloud

@@ -1,19 +1,26 @@
-"""The FastAPI application: ``create_app(settings)``."""
+"""The FastAPI application: ``create_app(settings)``.
+
+The API process imports neither pymeshlab nor numpy nor scipy: it streams uploads to disk,
+checks them, and hands the computing to child processes (:mod:`service.runner`).
+"""
 
 from __future__ import annotations
 
+import asyncio
 from contextlib import asynccontextmanager
+from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import FastAPI
-from starlette.types import ASGIApp, Receive, Scope, Send
-
-import pymeshlab_filters
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from . import problems
 from .config import Settings
-from .jobs import Dispatcher, JobStore, Runner
+from .dispatcher import Dispatcher
 from .routers import filter as filter_router
 from .routers import health, jobs
+from .runner import Runner
+from .store import JobStore
+from .uploads import UploadError
 
 DESCRIPTION = """
 Multiscale Anisotropic Harmonic Filters over HTTP. Upload a PLY or OBJ mesh (with its MTL and
@@ -25,12 +32,21 @@ for small meshes; `/v1/jobs` takes any size and keeps the result. Errors are
 """
 
 
-class BodyLimit:
-    """Refuse request bodies over a size with 413 before they are stored."""
+def package_version() -> str:
+    try:
+        return version("pymeshlab-mahf")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        return "0+unknown"
 
-    def __init__(self, app: ASGIApp, limit: int) -> None:
+
+class RequestLimits:
+    """Bodies over ``limit`` bytes get 413 (declared or, when chunked, as they arrive); a
+    body that pauses for more than ``idle`` seconds gets 408."""
+
+    def __init__(self, app: ASGIApp, limit: int, idle: float) -> None:
         self.app = app
         self.limit = limit
+        self.idle = idle
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -43,16 +59,20 @@ class BodyLimit:
             return
         seen = 0
 
-        async def counted() -> dict:
+        async def limited() -> Message:
             nonlocal seen
-            message = await receive()
+            try:
+                message = await asyncio.wait_for(receive(), self.idle)
+            except TimeoutError:
+                raise UploadError(408, f"the request body stalled for more than "
+                                       f"{self.idle:g} s") from None
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.limit:
-                    raise problems.UploadError(413, "the request is larger than the limit")
+                    raise UploadError(413, f"the request is larger than {self.limit} bytes")
             return message
 
-        await self.app(scope, counted, send)
+        await self.app(scope, limited, send)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -69,8 +89,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             dispatcher.stop()
 
-    app = FastAPI(title="MAHF service", version=pymeshlab_filters.__version__,
-                  description=DESCRIPTION, lifespan=lifespan)
+    app = FastAPI(title="MAHF service", version=package_version(), description=DESCRIPTION,
+                  lifespan=lifespan)
     app.state.settings = settings
     app.state.store = store
     app.state.runner = runner
@@ -80,5 +100,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(filter_router.router)
     app.include_router(jobs.router)
     # multipart overhead on top of the files themselves
-    app.add_middleware(BodyLimit, limit=settings.max_upload_bytes + (1 << 20))
+    app.add_middleware(RequestLimits, limit=settings.max_upload_bytes + (1 << 20),
+                       idle=settings.body_timeout_s)
     return app

@@ -32,3 +32,19 @@ class Settings(BaseSettings):
     sync_time_limit_s: float = Field(120.0, gt=0, description="wall time of /v1/filter")
     result_ttl_s: float = Field(7 * 24 * 3600.0, gt=0, description="results kept this long")
     max_attempts: int = Field(2, ge=1, description="runs of a job interrupted by a restart")
+    load_time_limit_s: float = Field(60.0, gt=0, description="wall time of reading and "
+                                     "cleaning one mesh, within the computation's")
+    slot_wait_s: float = Field(30.0, gt=0, description="how long /v1/filter waits for a free "
+                               "worker before answering 503")
+    engine_workers: int | None = Field(None, ge=1, le=256, description="processes one "
+                                       "computation uses (default: cores / workers)")
+    worker_nice: int = Field(0, ge=0, le=19, description="niceness of computations (0: a "
+                             "fair share of the cores beside other programs)")
+    max_data_bytes: int = Field(20 * 2**30, ge=1, description="disk the jobs may hold in "
+                                "all; new work is refused with 507 when it is reached")
+    header_timeout_s: float = Field(10.0, gt=0, description="time to send a request's "
+                                    "headers before the connection is closed")
+    body_timeout_s: float = Field(20.0, gt=0, description="longest pause while a request "
+                                  "body arrives before 408")
+    public_url: str | None = Field(None, description="absolute base URL for result links "
+                                   "(default: links relative to the service's root)")

@@ -34,7 +34,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as error:
         print(f"mahf-service: error: {error}", file=sys.stderr)
         return 1
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+    from .server import protocol
+
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
+                http=protocol(settings.header_timeout_s), timeout_keep_alive=5)
     return 0
 
 

@@ -1,56 +1,11 @@
-"""Request and response models (pydantic), with limits, descriptions and examples."""
+"""Response models (pydantic), with limits, descriptions and examples. The request's
+``params`` model is :class:`mahf.params.ServiceParams`, the run's one definition."""
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
-
-from pymeshlab_filters.pipeline import Params
-
-
-class FilterParams(BaseModel):
-    """The ``params`` field of an upload: the command line's names and defaults."""
-
-    model_config = ConfigDict(extra="forbid", json_schema_extra={
-        "examples": [{"signal": "luminance", "t": [5, 10], "k": 1},
-                     {"signal": "normals", "t": [10], "laplacian": "robust"}]})
-
-    signal: str | None = Field(
-        None, pattern=r"^[A-Za-z_][A-Za-z0-9_]{0,63}$",
-        description="normals, luminance, fusion, quality, or a per-vertex PLY property; "
-                    "default: fusion for textured or coloured meshes, else normals")
-    t: list[float] = Field([10.0], min_length=1, max_length=8,
-                           description="heat time(s); several give one attribute per scale")
-    t_unit: Literal["edge", "absolute"] = Field(
-        "edge", description="t in mean edge lengths squared, or in the mesh's units²")
-    k: int = Field(1, ge=0, le=8, description="harmonic order")
-    beta: float = Field(1 / 3, ge=0, le=1000, description="weight of R²_N in the fusion")
-    laplacian: Literal["cotan", "robust", "knn", "graph"] = "cotan"
-    method: Literal["auto", "exact", "chebyshev", "rational"] = "auto"
-    variant: Literal["paper", "laguerre"] = "paper"
-    filter: Literal["mahf", "mhw"] = "mahf"
-    tol: float = Field(1e-4, ge=1e-8, le=0.1, description="kernel truncation")
-    centred: bool = Field(False, description="filter s_j - s_i (no response to constants)")
-    min_component_faces: int = Field(0, ge=0, le=10_000_000,
-                                     description="drop smaller connected components")
-    repair_non_manifold: bool = True
-    colours: bool = Field(False, description="vertex colours from the quality in the PLY")
-    format: Literal["ply", "obj"] = Field(
-        "ply", description="ply: binary PLY with quality; obj: zip of OBJ + MTL + texture")
-
-    @field_validator("t")
-    @classmethod
-    def positive_times(cls, values: list[float]) -> list[float]:
-        for value in values:
-            if not (0 < value <= 1e12):
-                raise ValueError("every t must be positive and finite")
-        return values
-
-    def pipeline_params(self) -> Params:
-        data = self.model_dump(exclude={"format"})
-        return Params(**data)
-
+from pydantic import BaseModel, ConfigDict, Field
 
 JobState = Literal["queued", "running", "done", "failed", "cancelled"]
 
@@ -72,7 +27,8 @@ class JobStatus(BaseModel):
     attempts: int = 0
     figures: dict[str, Any] | None = None
     error: str | None = None
-    result: str | None = Field(None, description="URL of the result once done")
+    result: str | None = Field(None, description="URL of the result once done (relative to "
+                                                 "the service unless MAHF_PUBLIC_URL is set)")
 
 
 class Health(BaseModel):

@@ -2,10 +2,17 @@
 
 A request's files land in a fresh folder under bare names. A zip is unpacked member by member
 (no absolute names, ``..``, links or nested zips; caps on members, sizes and compression
-ratio); OBJ ``mtllib``, MTL ``map_*`` and PLY ``TextureFile`` references are rewritten to bare
-names that must be in the upload; PLY headers are checked against the file size and the
-vertex/face caps; OBJ face indices are checked; texture sizes are read from their headers
-before anything decodes them.
+ratio). Then every file pymeshlab will read is **rewritten from an allow-list**: OBJ, MTL and
+PLY-header lines that are recognised and checked are written out in canonical form, with every
+file reference reduced to a bare name that is in the upload; every other line is dropped, and
+a line with a control character, or longer than :data:`MAX_LINE` bytes, refuses the upload.
+No spelling the checks do not know (a NUL inside a keyword, ``obj_info TextureFile``,
+``TextureFile:`` without a space) can reach a reader, because only the canonical lines do.
+
+PLY headers are checked against the file size and the caps (every element needs a property,
+so a body must hold what the header declares); OBJ counts and face indices are checked;
+texture sizes are read from their headers before anything decodes them. Files are read and
+written in chunks: memory stays bounded whatever the size.
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ import re
 import shutil
 import stat
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO
@@ -25,14 +32,30 @@ MESHES = {".ply", ".obj"}
 IMAGES = {".png", ".jpg", ".jpeg"}
 ALLOWED = MESHES | IMAGES | {".mtl"}
 CHUNK = 1 << 20
-_NAME = re.compile(r"^[^\x00-\x1f/\\:*?\"<>|]{1,200}$")
+MAX_LINE = 8192          # bytes of one OBJ or MTL line
+MAX_NAME_BYTES = 255     # a file name, in UTF-8 (what the file system takes)
+MAX_MTLLIB = 16          # material libraries one OBJ may name
+MAX_MTL_BYTES = 16 << 20
+MAX_PLY_ELEMENTS = 16
+MAX_PLY_PROPERTIES = 256
+_NAME = re.compile(r"^[^\x00-\x1f\x7f/\\:*?\"<>|]+$")
+_CONTROL = re.compile(rb"[\x00-\x08\x0a-\x1f\x7f]")
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+_INDEX = re.compile(r"^-?\d{1,10}$")
+_PLY_WORD = re.compile(r"^[!-~]{1,64}$")
 _MAGIC = {".png": (b"\x89PNG\r\n\x1a\n",), ".jpg": (b"\xff\xd8\xff",),
           ".jpeg": (b"\xff\xd8\xff",)}
-_MTL_MAPS = ("map_ka", "map_kd", "map_ks", "map_ns", "map_d", "map_bump", "bump", "disp",
-             "decal", "refl", "map_pr", "map_pm", "map_ps", "map_ke", "norm")
+# MTL statements pymeshlab uses, in canonical spelling, with how many numbers they take
+_MTL_NUMBERS = {"ka": ("Ka", 3), "kd": ("Kd", 3), "ks": ("Ks", 3), "ke": ("Ke", 3),
+                "ns": ("Ns", 1), "ni": ("Ni", 1), "d": ("d", 1), "tr": ("Tr", 1),
+                "illum": ("illum", 1)}
+# texture-map options (MTL spec) and how many arguments each takes at most
+_MAP_OPTIONS = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1,
+                "-imfchan": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1, "-type": 1}
 PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
              "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4,
              "float32": 4, "double": 8, "float64": 8}
+PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 
 
 class UploadError(Exception):
@@ -58,8 +81,10 @@ class Upload:
 
 def bare_name(name: str, *, what: str = "file name") -> str:
     """A client's file name as a bare name, or UploadError: no folders, ``..`` or oddities."""
-    if not name or not _NAME.match(name) or name in (".", "..") or name.startswith("."):
+    if not name or not _NAME.match(name) or name.startswith(".") or name != name.strip():
         raise UploadError(400, f"{what} {name!r} is not a plain file name")
+    if len(name.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES:
+        raise UploadError(400, f"{what} {name[:40]!r}… is longer than {MAX_NAME_BYTES} bytes")
     return name
 
 
@@ -67,14 +92,15 @@ def _suffix(name: str) -> str:
     return PurePosixPath(name).suffix.lower()
 
 
-def _check_suffix(name: str) -> None:
+def check_suffix(name: str) -> None:
+    """UploadError(415) unless ``name`` is a mesh, material library or texture."""
     if _suffix(name) not in ALLOWED:
         raise UploadError(415, f"{name!r}: unsupported file type; send .ply or .obj meshes "
                                "with .mtl and .png/.jpg textures, or one .zip of them")
 
 
-def _copy_limited(source: BinaryIO, target: Path, budget: int, what: str) -> int:
-    """Copy at most ``budget`` bytes; UploadError(413) beyond."""
+def copy_limited(source: BinaryIO, target: Path, budget: int, what: str) -> int:
+    """Copy at most ``budget`` bytes into a new file; UploadError(413) beyond."""
     written = 0
     with open(target, "xb") as out:
         while chunk := source.read(CHUNK):
@@ -93,30 +119,31 @@ def store_files(files: Iterable[tuple[str, BinaryIO]], folder: Path, settings: S
     if not items:
         raise UploadError(400, "no file was uploaded (send the mesh as 'files')")
     names = [bare_name(name) for name, _ in items]
-    if len(items) == 1 and _suffix(names[0]) == ".zip":
-        total = _unzip(items[0][1], folder, settings)
-    else:
-        if len(items) > settings.max_files:
-            raise UploadError(413, f"{len(items)} files in one upload (limit "
-                                   f"{settings.max_files})")
-        total = 0
-        for name, stream in items:
-            if _suffix(name) == ".zip":
+    if len(items) > settings.max_files:
+        raise UploadError(413, f"{len(items)} files in one upload (limit {settings.max_files})")
+    total = 0
+    for name, (_, stream) in zip(names, items, strict=True):
+        if _suffix(name) == ".zip":
+            if len(items) > 1:
                 raise UploadError(400, "send one .zip alone, not beside other files")
-            _check_suffix(name)
-            if (folder / name).exists():
-                raise UploadError(400, f"{name!r} was uploaded twice")
-            total += _copy_limited(stream, folder / name, settings.max_upload_bytes - total,
-                                   "the upload")
+            copy_limited(stream, folder / ".upload.zip", settings.max_upload_bytes, "the zip")
+            total = unpack_zip(folder, settings)
+            break
+        check_suffix(name)
+        if (folder / name).exists():
+            raise UploadError(400, f"{name!r} was uploaded twice")
+        total += copy_limited(stream, folder / name, settings.max_upload_bytes - total,
+                              "the upload")
     return check_folder(folder, settings, total)
 
 
-def _unzip(stream: BinaryIO, folder: Path, settings: Settings) -> int:
+def unpack_zip(folder: Path, settings: Settings) -> int:
+    """Unpack ``folder/.upload.zip`` into ``folder`` under bare names; returns the bytes."""
     archive_path = folder / ".upload.zip"
-    _copy_limited(stream, archive_path, settings.max_upload_bytes, "the zip")
     try:
+        # names are decoded as the archive is opened: invalid UTF-8 fails here
         archive = zipfile.ZipFile(archive_path)
-    except (zipfile.BadZipFile, OSError):
+    except Exception:
         raise UploadError(400, "the .zip is not a readable zip archive") from None
     total = 0
     with archive:
@@ -129,22 +156,24 @@ def _unzip(stream: BinaryIO, folder: Path, settings: Settings) -> int:
             name = info.filename
             parts = PurePosixPath(name.replace("\\", "/")).parts
             if name.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", name) or ".." in parts:
-                raise UploadError(400, f"zip member {name!r} points outside the archive")
+                raise UploadError(400, f"zip member {name[:80]!r} points outside the archive")
             if stat.S_ISLNK(info.external_attr >> 16):
-                raise UploadError(400, f"zip member {name!r} is a link")
+                raise UploadError(400, f"zip member {name[:80]!r} is a link")
             if info.is_dir():
                 continue
+            if not parts:
+                raise UploadError(400, f"zip member {name[:80]!r} has no file name")
             files += 1
             if files > settings.max_files:
                 raise UploadError(413, f"the zip holds more than {settings.max_files} files")
             base = bare_name(parts[-1], what="zip member")
             if _suffix(base) == ".zip":
-                raise UploadError(400, f"zip member {name!r} is itself a zip")
-            _check_suffix(base)
+                raise UploadError(400, f"zip member {name[:80]!r} is itself a zip")
+            check_suffix(base)
             if info.flag_bits & 0x1:
-                raise UploadError(400, f"zip member {name!r} is encrypted")
+                raise UploadError(400, f"zip member {name[:80]!r} is encrypted")
             if info.file_size > max(info.compress_size, 1) * settings.max_zip_ratio:
-                raise UploadError(413, f"zip member {name!r} expands more than "
+                raise UploadError(413, f"zip member {name[:80]!r} expands more than "
                                        f"{settings.max_zip_ratio:g} times")
             total += info.file_size
             if total > settings.max_unpacked_bytes:
@@ -155,16 +184,44 @@ def _unzip(stream: BinaryIO, folder: Path, settings: Settings) -> int:
             try:
                 with archive.open(info) as member:
                     # the declared size is not trusted: the copy stops at it
-                    _copy_limited(member, target, info.file_size, f"zip member {name!r}")
-            except (zipfile.BadZipFile, OSError, EOFError, NotImplementedError):
-                raise UploadError(400, f"zip member {name!r} could not be unpacked") from None
+                    copy_limited(member, target, info.file_size, f"zip member {name[:80]!r}")
+            except UploadError:
+                raise
+            except Exception:  # corrupt deflate, bzip2 or lzma data, bad CRC, odd methods
+                raise UploadError(400, f"zip member {name[:80]!r} could not be unpacked"
+                                  ) from None
     archive_path.unlink()
     return total
 
 
+def safe_names(folder: Path) -> dict[str, str]:
+    """Rename files whose names have white space (which OBJ/MTL/PLY lines cannot carry) to
+    names with ``_``; returns every present name mapped to its name on disk."""
+    mapping = {}
+    taken = {p.name for p in folder.iterdir()}
+    for path in sorted(folder.iterdir()):
+        if not path.is_file():
+            continue
+        name = path.name
+        if re.search(r"\s", name):
+            stem, suffix = PurePosixPath(name).stem, PurePosixPath(name).suffix
+            base = re.sub(r"\s+", "_", stem)
+            safe, number = base + suffix, 1
+            while safe in taken:
+                number += 1
+                safe = f"{base}_{number}{suffix}"
+            path.rename(folder / safe)
+            taken.add(safe)
+            mapping[name] = safe
+        else:
+            mapping[name] = name
+    return mapping
+
+
 def check_folder(folder: Path, settings: Settings, total: int) -> Upload:
     """Check and rewrite the files of an upload folder; returns the :class:`Upload`."""
-    present = {p.name for p in folder.iterdir() if p.is_file()}
+    names = safe_names(folder)
+    present = set(names.values())
     meshes = sorted(n for n in present if _suffix(n) in MESHES)
     if not meshes:
         raise UploadError(415, "the upload holds no .ply or .obj mesh")
@@ -175,79 +232,196 @@ def check_folder(folder: Path, settings: Settings, total: int) -> Upload:
         if _suffix(name) in IMAGES:
             check_image(folder / name, settings)
         elif _suffix(name) == ".mtl":
-            rewrite_mtl(folder / name, present)
+            rewrite_mtl(folder / name, names)
     mesh = folder / meshes[0]
     if _suffix(mesh.name) == ".obj":
-        vertices, faces = rewrite_obj(mesh, present, settings)
+        vertices, faces = rewrite_obj(mesh, names, settings)
     else:
-        vertices, faces = check_ply(mesh, present, settings)
+        vertices, faces = check_ply(mesh, names, settings)
     return Upload(folder, mesh, sorted(present), total, vertices, faces)
 
 
 def check_image(path: Path, settings: Settings) -> None:
     """Magic bytes and pixel count from the header, without decoding the image."""
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     with open(path, "rb") as handle:
         head = handle.read(16)
     if not head.startswith(_MAGIC[_suffix(path.name)]):
         raise UploadError(400, f"{path.name!r} is not a {_suffix(path.name)[1:].upper()} image")
     try:
-        with Image.open(path) as image:  # reads the header only
+        with Image.open(path) as image:  # reads the header chunks only
             width, height = image.size
     except Image.DecompressionBombError:  # Pillow's own cap, far above ours
         raise UploadError(413, f"texture {path.name!r} has more pixels than the limit "
                                f"({settings.max_texture_pixels} pixels)") from None
-    except (UnidentifiedImageError, OSError):
+    except Exception:  # truncated, corrupt, or text/ICC chunks that inflate past Pillow's cap
         raise UploadError(400, f"{path.name!r} is not a readable image") from None
     if width * height > settings.max_texture_pixels:
         raise UploadError(413, f"texture {path.name!r} is {width}x{height} pixels (limit "
                                f"{settings.max_texture_pixels} pixels)")
 
 
-def _reference(raw: str, present: set[str], who: str, what: str) -> str:
-    name = PurePosixPath(raw.strip().strip('"').replace("\\", "/")).name
-    if name not in present:
+# -- line-by-line rewriting -----------------------------------------------------------------
+
+def text_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
+    """The lines of a text file, numbered from 1, read in chunks (memory stays bounded).
+
+    Raises UploadError for a line over :data:`MAX_LINE` bytes or with a control character
+    (anything below space but tab, and DEL): readers cut words at them in ways no checker
+    can follow.
+    """
+    number = 0
+    carry = b""
+    with open(path, "rb") as handle:
+        while True:
+            chunk = handle.read(CHUNK)
+            pieces = (carry + chunk).split(b"\n")
+            carry = pieces.pop() if chunk else b""
+            if len(carry) > MAX_LINE:
+                raise UploadError(400, f"{what} line {number + len(pieces) + 1} is longer than "
+                                       f"{MAX_LINE} bytes")
+            for raw in pieces:
+                number += 1
+                if not raw or raw == b"\r":
+                    continue
+                if raw.endswith(b"\r"):
+                    raw = raw[:-1]
+                if len(raw) > MAX_LINE:
+                    raise UploadError(400, f"{what} line {number} is longer than {MAX_LINE} "
+                                           "bytes")
+                if _CONTROL.search(raw):
+                    raise UploadError(400, f"{what} line {number} has a control character")
+                yield number, raw.decode("utf-8", "surrogateescape")
+            if not chunk:
+                return
+
+
+class _Writer:
+    """Buffered line output to ``path.tmp``, moved over ``path`` when done."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.tmp = path.with_name(path.name + ".tmp")
+        self.handle = open(self.tmp, "wb")  # noqa: SIM115 (closed in __exit__)
+        self.lines: list[str] = []
+
+    def write(self, line: str) -> None:
+        self.lines.append(line)
+        if len(self.lines) >= 8192:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.lines:
+            self.handle.write(("\n".join(self.lines) + "\n").encode("utf-8", "surrogateescape"))
+            self.lines.clear()
+
+    def __enter__(self) -> _Writer:
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        self.flush()
+        self.handle.close()
+        if kind is None:
+            self.tmp.replace(self.path)
+        else:
+            self.tmp.unlink(missing_ok=True)
+
+
+def reference(raw: str, names: dict[str, str], who: str, what: str) -> str:
+    """A file reference reduced to the bare name it has in the upload, or UploadError."""
+    name = PurePosixPath(raw.strip().strip('"').strip("'").replace("\\", "/")).name
+    if name not in names:
         raise UploadError(400, f"{who} refers to {what} {name!r}, which is not in the upload")
+    return names[name]
+
+
+def _texture(raw: str, names: dict[str, str], who: str) -> str:
+    name = reference(raw, names, who, "texture")
+    if _suffix(name) not in IMAGES:
+        raise UploadError(400, f"{who} uses {name!r} as a texture; textures are .png or .jpg")
     return name
 
 
-def rewrite_mtl(path: Path, present: set[str]) -> None:
-    """Point every texture map of a material library at a bare name in the upload."""
-    lines = path.read_bytes().decode("latin-1").splitlines()
-    out = []
-    for line in lines:
-        words = line.split()
-        if words and words[0].lower() in _MTL_MAPS and len(words) >= 2:
-            name = _reference(words[-1], present, path.name, "texture")
-            _check_suffix_image(name, path.name)
-            line = " ".join([*words[:-1], name])
-        out.append(line)
-    path.write_bytes(("\n".join(out) + "\n").encode("latin-1"))
+def _numbers(words: list[str], low: int, high: int) -> bool:
+    return low <= len(words) <= high and all(_NUMBER.match(w) for w in words)
 
 
-def _check_suffix_image(name: str, who: str) -> None:
-    if _suffix(name) not in IMAGES:
-        raise UploadError(400, f"{who} uses {name!r} as a texture; textures are .png or .jpg")
+def map_file(line: str) -> str:
+    """The file name of an MTL ``map_*`` statement: what follows the keyword and its options
+    (``-o 0 0 0``, ``-clamp on``, …); it may contain spaces."""
+    tokens = list(re.finditer(r"\S+", line))[1:]
+    at = 0
+    while at < len(tokens) and tokens[at].group().lower() in _MAP_OPTIONS:
+        most = _MAP_OPTIONS[tokens[at].group().lower()]
+        at += 1
+        taken = 0
+        while at < len(tokens) - 1 and taken < most and (
+                _NUMBER.match(tokens[at].group()) or tokens[at].group().lower() in
+                ("on", "off", "r", "g", "b", "m", "l", "z")):
+            at += 1
+            taken += 1
+    return line[tokens[at].start():].strip() if at < len(tokens) else ""
 
 
-def rewrite_obj(path: Path, present: set[str], settings: Settings) -> tuple[int, int]:
-    """Rewrite ``mtllib`` to bare names, refuse ``call``/``csh``, check counts and indices."""
-    vertices = faces = 0
-    out = []
-    with open(path, "rb") as handle:
-        for number, raw in enumerate(handle, start=1):
-            line = raw.decode("latin-1").rstrip("\r\n")
+def rewrite_mtl(path: Path, names: dict[str, str]) -> None:
+    """Rewrite a material library from an allow-list: ``newmtl``, the colour and scalar
+    statements with numbers, and ``map_Kd`` with a bare texture name in the upload, in
+    canonical spelling; every other line is dropped."""
+    if path.stat().st_size > MAX_MTL_BYTES:
+        raise UploadError(413, f"the material library {path.name!r} is larger than "
+                               f"{MAX_MTL_BYTES >> 20} MiB")
+    with _Writer(path) as out:
+        for _, line in text_lines(path, path.name):
             words = line.split()
-            if not words:
-                out.append(line)
-                continue
+            key = words[0].lower()
+            if key == "newmtl" and len(words) >= 2:
+                out.write("newmtl " + " ".join(words[1:]))
+            elif key in _MTL_NUMBERS and _numbers(words[1:], 1, _MTL_NUMBERS[key][1]):
+                out.write(" ".join([_MTL_NUMBERS[key][0], *words[1:]]))
+            elif key == "map_kd":
+                raw = map_file(line)
+                if raw:
+                    out.write("map_Kd " + _texture(raw, names, path.name))
+
+
+def _face_index(token: str, counts: tuple[int, int, int], number: int) -> None:
+    parts = token.split("/")
+    if len(parts) > 3 or not parts[0]:
+        raise UploadError(400, f"OBJ line {number}: bad face vertex {token[:40]!r}")
+    for part, count, what in zip(parts, counts, ("vertex", "texture", "normal"), strict=False):
+        if not part and what != "vertex":
+            continue
+        if not _INDEX.match(part):
+            raise UploadError(400, f"OBJ line {number}: bad {what} index {part[:40]!r}")
+        index = int(part)
+        if index == 0 or index > count or -index > count:
+            which = "face index" if what == "vertex" else f"face {what} index"
+            raise UploadError(400, f"OBJ line {number}: {which} {index} is out of range "
+                                   f"(1..{count})")
+
+
+def rewrite_obj(path: Path, names: dict[str, str], settings: Settings) -> tuple[int, int]:
+    """Rewrite an OBJ from an allow-list: ``v``/``vt``/``vn`` with numbers, ``f`` with indices
+    in range, ``mtllib`` with bare names in the upload, ``usemtl``/``o``/``g``/``s``; every
+    other line is dropped (``call``/``csh`` refuse the upload). Returns (vertices, faces)."""
+    vertices = textures = normals = faces = libraries = 0
+    with _Writer(path) as out:
+        for number, line in text_lines(path, "OBJ"):
+            words = line.split()
             key = words[0]
             if key == "v":
                 vertices += 1
                 if vertices > settings.max_vertices:
                     raise UploadError(413, f"the OBJ has more than {settings.max_vertices} "
                                            "vertices")
+                if not _numbers(words[1:], 3, 7):
+                    raise UploadError(400, f"OBJ line {number}: a vertex needs 3 to 7 numbers")
+            elif key in ("vt", "vn"):
+                if not _numbers(words[1:], 1 if key == "vt" else 3, 3):
+                    raise UploadError(400, f"OBJ line {number}: bad '{key}' numbers")
+                textures += key == "vt"
+                normals += key == "vn"
             elif key == "f":
                 faces += 1
                 if faces > settings.max_faces:
@@ -255,73 +429,103 @@ def rewrite_obj(path: Path, present: set[str], settings: Settings) -> tuple[int,
                 if len(words) < 4:
                     raise UploadError(400, f"OBJ line {number}: a face needs 3 vertices")
                 for token in words[1:]:
-                    head = token.split("/")[0]
-                    try:
-                        index = int(head)
-                    except ValueError:
-                        raise UploadError(400, f"OBJ line {number}: bad vertex index "
-                                               f"{head!r}") from None
-                    if index == 0 or index > vertices or -index > vertices:
-                        raise UploadError(400, f"OBJ line {number}: face index {index} is out "
-                                               f"of range (1..{vertices})")
+                    _face_index(token, (vertices, textures, normals), number)
             elif key == "mtllib":
-                names = [_reference(w, present, path.name, "material library")
-                         for w in words[1:]]
-                line = "mtllib " + " ".join(names)
+                libraries += 1
+                if libraries > MAX_MTLLIB:
+                    raise UploadError(400, f"OBJ line {number}: more than {MAX_MTLLIB} "
+                                           "'mtllib' statements")
+                rest = line.split(None, 1)[1] if len(words) > 1 else ""
+                if rest.strip() in names:   # one name with spaces
+                    listed = [reference(rest, names, path.name, "material library")]
+                else:
+                    listed = [reference(w, names, path.name, "material library")
+                              for w in words[1:]]
+                line = "mtllib " + " ".join(listed)
             elif key in ("call", "csh"):
                 raise UploadError(400, f"OBJ line {number}: '{key}' statements are refused")
-            out.append(line)
+            elif key in ("usemtl", "o", "g", "s") and len(words) >= 2:
+                line = " ".join(words)
+            else:
+                continue
+            out.write(line if key == "mtllib" else " ".join(words))
     if vertices == 0:
         raise UploadError(400, "the OBJ has no vertices")
-    path.write_bytes(("\n".join(out) + "\n").encode("latin-1"))
     return vertices, faces
 
 
-def check_ply(path: Path, present: set[str], settings: Settings) -> tuple[int, int]:
-    """Check a PLY header against the file size and caps; rewrite ``TextureFile`` names."""
-    size = path.stat().st_size
+def _ply_header(path: Path) -> tuple[bytes, int]:
     with open(path, "rb") as handle:
         head = handle.read(65536)
     end = re.search(rb"end_header[ \t]*\r?\n", head)
     if not head.startswith(b"ply") or end is None:
         raise UploadError(400, "the PLY has no valid header (or it is over 64 KiB)")
-    lines = head[: end.start()].decode("latin-1").splitlines()
-    body = size - end.end()
+    return head[: end.start()], end.end()
+
+
+def check_ply(path: Path, names: dict[str, str], settings: Settings) -> tuple[int, int]:
+    """Rebuild a PLY header from an allow-list (``format``, ``element``, ``property``,
+    ``comment TextureFile`` with a bare name in the upload; other comments and ``obj_info``
+    dropped), check it against the file size and the caps. Returns (vertices, faces)."""
+    size = path.stat().st_size
+    raw_header, body_start = _ply_header(path)
     form = None
-    elements: list[list] = []  # [name, count, [property sizes], [list count sizes]]
-    header = []
-    for line in lines:
+    elements: list[list] = []  # [name, count, fixed bytes, list-count bytes, properties]
+    header = ["ply"]
+    for number, raw in enumerate(raw_header.split(b"\n")[1:], start=2):
+        raw = raw.rstrip(b"\r")
+        if _CONTROL.search(raw):
+            raise UploadError(400, f"PLY header line {number} has a control character")
+        line = raw.decode("utf-8", "surrogateescape")
         words = line.split()
         if not words:
             continue
-        if words[0] == "format" and len(words) >= 2:
+        key = words[0]
+        if key == "format":
+            if len(words) != 3 or words[1] not in PLY_FORMATS or words[2] != "1.0" or form:
+                raise UploadError(400, f"PLY format line {line[:80]!r} is not understood")
             form = words[1]
-        elif words[0] == "element" and len(words) == 3:
-            try:
-                count = int(words[2])
-            except ValueError:
-                raise UploadError(400, f"PLY element count {words[2]!r} is not a number") \
-                    from None
-            if count < 0:
-                raise UploadError(400, f"PLY element {words[1]!r} has a negative count")
-            elements.append([words[1], count, 0, 0])
-        elif words[0] == "property" and elements:
-            if len(words) >= 5 and words[1] == "list":
-                if words[2] not in PLY_SIZES or words[3] not in PLY_SIZES:
-                    raise UploadError(400, f"PLY property type in {line!r} is unknown")
-                elements[-1][3] += PLY_SIZES[words[2]]
-            elif len(words) == 3 and words[1] in PLY_SIZES:
-                elements[-1][2] += PLY_SIZES[words[1]]
+            header.append(f"format {form} 1.0")
+        elif key == "element":
+            if len(words) != 3 or not _PLY_WORD.match(words[1]) or not words[2].isdigit():
+                raise UploadError(400, f"PLY element line {line[:80]!r} is malformed")
+            count = int(words[2])
+            cap = {"vertex": settings.max_vertices, "face": settings.max_faces}.get(
+                words[1], max(settings.max_vertices, settings.max_faces))
+            if count > cap:
+                what = {"vertex": "vertices", "face": "faces"}.get(words[1],
+                                                                   f"{words[1]!r} elements")
+                raise UploadError(413, f"the PLY declares {count} {what} (limit {cap})")
+            if len(elements) >= MAX_PLY_ELEMENTS:
+                raise UploadError(400, f"the PLY declares more than {MAX_PLY_ELEMENTS} "
+                                       "elements")
+            elements.append([words[1], count, 0, 0, 0])
+            header.append(f"element {words[1]} {count}")
+        elif key == "property":
+            if not elements:
+                raise UploadError(400, "a PLY property comes before any element")
+            element = elements[-1]
+            if len(words) == 5 and words[1] == "list" and words[2] in PLY_SIZES and \
+                    words[3] in PLY_SIZES and _PLY_WORD.match(words[4]):
+                element[3] += PLY_SIZES[words[2]]
+            elif len(words) == 3 and words[1] in PLY_SIZES and _PLY_WORD.match(words[2]):
+                element[2] += PLY_SIZES[words[1]]
             else:
-                raise UploadError(400, f"PLY property line {line!r} is malformed")
-        elif words[0] == "comment" and len(words) >= 3 and words[1].lower() == "texturefile":
-            name = _reference(" ".join(words[2:]), present, path.name, "texture")
-            _check_suffix_image(name, path.name)
-            line = f"comment TextureFile {name}"
-        header.append(line)
-    if form not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise UploadError(400, f"PLY format {form!r} is unknown")
-    counts = {name: count for name, count, _, _ in elements}
+                raise UploadError(400, f"PLY property line {line[:80]!r} is malformed")
+            element[4] += 1
+            if element[4] > MAX_PLY_PROPERTIES:
+                raise UploadError(400, f"PLY element {element[0]!r} has more than "
+                                       f"{MAX_PLY_PROPERTIES} properties")
+            header.append(" ".join(words))
+        elif key == "comment" and len(words) >= 3 and words[1].lower() == "texturefile":
+            rest = line.split(None, 2)[2]
+            header.append(f"comment TextureFile {_texture(rest, names, path.name)}")
+    if form is None:
+        raise UploadError(400, "the PLY header has no format line")
+    for name, _, _, _, properties in elements:
+        if properties == 0:
+            raise UploadError(400, f"PLY element {name!r} has no properties")
+    counts = {name: count for name, count, *_ in elements}
     vertices, faces = counts.get("vertex", 0), counts.get("face", 0)
     if vertices == 0:
         raise UploadError(400, "the PLY declares no vertices")
@@ -331,19 +535,17 @@ def check_ply(path: Path, present: set[str], settings: Settings) -> tuple[int, i
     if faces > settings.max_faces:
         raise UploadError(413, f"the PLY declares {faces} faces (limit {settings.max_faces})")
     if form == "ascii":  # a value takes at least one character and one separator
-        least = sum(count * 2 * max(1, (fixed > 0) + (lists > 0))
-                    for _, count, fixed, lists in elements)
+        least = sum(count * 2 * properties for _, count, _, _, properties in elements)
     else:
-        least = sum(count * (fixed + lists) for _, count, fixed, lists in elements)
-    if body < least:
+        least = sum(count * (fixed + lists) for _, count, fixed, lists, _ in elements)
+    if size - body_start < least:
         raise UploadError(400, f"the PLY header declares {vertices} vertices and {faces} faces "
                                f"but the file is too short to hold them")
-    new_header = ("\n".join(header) + "\nend_header\n").encode("latin-1")
-    if new_header != head[: end.end()]:
-        tmp = path.with_name(path.name + ".tmp")
-        with open(path, "rb") as source, open(tmp, "wb") as target:
-            source.seek(end.end())
-            target.write(new_header)
-            shutil.copyfileobj(source, target, CHUNK)
-        tmp.replace(path)
+    new_header = ("\n".join(header) + "\nend_header\n").encode("utf-8", "surrogateescape")
+    tmp = path.with_name(path.name + ".tmp")
+    with open(path, "rb") as source, open(tmp, "wb") as target:
+        source.seek(body_start)
+        target.write(new_header)
+        shutil.copyfileobj(source, target, CHUNK)
+    tmp.replace(path)
     return vertices, faces

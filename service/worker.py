@@ -1,9 +1,10 @@
-"""One computation, in its own process, under memory and time limits.
+"""One computation, in its own process, under memory, load-time and wall-time limits.
 
 The API process never loads a mesh: :func:`compute` runs in a child (see
 :mod:`service.runner`) that sets its address-space limit, runs the pipeline on the checked
 upload, writes the result and a ``status.json`` beside it, and reports progress through the
-jobs database when it has a job id.
+job store when it has a job id. Reading and cleaning the mesh has its own short time limit
+(``SIGALRM``, whose default action ends the process even inside pymeshlab's C++ code).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import json
 import os
 import resource
-import sqlite3
+import signal
 import time
 import traceback
 import zipfile
@@ -19,6 +20,10 @@ from pathlib import Path
 from typing import Any
 
 STATUS_FILE = "status.json"
+
+
+class TooLongError(ValueError):
+    """The estimate is over a synchronous request's time limit (413: use /v1/jobs)."""
 
 
 def _limit_memory(megabytes: int) -> None:
@@ -34,47 +39,49 @@ def _write_status(folder: Path, status: dict[str, Any]) -> None:
 
 
 class _Progress:
-    """Writes stage and fraction to the job's row, at most every half second."""
+    """Writes stage and fraction to the job's row, at most every half second; ends the
+    load-time limit when the filter starts."""
 
     def __init__(self, database: str | None, job_id: str | None) -> None:
-        self.connection = sqlite3.connect(database, timeout=5) if database and job_id else None
+        self.database = database
         self.job_id = job_id
+        self.connection = None
         self.last = 0.0
 
     def __call__(self, stage: str, fraction: float) -> None:
+        if stage == "filter":
+            signal.setitimer(signal.ITIMER_REAL, 0)   # loading and cleaning are over
         now = time.monotonic()
-        if self.connection is None or (now - self.last < 0.5 and fraction < 1.0):
+        if not (self.database and self.job_id) or (now - self.last < 0.5 and fraction < 1.0):
             return
+        from .store import write_progress
+
         self.last = now
-        try:
-            with self.connection:
-                self.connection.execute(
-                    "UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "
-                    "state = 'running'", (stage, round(min(max(fraction, 0), 1), 4), time.time(),
-                                          self.job_id))
-        except sqlite3.Error:
-            pass  # progress is advisory
+        self.connection = write_progress(self.database, self.job_id, stage, fraction,
+                                         self.connection)
 
 
-def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
-            memory_mb: int, max_support: int, database: str | None = None,
-            job_id: str | None = None, max_seconds: float | None = None) -> None:
+def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_mb: int,
+            max_support: int, database: str | None = None, job_id: str | None = None,
+            max_seconds: float | None = None, load_seconds: float = 60.0, workers: int = 1,
+            nice: int = 0) -> None:
     """Run the pipeline on ``folder/input/mesh``; write ``folder/result.*`` and the status."""
     work = Path(folder)
-    os.environ["MAHF_WORKERS"] = os.environ.get("MAHF_ENGINE_WORKERS", "1")
     status: dict[str, Any]
     try:
-        # below the API process, so that it answers while computations take the cores
-        os.nice(10)
+        if nice:
+            os.nice(nice)
         _limit_memory(memory_mb)
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.setitimer(signal.ITIMER_REAL, load_seconds)
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
-        from pymeshlab_filters.pipeline import Estimate, Params, run
+        from mahf.params import RunParams
+        from pymeshlab_filters.pipeline import Estimate, run
 
         progress = _Progress(database, job_id)
-        options = Params(**params)
-        options.check()
+        options = RunParams.model_validate(params)
         source = work / "input" / mesh
 
         def budget(cost: Estimate) -> None:
@@ -84,7 +91,7 @@ def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
                     f"per vertex (limit {max_support}): use a smaller t, or variant 'laguerre' "
                     "(linear time)")
             if max_seconds is not None and cost.seconds > max_seconds:
-                raise ValueError(
+                raise TooLongError(
                     f"this would take {cost.describe().split(': ')[1]} (limit {max_seconds:g} s "
                     "for /v1/filter): POST it to /v1/jobs, use a smaller t, or variant "
                     "'laguerre'")
@@ -94,26 +101,30 @@ def compute(folder: str, mesh: str, params: dict[str, Any], output_format: str,
             folder_obj = work / "obj"
             folder_obj.mkdir(exist_ok=True)
             _, figures = run(source, folder_obj / f"{source.stem}_mahf.obj", options,
-                             stage=progress, budget=budget)
+                             stage=progress, budget=budget, workers=workers)
             result = work / "result.zip"
             with zipfile.ZipFile(result, "w", zipfile.ZIP_DEFLATED) as archive:
                 for item in sorted(folder_obj.iterdir()):
                     archive.write(item, item.name)
         else:
             result = work / "result.ply"
-            _, figures = run(source, result, options, stage=progress, budget=budget)
+            _, figures = run(source, result, options, stage=progress, budget=budget,
+                             workers=workers)
         status = {"ok": True, "figures": figures, "result": result.name}
     except MemoryError:
         status = {"ok": False, "status": 422,
                   "detail": f"the computation needs more memory than the limit "
                             f"({memory_mb} MiB): use a smaller mesh, a smaller t or variant "
                             "'laguerre'"}
+    except TooLongError as error:
+        status = {"ok": False, "status": 413, "detail": str(error)}
     except (ValueError, FileNotFoundError) as error:
         status = {"ok": False, "status": 422, "detail": str(error)}
     except Exception as error:  # a bug: log it for the operator, tell the client little
         traceback.print_exc()
         status = {"ok": False, "status": 500,
                   "detail": f"internal error ({type(error).__name__})"}
+    signal.setitimer(signal.ITIMER_REAL, 0)
     _write_status(work, status)
 
 

@@ -96,8 +96,8 @@ EXPECTED_FIGURES = (
        "fig5_multiscale_t5.png", "fig5_multiscale_t30.png"]
     + [f"fig6_n{a}.png" for a in "xyz"] + [f"fig6_r2_{a}.png" for a in "xyz"]
     + ["fig7a_mahf_r2n.png", "fig7b_mhw.png", "fig8a_face_mesh.png", "fig8b_face_r2n.png",
-       "fig9a_luminance.png", "fig9b_r2_luminance.png", "fig9b_r2_luminance_centred.png",
-       "fig10_fusion.png", "fig10_fusion_centred.png"])
+       "fig9a_luminance.png", "fig9b_r2_luminance.png", "fig9b_r2_luminance_centered.png",
+       "fig10_fusion.png", "fig10_fusion_centered.png"])
 
 
 @pytest.mark.slow

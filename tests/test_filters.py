@@ -211,21 +211,21 @@ def test_bad_input_is_named(bumpy):
 
 
 @pytest.mark.parametrize("variant", ["paper", "laguerre"])
-def test_centred_filter_ignores_constants_and_equals_the_definition(bumpy, variant):
+def test_centered_filter_ignores_constants_and_equals_the_definition(bumpy, variant):
     vertices, faces, normals, signal = bumpy
     solver = MahfSolver(vertices, faces, normals, method="exact")
     t = 0.02
     leak = solver.response(np.ones(len(vertices)), t, k=1, variant=variant)
     assert np.abs(leak).max() > 1e-3          # the paper's filter sees a constant a little
-    flat = solver.response(np.full(len(vertices), 3.0), t, k=1, variant=variant, centred=True)
+    flat = solver.response(np.full(len(vertices), 3.0), t, k=1, variant=variant, centered=True)
     assert np.abs(flat).max() < 1e-12
     H = engine.heat_operator(vertices, faces, t, method="exact").toarray()
     plain = solver.response(signal, t, k=2, variant=variant)
-    centred = solver.response(signal, t, k=2, variant=variant, centred=True)
+    centered = solver.response(signal, t, k=2, variant=variant, centered=True)
     # r_i(s - s_i) = r_i(s) - s_i r_i(1)
-    np.testing.assert_allclose(centred, plain - signal * solver.response(
+    np.testing.assert_allclose(centered, plain - signal * solver.response(
         np.ones(len(vertices)), t, k=2, variant=variant), atol=1e-12)
-    np.testing.assert_allclose(solver.response(signal, t, k=0, centred=True).real,
+    np.testing.assert_allclose(solver.response(signal, t, k=0, centered=True).real,
                                H @ signal, atol=1e-12)
 
 

@@ -12,9 +12,10 @@ from PIL import Image
 from plyfile import PlyData, PlyElement
 
 import pymeshlab_filters
+from mahf.params import RunParams as Params
 from pymeshlab_filters import engine
 from pymeshlab_filters.io import load_mesh, save_result
-from pymeshlab_filters.pipeline import Params, run
+from pymeshlab_filters.pipeline import run
 from pymeshlab_filters.signals import luminance
 
 

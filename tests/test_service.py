@@ -438,7 +438,7 @@ def test_a_synchronous_request_over_its_time_budget_is_refused_up_front(tmp_path
         response = client.post("/v1/filter", files=[("files", (
             "bunny.obj", (SAMPLES / "bunny.obj").read_bytes()))],
             data={"params": json.dumps({"t": [30]})})
-        detail = problem_of(response, 422)
+        detail = problem_of(response, 413)
         assert "limit 5 s for /v1/filter" in detail and "/v1/jobs" in detail
         assert time.monotonic() - started < 5
 

@@ -20,7 +20,7 @@ from conftest import SAMPLES
 from fastapi.testclient import TestClient
 from test_service import free_port, problem_of, sphere_obj, start_service, stop_service
 
-from service import uploads
+from service import receive
 from service.app import create_app
 from service.config import Settings
 
@@ -85,7 +85,7 @@ def test_full_or_read_only_disk_is_503_and_leaves_nothing(tmp_path, monkeypatch,
 
     with TestClient(create_app(Settings(data_dir=tmp_path / "d"))) as client:
         before = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))]).json()
-        monkeypatch.setattr(uploads, "_copy_limited", broken)
+        monkeypatch.setattr(receive, "open", broken, raising=False)
         for path in ("/v1/filter", "/v1/jobs"):
             response = client.post(path, files=[("files", ("ball.obj", sphere_obj()))])
             detail = problem_of(response, 503)

@@ -145,7 +145,7 @@ class MahfSolver:
 
     def responses(self, signals: Mapping[str, ArrayLike], t: float | Sequence[float],
                   k: int | Sequence[int] = 1, *, variant: str = "paper",
-                  centred: bool = False, progress: Callable[[int, int], None] | None = None
+                  centered: bool = False, progress: Callable[[int, int], None] | None = None
                   ) -> dict[tuple[str, float, int], NDArray[np.complex128]]:
         """Filter every signal at every time and order, with one pass over the kernel.
 
@@ -155,7 +155,7 @@ class MahfSolver:
         t : float or sequence of float, absolute heat times
         k : int or sequence of int in ``[0, 8]``
         variant : {"paper", "laguerre"}
-        centred : bool
+        centered : bool
             Filter ``s_j - s_i`` instead of ``s_j`` (for ``k >= 1``), which makes the response
             to a constant signal exactly zero. The paper's definition (``False``) leaks where
             a vertex's neighbourhood is one-sided in its tangent plane (borders, thin parts
@@ -173,7 +173,7 @@ class MahfSolver:
         if not signals:
             raise ValueError("signals must name at least one signal")
         arrays = {name: check_signal(value, self.n, name) for name, value in signals.items()}
-        if centred:
+        if centered:
             arrays[_CONSTANT] = np.ones(self.n)
         started = time.perf_counter()
         if variant == "laguerre":
@@ -182,7 +182,7 @@ class MahfSolver:
                 progress(1, 1)
         else:
             out = self._paper(arrays, times, orders, progress)
-        if centred:
+        if centered:
             for t_value in times:
                 for order in orders:
                     leak = out.pop((_CONSTANT, float(t_value), order))
@@ -196,9 +196,9 @@ class MahfSolver:
         return out
 
     def response(self, signal: ArrayLike, t: float, *, k: int = 1, variant: str = "paper",
-                 centred: bool = False) -> NDArray[np.complex128]:
+                 centered: bool = False) -> NDArray[np.complex128]:
         """The complex response of one signal at one time and order (see :meth:`responses`)."""
-        out = self.responses({"signal": signal}, t, k, variant=variant, centred=centred)
+        out = self.responses({"signal": signal}, t, k, variant=variant, centered=centered)
         return out["signal", float(t), check_order(k)]
 
     def _paper(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int],
@@ -241,7 +241,7 @@ class MahfSolver:
     def _laguerre(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int]) -> dict:
         # ((p_j - p_i)·a_i)^k with a_i = e1_i + 1j e2_i, expanded in monomials of p_j: each
         # monomial times the signal is diffused once, for all times, channels and orders.
-        # Coordinates are centred and scaled to the unit box; the expansion still cancels
+        # Coordinates are centered and scaled to the unit box; the expansion still cancels
         # like (mesh radius / sigma)^k times the diffusion's 1e-12: measured on the 86k face
         # scan at t = 10 h², 5e-6 (k = 1), 1e-4 (k = 3), 1e-3 (k = 6), 3e-3 (k = 8); on
         # meshes a few sigma across, 3e-8 up to k = 8.
@@ -335,7 +335,7 @@ def _filter_patch(context: tuple[MahfSolver, NDArray, list[int]],
 def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signal: ArrayLike,
          t: float, *, k: int = 1, kind: str = "cotan", tol: float = 1e-4,
          frames: ArrayLike | None = None, variant: str = "paper", method: str = "auto",
-         centred: bool = False) -> NDArray[np.complex128]:
+         centered: bool = False) -> NDArray[np.complex128]:
     """Order-``k`` multiscale anisotropic harmonic filter of a per-vertex signal.
 
     Parameters
@@ -351,7 +351,7 @@ def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signa
     frames : (N, 3) float, optional, whose tangent projection is ``e1``
     variant : {"paper", "laguerre"}
     method : {"auto", "exact", "chebyshev", "rational"}, for the paper variant's kernel rows
-    centred : bool, filter ``s_j - s_i`` (zero response to constants; see
+    centered : bool, filter ``s_j - s_i`` (zero response to constants; see
         :meth:`MahfSolver.responses`)
 
     Returns
@@ -360,7 +360,7 @@ def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signa
     """
     solver = MahfSolver(vertices, faces, normals, kind=kind, tol=tol, method=method,
                         frames=frames)
-    return solver.response(signal, t, k=k, variant=variant, centred=centred)
+    return solver.response(signal, t, k=k, variant=variant, centered=centered)
 
 
 def mhw(vertices: ArrayLike, faces: ArrayLike | None, signal: ArrayLike, t: float, *,

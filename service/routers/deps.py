@@ -1,45 +1,107 @@
-"""Shared pieces of the routes: parsing ``params`` and storing the uploaded files."""
+"""What the routes share: dependencies (settings, store, runner), the upload body and its
+OpenAPI description, and turning a request into a checked upload folder."""
 
 from __future__ import annotations
 
-import json
+import asyncio
+import shutil
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Any
 
-from fastapi import Request, UploadFile
+from fastapi import Depends, Request
 from pydantic import ValidationError
 
+from mahf.params import ServiceParams
+
 from ..config import Settings
-from ..jobs import JobStore
-from ..schemas import FilterParams
-from ..uploads import Upload, UploadError, store_files
+from ..dispatcher import Dispatcher
+from ..receive import parse_json_object, receive_body
+from ..runner import Runner
+from ..schemas import Problem
+from ..store import JobStore
+from ..uploads import Upload, UploadError, check_folder, unpack_zip
 
-PARAMS_HELP = ("JSON object with the command line's names: signal, t, t_unit, k, beta, "
-               "laplacian, method, variant, filter, tol, centred, min_component_faces, "
-               "repair_non_manifold, colours, format")
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
 
 
-def parse_params(text: str) -> FilterParams:
+def get_store(request: Request) -> JobStore:
+    return request.app.state.store
+
+
+def get_runner(request: Request) -> Runner:
+    return request.app.state.runner
+
+
+def get_dispatcher(request: Request) -> Dispatcher:
+    return request.app.state.dispatcher
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[JobStore, Depends(get_store)]
+RunnerDep = Annotated[Runner, Depends(get_runner)]
+DispatcherDep = Annotated[Dispatcher, Depends(get_dispatcher)]
+
+
+def problems(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI entries for problem+json answers."""
+    return {status: {"model": Problem, "content": {"application/problem+json": {}}}
+            for status in statuses}
+
+
+def upload_body() -> dict[str, Any]:
+    """The multipart request body, with ``params`` described by :class:`ServiceParams`."""
+    schema = ServiceParams.model_json_schema(ref_template="#/components/schemas/{model}")
+    schema.pop("title", None)
+    return {"requestBody": {"required": True, "content": {"multipart/form-data": {
+        "schema": {"type": "object", "required": ["files"], "properties": {
+            "files": {"type": "array", "items": {"type": "string", "format": "binary"},
+                      "description": "the mesh (.ply or .obj) with its .mtl and .png/.jpg "
+                                     "textures, or one .zip of them"},
+            "params": {**schema, "description": "the run's parameters, as a JSON object"}}},
+        "encoding": {"params": {"contentType": "application/json"}}}}}}
+
+
+def parse_params(text: str) -> ServiceParams:
+    """``params`` as :class:`ServiceParams`, or UploadError(422) naming the first bad field."""
+    data = parse_json_object(text)
     try:
-        data = json.loads(text or "{}")
-    except ValueError:
-        raise UploadError(422, "params is not valid JSON") from None
-    if not isinstance(data, dict):
-        raise UploadError(422, "params must be a JSON object")
-    try:
-        return FilterParams.model_validate(data)
+        return ServiceParams.model_validate(data)
     except ValidationError as error:
         first = error.errors()[0]
         where = ".".join(str(p) for p in first.get("loc", ())) or "params"
         raise UploadError(422, f"params.{where}: {first.get('msg', 'invalid')}") from None
 
 
-def settings_of(request: Request) -> Settings:
-    return request.app.state.settings
+@dataclass
+class Received:
+    """A checked upload and its parameters."""
+
+    upload: Upload
+    params: ServiceParams
 
 
-def store_of(request: Request) -> JobStore:
-    return request.app.state.store
+def check_room(store: JobStore, settings: Settings) -> None:
+    """UploadError(507) when the jobs' disk is full (a new upload could not fit)."""
+    if store.usage() + settings.max_upload_bytes > settings.max_data_bytes:
+        raise UploadError(507, "the service's storage for jobs is full; retry later, or "
+                               "delete finished jobs")
 
 
-def receive(files: list[UploadFile], folder: Path, settings: Settings) -> Upload:
-    return store_files([(f.filename or "", f.file) for f in files], folder / "input", settings)
+async def receive(request: Request, folder: Path, settings: Settings) -> Received:
+    """Stream the body into ``folder/input``, then check and rewrite it (in a thread)."""
+    try:
+        body = await receive_body(request, folder / "input", settings)
+        params = parse_params(body.params)
+
+        def check() -> Upload:
+            total = unpack_zip(body.folder, settings) if body.zipped else body.size
+            return check_folder(body.folder, settings, total)
+
+        return Received(await asyncio.to_thread(check), params)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+

@@ -4,20 +4,16 @@ from __future__ import annotations
 
 import json
 import shutil
-from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Request, UploadFile
+from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
 from ..problems import problem
-from ..schemas import Problem
 from ..uploads import UploadError
-from .deps import PARAMS_HELP, parse_params, receive, settings_of, store_of
+from .deps import RunnerDep, SettingsDep, StoreDep, problems, receive, upload_body
 
 router = APIRouter(prefix="/v1", tags=["filter"])
-ERRORS = {status: {"model": Problem, "content": {"application/problem+json": {}}}
-          for status in (400, 413, 415, 422, 503)}
 
 
 def figure_headers(figures: dict) -> dict[str, str]:
@@ -35,41 +31,48 @@ def figure_headers(figures: dict) -> dict[str, str]:
     }
 
 
+def result_file(folder, result: str, mesh_name: str, output_format: str, figures: dict,
+                background: BackgroundTask | None = None) -> FileResponse:
+    """A result as a download named after the uploaded mesh."""
+    stem = mesh_name.rsplit(".", 1)[0]
+    zipped = output_format == "obj"
+    return FileResponse(folder / result, filename=f"{stem}_mahf.{'zip' if zipped else 'ply'}",
+                        media_type="application/zip" if zipped else "application/octet-stream",
+                        headers=figure_headers(figures), background=background)
+
+
 @router.post(
     "/filter", summary="Filter a small mesh and return the result",
-    response_class=FileResponse, responses={
-        200: {"description": "binary PLY with vertex quality = R² (or a zip with OBJ, MTL and "
-                             "texture for format=obj); figures in X-MAHF-* headers",
-              "content": {"application/octet-stream": {}, "application/zip": {}}},
-        **ERRORS})
-def filter_mesh(
-    request: Request,
-    files: Annotated[list[UploadFile], File(description="the mesh with its .mtl and textures, "
-                                                        "or one .zip of them")],
-    params: Annotated[str, Form(description=PARAMS_HELP, examples=['{"signal": "luminance", '
-                                                                    '"t": [10]}'])] = "{}",
-):
-    settings = settings_of(request)
-    options = parse_params(params)
-    store = store_of(request)
+    response_class=FileResponse, openapi_extra=upload_body(), responses={
+        200: {"content": {"application/octet-stream": {}, "application/zip": {}},
+              "description": "binary PLY with vertex quality = R² (or a zip of OBJ + MTL + "
+                             "texture for format=obj); the run's figures in X-MAHF-* headers"},
+        **problems(400, 408, 413, 415, 422, 503, 507),
+        504: {**problems(504)[504], "description": "the computation took longer than a "
+              "synchronous request may (MAHF_SYNC_TIME_LIMIT_S): POST it to /v1/jobs"}})
+async def filter_mesh(request: Request, settings: SettingsDep, store: StoreDep,
+                      runner: RunnerDep):
+    """The mesh, with its MTL and textures or as one zip, filtered while the client waits.
+
+    Meshes over ``MAHF_SYNC_MAX_VERTICES`` or ``MAHF_SYNC_MAX_BYTES`` are refused with 413,
+    and a computation estimated or found to take longer than ``MAHF_SYNC_TIME_LIMIT_S`` with
+    413 (before) or 504 (after): use ``/v1/jobs``.
+    """
     folder = store.scratch()
+    received = await receive(request, folder, settings)
     try:
-        upload = receive(files, folder, settings)
+        upload, options = received.upload, received.params
         if upload.size > settings.sync_max_bytes or upload.vertices > settings.sync_max_vertices:
             raise UploadError(413, f"this mesh ({upload.vertices} vertices, {upload.size} bytes) "
                                    "is above what /v1/filter takes at once; POST it to /v1/jobs")
-        outcome = request.app.state.runner.run(folder, upload.mesh.name,
-                                               options.pipeline_params().__dict__,
-                                               options.format, settings.sync_time_limit_s)
+        outcome = await runner.run(folder, upload.mesh.name,
+                                   options.run_params().model_dump(), options.format,
+                                   settings.sync_time_limit_s)
         if not outcome.ok:
             shutil.rmtree(folder, ignore_errors=True)
             return problem(outcome.status, outcome.detail)
-        stem = upload.mesh.stem
-        name = f"{stem}_mahf.zip" if options.format == "obj" else f"{stem}_mahf.ply"
-        media = "application/zip" if options.format == "obj" else "application/octet-stream"
-        return FileResponse(folder / outcome.result, media_type=media, filename=name,
-                            headers=figure_headers(outcome.figures),
-                            background=BackgroundTask(shutil.rmtree, folder, True))
+        return result_file(folder, outcome.result, upload.mesh.name, options.format,
+                           outcome.figures, BackgroundTask(shutil.rmtree, folder, True))
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise

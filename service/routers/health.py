@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-import pymeshlab_filters
-
 from ..schemas import Health
+from .deps import StoreDep
 
 router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health, summary="Liveness and queue depth")
-def healthz(request: Request) -> Health:
-    counts = request.app.state.store.counts()
-    return Health(version=pymeshlab_filters.__version__, queued=counts.get("queued", 0),
+async def healthz(request: Request, store: StoreDep) -> Health:
+    # one indexed read on the event loop's own connection: no thread pool in the way
+    counts = store.counts()
+    return Health(version=request.app.version, queued=counts.get("queued", 0),
                   running=counts.get("running", 0))

@@ -4,107 +4,110 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
-import time
 from datetime import datetime, timezone
-from typing import Annotated
 
-from fastapi import APIRouter, File, Form, HTTPException, Request, Response, UploadFile
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse, JSONResponse
 
-from ..schemas import JobStatus, Problem
-from .deps import PARAMS_HELP, parse_params, receive, settings_of, store_of
-from .filter import figure_headers
+from ..schemas import JobStatus
+from ..store import ACTIVE
+from .deps import DispatcherDep, SettingsDep, StoreDep, check_room, problems, receive, upload_body
+from .filter import result_file
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 _ID = re.compile(r"^[0-9a-f]{32}$")
-ERRORS = {status: {"model": Problem, "content": {"application/problem+json": {}}}
-          for status in (400, 404, 409, 413, 415, 422, 503)}
 
 
 def _when(seconds: float) -> str:
     return datetime.fromtimestamp(seconds, timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
-def status_of(request: Request, row) -> JobStatus:
+def link(settings, path: str) -> str:
+    """A link to ``path``: relative to the service's root, never built from the request's
+    Host header, or under ``MAHF_PUBLIC_URL`` when that is set."""
+    return (settings.public_url.rstrip("/") + path) if settings.public_url else path
+
+
+def status_of(settings, row) -> JobStatus:
     done = row["state"] == "done"
     return JobStatus(
         job_id=row["id"], state=row["state"], stage=row["stage"], progress=row["progress"],
         created=_when(row["created"]), updated=_when(row["updated"]), attempts=row["attempts"],
         figures=json.loads(row["figures"]) if row["figures"] else None, error=row["error"],
-        result=str(request.url_for("job_result", job_id=row["id"])) if done else None)
+        result=link(settings, f"/v1/jobs/{row['id']}/result") if done else None)
 
 
-def _row(request: Request, job_id: str):
-    row = store_of(request).get(job_id) if _ID.match(job_id) else None
+def _row(store, job_id: str):
+    row = store.get(job_id) if _ID.match(job_id) else None
     if row is None:
         raise HTTPException(404, f"no job {job_id!r}")
     return row
 
 
 @router.post("", status_code=202, response_model=JobStatus, summary="Queue a mesh for filtering",
-             responses={202: {"description": "queued; poll the Location"}, **ERRORS})
-def create_job(
-    request: Request,
-    files: Annotated[list[UploadFile], File(description="the mesh with its .mtl and textures, "
-                                                        "or one .zip of them")],
-    params: Annotated[str, Form(description=PARAMS_HELP)] = "{}",
-):
-    options = parse_params(params)
-    store = store_of(request)
+             openapi_extra=upload_body(),
+             responses={202: {"description": "queued; poll the Location"},
+                        **problems(400, 408, 413, 415, 422, 507)})
+async def create_job(request: Request, settings: SettingsDep, store: StoreDep):
+    """Store and check the upload, queue it, and answer 202 with the job's status."""
+    check_room(store, settings)
     job_id = store.new_id()
     folder = store.folder(job_id)
-    try:
-        upload = receive(files, folder, settings_of(request))
-        store.create(job_id, upload.mesh.name, options.pipeline_params().__dict__,
-                     options.format)
-    except BaseException:
-        shutil.rmtree(folder, ignore_errors=True)
-        raise
-    status = status_of(request, store.get(job_id))
-    location = str(request.url_for("job_status", job_id=job_id))
-    return JSONResponse(status.model_dump(), status_code=202, headers={"Location": location})
+    received = await receive(request, folder, settings)
+    store.create(job_id, received.upload.mesh.name, received.params.run_params().model_dump(),
+                 received.params.format, received.upload.size)
+    status = status_of(settings, store.get(job_id))
+    return JSONResponse(status.model_dump(), status_code=202,
+                        headers={"Location": link(settings, f"/v1/jobs/{job_id}")})
+
+
+@router.get("", response_model=list[JobStatus], summary="Several jobs' states at once",
+            responses=problems(422))
+def list_jobs(settings: SettingsDep, store: StoreDep,
+              ids: str = Query(..., max_length=33 * 100, pattern=r"^[0-9a-f]{32}(,[0-9a-f]{32})*$",
+                               description="comma-separated job ids (at most 100)")
+              ) -> list[JobStatus]:
+    """The states of the jobs named (the ones a client kept), newest first; unknown ids are
+    left out."""
+    return [status_of(settings, row) for row in store.recent(ids.split(","))]
 
 
 @router.get("/{job_id}", response_model=JobStatus, summary="A job's state and progress",
-            responses={404: ERRORS[404]})
-def job_status(request: Request, job_id: str) -> JobStatus:
-    return status_of(request, _row(request, job_id))
+            responses=problems(404))
+def job_status(settings: SettingsDep, store: StoreDep, job_id: str) -> JobStatus:
+    return status_of(settings, _row(store, job_id))
 
 
 @router.get("/{job_id}/result", summary="Download a finished job's result",
             response_class=FileResponse,
             responses={200: {"content": {"application/octet-stream": {}, "application/zip": {}},
                              "description": "the PLY (or zip for format=obj)"},
-                       404: ERRORS[404], 409: ERRORS[409]})
-def job_result(request: Request, job_id: str):
-    row = _row(request, job_id)
+                       **problems(404, 409)})
+def job_result(store: StoreDep, job_id: str):
+    row = _row(store, job_id)
     if row["state"] != "done":
         detail = f"job {job_id} is {row['state']}"
         if row["error"]:
             detail += f": {row['error']}"
         raise HTTPException(409, detail)
-    path = store_of(request).folder(job_id) / row["result"]
-    if not path.is_file():
+    folder = store.folder(job_id)
+    if not (folder / row["result"]).is_file():
         raise HTTPException(404, f"the result of job {job_id} has expired")
-    figures = json.loads(row["figures"])
-    stem = row["mesh"].rsplit(".", 1)[0]
-    zipped = row["format"] == "obj"
-    return FileResponse(path, filename=f"{stem}_mahf.{'zip' if zipped else 'ply'}",
-                        media_type="application/zip" if zipped else "application/octet-stream",
-                        headers=figure_headers(figures))
+    return result_file(folder, row["result"], row["mesh"], row["format"],
+                       json.loads(row["figures"]))
 
 
 @router.delete("/{job_id}", summary="Cancel a queued or running job, or remove a finished one",
                responses={200: {"model": JobStatus, "description": "cancelled"},
-                          204: {"description": "removed"}, 404: ERRORS[404]})
-def delete_job(request: Request, job_id: str):
-    row = _row(request, job_id)
-    store = store_of(request)
-    if row["state"] in ("queued", "running"):
-        request.app.state.dispatcher.cancel(job_id)
-        store.update(job_id, state="cancelled", finished=time.time())
-        shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
-        return status_of(request, store.get(job_id))
-    store.delete(job_id)
-    return Response(status_code=204)
+                          204: {"description": "removed"}, **problems(404)})
+def delete_job(settings: SettingsDep, store: StoreDep, dispatcher: DispatcherDep,
+               request: Request, job_id: str):
+    row = _row(store, job_id)
+    if row["state"] in ACTIVE and dispatcher.cancel(job_id):
+        return status_of(settings, store.get(job_id))
+    if store.delete_finished(job_id):
+        return Response(status_code=204)
+    row = store.get(job_id)   # another request changed it meanwhile
+    if row is None:
+        raise HTTPException(404, f"no job {job_id!r}")
+    return status_of(settings, row)
