@@ -7,6 +7,7 @@ checks them, and hands the computing to child processes (:mod:`service.runner`).
 from __future__ import annotations
 
 import asyncio
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
 
@@ -75,6 +76,21 @@ class RequestLimits:
         await self.app(scope, limited, send)
 
 
+def checkers(settings: Settings) -> ProcessPoolExecutor:
+    """Processes that check and rewrite uploads, beside the API process's event loop."""
+    import multiprocessing
+
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else \
+        "spawn"
+    context = multiprocessing.get_context(method)
+    return ProcessPoolExecutor(max(1, settings.workers), mp_context=context,
+                               initializer=_checker_init)
+
+
+def _checker_init() -> None:
+    import service.uploads  # noqa: F401  (imported once per checker)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     store = JobStore(settings)
@@ -84,9 +100,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         dispatcher.start()
+        app.state.checkers = checkers(settings)
         try:
             yield
         finally:
+            app.state.checkers.shutdown(wait=False, cancel_futures=True)
             dispatcher.stop()
 
     app = FastAPI(title="MAHF service", version=package_version(), description=DESCRIPTION,

@@ -66,6 +66,9 @@ class UploadError(Exception):
         self.status = status
         self.detail = detail
 
+    def __reduce__(self):  # raised in a checker process, re-raised in the API process
+        return (UploadError, (self.status, self.detail))
+
 
 @dataclass
 class Upload:
@@ -159,10 +162,10 @@ def unpack_zip(folder: Path, settings: Settings) -> int:
                 raise UploadError(400, f"zip member {name[:80]!r} points outside the archive")
             if stat.S_ISLNK(info.external_attr >> 16):
                 raise UploadError(400, f"zip member {name[:80]!r} is a link")
-            if info.is_dir():
-                continue
             if not parts:
                 raise UploadError(400, f"zip member {name[:80]!r} has no file name")
+            if name.endswith(("/", "\\")):
+                continue
             files += 1
             if files > settings.max_files:
                 raise UploadError(413, f"the zip holds more than {settings.max_files} files")
@@ -216,6 +219,12 @@ def safe_names(folder: Path) -> dict[str, str]:
         else:
             mapping[name] = name
     return mapping
+
+
+def check_upload(folder: Path, settings: Settings, size: int, zipped: bool) -> Upload:
+    """Unpack (``zipped``: ``folder/.upload.zip``), check and rewrite an upload folder."""
+    total = unpack_zip(folder, settings) if zipped else size
+    return check_folder(folder, settings, total)
 
 
 def check_folder(folder: Path, settings: Settings, total: int) -> Upload:

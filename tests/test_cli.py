@@ -52,11 +52,20 @@ def test_json_figures_and_several_scales(tmp_path, sphere_obj, capsys):
 
 
 @pytest.mark.parametrize(("args", "message"), [
+    (["--k", "12"], "mahf: error: --k: Input should be less than or equal to 8"),
+    (["--t", "-1"], "mahf: error: --t: Value error, every t must be positive and finite"),
+    (["--beta", "-2"], "mahf: error: --beta: Input should be greater than or equal to 0"),
+    (["--tol", "0.5"], "mahf: error: --tol: Input should be less than or equal to 0.1"),
+])
+def test_a_parameter_out_of_its_limits_is_a_usage_error(sphere_obj, capsys, args, message):
+    assert main([str(sphere_obj), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == message
+
+
+@pytest.mark.parametrize(("args", "message"), [
     (["missing.ply"], "mahf: error: no such mesh file: missing.ply"),
     (["{mesh}", "--signal", "nope"], "mahf: error: unknown signal 'nope'"),
-    (["{mesh}", "--k", "12"], "mahf: error: k must be an integer in [0, 8], got 12"),
-    (["{mesh}", "--t", "-1"], "mahf: error: t must be positive and finite, got [-1.0]"),
-    (["{mesh}", "--beta", "-2"], "mahf: error: beta must be a finite number >= 0, got -2.0"),
     (["{mesh}", "-o", "out.stl"], "mahf: error: unsupported output format '.stl'"),
     (["{bad}"], "mahf: error: could not read broken.ply"),
     (["{mesh}", "--signal", "luminance"],

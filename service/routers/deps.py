@@ -20,7 +20,7 @@ from ..receive import parse_json_object, receive_body
 from ..runner import Runner
 from ..schemas import Problem
 from ..store import JobStore
-from ..uploads import Upload, UploadError, check_folder, unpack_zip
+from ..uploads import Upload, UploadError, check_upload
 
 
 def get_settings(request: Request) -> Settings:
@@ -91,16 +91,16 @@ def check_room(store: JobStore, settings: Settings) -> None:
 
 
 async def receive(request: Request, folder: Path, settings: Settings) -> Received:
-    """Stream the body into ``folder/input``, then check and rewrite it (in a thread)."""
+    """Stream the body into ``folder/input``, then check and rewrite it in a checker process
+    (pure-Python line rewriting would otherwise hold the API process's interpreter)."""
     try:
         body = await receive_body(request, folder / "input", settings)
         params = parse_params(body.params)
 
-        def check() -> Upload:
-            total = unpack_zip(body.folder, settings) if body.zipped else body.size
-            return check_folder(body.folder, settings, total)
-
-        return Received(await asyncio.to_thread(check), params)
+        loop = asyncio.get_running_loop()
+        upload = await loop.run_in_executor(request.app.state.checkers, check_upload,
+                                            body.folder, settings, body.size, body.zipped)
+        return Received(upload, params)
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise
