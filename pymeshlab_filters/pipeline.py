@@ -29,42 +29,83 @@ def default_signal(mesh: pymeshlab.Mesh) -> str:
 
 
 Stage = Callable[[str, float], None]
-# Seconds per kernel entry of the paper variant on one core of this project's machines
-# (measured: 28k bunny and 86k face scan at t = 10 h², Chebyshev method); an order of
-# magnitude for meshes the rational method needs, which cost a few times more.
-SECONDS_PER_ENTRY = 2.5e-7
+# Seconds, on one core of this project's machines, per kernel entry and Chebyshev step
+# (chebyshev), per kernel entry and time (rational: its LUs), and per kernel entry, time,
+# order and signal channel (the harmonic products). Fitted on the bundled meshes with
+# ``python benchmarks/estimate.py``; the README shows how far each run is from its estimate.
+SECONDS_PER_STEP = 1.6e-9
+SECONDS_PER_RATIONAL = 9.0e-7
+SECONDS_PER_PRODUCT = 1.2e-8
+SECONDS_PER_DIFFUSION = 1e-5
 
 
 @dataclass
 class Estimate:
-    """What a run will cost, from the mesh's size and the kernel's support, before it runs."""
+    """What a run will cost, from the mesh's size, the kernel's support, its method and
+    Chebyshev degree, the times, orders and signal channels, before it runs."""
 
     vertices: int
     support: float
     seconds: float
+    method: str = ""
+    degree: int = 0
 
     def describe(self) -> str:
+        if not self.support:
+            return f"{self.vertices} vertices by whole-signal diffusion: roughly " \
+                   f"{self.seconds:.0f} s"
         return (f"about {self.support:.0f} kernel entries per vertex over {self.vertices} "
-                f"vertices: roughly {self.seconds:.0f} s")
+                f"vertices ({self.method}): roughly {self.seconds:.0f} s")
 
 
-def estimate(ms: pymeshlab.MeshSet, params: RunParams) -> Estimate:
-    """The support of a kernel row cut at ``tol``: the vertices within
-    ``sqrt(4 t log(1/tol))`` at the mesh's mean density; the time, from the entries to compute
-    (the Laguerre variant and MHW cost a few diffusions: a second or so per million)."""
+def _channels(mesh: pymeshlab.Mesh, signal: str, centered: bool) -> int:
+    count = {"normals": 3, "fusion": 4}.get(signal, 1)
+    return count + int(centered)
+
+
+def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = None
+             ) -> Estimate:
+    """The support of a kernel row cut at ``tol`` (the vertices within
+    ``sqrt(4 t log(1/tol))`` at the mesh's mean density, per time), the method ``auto``
+    picks and its Chebyshev degree (from a Lanczos estimate of the spectrum's top), and the
+    time from these, the times, the orders and the signal's channels."""
+    from .engine.heat import (
+        AUTO_EXACT_VERTICES,
+        MAX_CHEBYSHEV_DEGREE,
+        chebyshev_degree,
+        largest_eigenvalue,
+        symmetric_operator,
+    )
     from .engine.laplacian import face_areas
     from .engine.parallel import default_workers
 
     mesh = ms.current_mesh()
     n = mesh.vertex_number()
+    times = np.asarray(params.t, dtype=float)
     if mesh.face_number() == 0 or params.filter == "mhw" or params.variant == "laguerre":
-        return Estimate(n, 0.0, 1e-5 * n * len(params.t))
+        return Estimate(n, 0.0, SECONDS_PER_DIFFUSION * n * len(times), "diffusion")
+    workers = workers or default_workers()
     vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
     area = float(face_areas(vertices, faces).sum())
     scale = engine.mean_edge_length(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
-    radius2 = 4.0 * max(params.t) * scale * np.log(1.0 / max(params.tol, 1e-12))
-    support = min(float(n), np.pi * radius2 * n / max(area, 1e-300))
-    return Estimate(n, support, SECONDS_PER_ENTRY * n * support / default_workers())
+    radius2 = 4.0 * times * scale * np.log(1.0 / max(params.tol, 1e-12))
+    supports = np.minimum(float(n), np.pi * radius2 * n / max(area, 1e-300))
+    L, M = engine.laplacian(vertices, faces, kind=params.laplacian)
+    bound = largest_eigenvalue(symmetric_operator(L, M))
+    degree = chebyshev_degree(times * scale, bound)
+    method = params.method
+    if method == "auto":
+        method = "exact" if n <= AUTO_EXACT_VERTICES else \
+            "chebyshev" if degree <= MAX_CHEBYSHEV_DEGREE else "rational"
+    entries = n * float(supports.max())
+    if method == "rational":
+        kernel = SECONDS_PER_RATIONAL * entries * len(times)
+    else:
+        kernel = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
+    signal = params.signal or "normals"
+    products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * _channels(
+        mesh, signal, params.centered) * (1 + params.k)
+    return Estimate(n, float(supports.max()), (kernel + products) / workers, method, degree)
 
 
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,

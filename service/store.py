@@ -62,6 +62,8 @@ class JobStore:
         self.connection.row_factory = sqlite3.Row
         with self.lock, self.connection:
             self.connection.execute("PRAGMA journal_mode=WAL")
+            # in WAL mode this cannot corrupt the database; it syncs at checkpoints only
+            self.connection.execute("PRAGMA synchronous=NORMAL")
             self.connection.execute(SCHEMA)
             have = {row[1] for row in self.connection.execute("PRAGMA table_info(jobs)")}
             for column, kind in ADDED.items():

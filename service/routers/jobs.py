@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 from datetime import datetime, timezone
@@ -50,13 +51,15 @@ def _row(store, job_id: str):
                         **problems(400, 408, 413, 415, 422, 507)})
 async def create_job(request: Request, settings: SettingsDep, store: StoreDep):
     """Store and check the upload, queue it, and answer 202 with the job's status."""
-    check_room(store, settings)
+    await asyncio.to_thread(check_room, store, settings)
     job_id = store.new_id()
     folder = store.folder(job_id)
     received = await receive(request, folder, settings)
-    store.create(job_id, received.upload.mesh.name, received.params.run_params().model_dump(),
-                 received.params.format, received.upload.size)
-    status = status_of(settings, store.get(job_id))
+    # writes wait for the store's lock: in a thread, never on the event loop
+    await asyncio.to_thread(store.create, job_id, received.upload.mesh.name,
+                            received.params.run_params().model_dump(), received.params.format,
+                            received.upload.size)
+    status = status_of(settings, await asyncio.to_thread(store.get, job_id))
     return JSONResponse(status.model_dump(), status_code=202,
                         headers={"Location": link(settings, f"/v1/jobs/{job_id}")})
 
