@@ -122,7 +122,7 @@ def filter_command(args: argparse.Namespace) -> int:
     progress = ProgressBar(not args.quiet and sys.stderr.isatty())
 
     def show(cost) -> None:
-        if not args.quiet and cost.seconds > 10:
+        if not args.quiet and cost.seconds > 5:
             progress.write(f"mahf: {cost.describe()}")
 
     try:

@@ -31,12 +31,14 @@ def default_signal(mesh: pymeshlab.Mesh) -> str:
 Stage = Callable[[str, float], None]
 # Seconds, on one core of this project's machines, per kernel entry and Chebyshev step
 # (chebyshev), per kernel entry and time (rational: its LUs), and per kernel entry, time,
-# order and signal channel (the harmonic products). Fitted on the bundled meshes with
-# ``python benchmarks/estimate.py``; the README shows how far each run is from its estimate.
-SECONDS_PER_STEP = 1.6e-9
-SECONDS_PER_RATIONAL = 9.0e-7
-SECONDS_PER_PRODUCT = 1.2e-8
+# order and signal channel (the harmonic products); then the set-up per vertex. Fitted on
+# the bundled meshes with ``python benchmarks/estimate.py`` (the README shows the table).
+SECONDS_PER_STEP = 4.3e-9
+SECONDS_PER_RATIONAL = 1.8e-6
+SECONDS_PER_PRODUCT = 1.2e-9
 SECONDS_PER_DIFFUSION = 1e-5
+# set-up (Laplacian, spectral bound, frames, tree), mostly serial
+SECONDS_PER_VERTEX = 3.6e-5
 
 
 @dataclass
@@ -105,7 +107,8 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
     signal = params.signal or "normals"
     products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * _channels(
         mesh, signal, params.centered) * (1 + params.k)
-    return Estimate(n, float(supports.max()), (kernel + products) / workers, method, degree)
+    seconds = (kernel + products) / workers + SECONDS_PER_VERTEX * n
+    return Estimate(n, float(supports.max()), seconds, method, degree)
 
 
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,

@@ -226,3 +226,21 @@ def test_textured_ply_gives_the_same_luminance_as_the_obj(tmp_path):
     assert (tmp_path / "TextureDouble_A.png").is_file()
     loaded = load_mesh(path)
     np.testing.assert_allclose(luminance(loaded.current_mesh()), from_obj, atol=1e-6)
+
+
+def test_the_estimate_counts_scales_orders_channels_and_the_method():
+    from pymeshlab_filters.pipeline import estimate
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(SAMPLES / "bunny.obj"))
+    pymeshlab_filters.preprocess(ms)
+    base = estimate(ms, Params(signal="normals", t=10, k=1))
+    assert base.method == "chebyshev" and base.degree > 0
+    assert estimate(ms, Params(signal="normals", t=[10, 10, 10], k=1)).seconds > base.seconds
+    assert estimate(ms, Params(signal="normals", t=10, k=8)).seconds > base.seconds
+    assert estimate(ms, Params(signal="normals", t=30, k=1)).seconds > 3 * base.seconds
+    assert estimate(ms, Params(signal="normals", t=10, centered=True)).seconds > base.seconds
+    assert estimate(ms, Params(signal="normals", t=10, method="rational")).method == "rational"
+    many = estimate(ms, Params(signal="normals", t=[5, 10, 15, 20, 25, 30, 35, 40], k=8))
+    assert many.seconds > 10 * base.seconds    # what the service's budgets now refuse
+    assert estimate(ms, Params(variant="laguerre")).method == "diffusion"

@@ -189,6 +189,7 @@ def high_water_mib(pid: int) -> float:
     raise AssertionError("no VmHWM")
 
 
+@pytest.mark.slow
 def test_a_100_mib_part_does_not_grow_the_api_process(server):
     base, process, data_dir = server
     httpx.post(f"{base}/v1/jobs", files=[("files", ("m.obj", OBJ))], timeout=60)  # warm up
@@ -197,7 +198,8 @@ def test_a_100_mib_part_does_not_grow_the_api_process(server):
     def parts():
         yield b"--B\r\nContent-Disposition: form-data; name=\"files\"; filename=\"m.obj\"\r\n\r\n"
         yield b"mtllib m.mtl\n" + OBJ
-        yield b"\r\n--B\r\nContent-Disposition: form-data; name=\"files\"; filename=\"m.mtl\"\r\n\r\n"
+        yield (b"\r\n--B\r\nContent-Disposition: form-data; name=\"files\"; "
+               b"filename=\"m.mtl\"\r\n\r\n")
         for _ in range(100):
             yield b"\n" * (1 << 20)
         yield b"\r\n--B--\r\n"
@@ -212,6 +214,7 @@ def test_a_100_mib_part_does_not_grow_the_api_process(server):
     assert not list((data_dir / "jobs").glob("*/input"))[1:]   # only the warm-up job's
 
 
+@pytest.mark.slow
 # -- 5. under pressure ---------------------------------------------------------------------
 
 @pytest.mark.parametrize("server", [{"workers": "1", "slot_wait_s": "120"}], indirect=True)
@@ -264,6 +267,7 @@ def test_a_reused_pid_is_never_killed():
         sleeper.kill()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("server", [{"header_timeout_s": "1", "body_timeout_s": "1"}],
                          indirect=True)
 def test_slow_clients_are_cut_off(server):
@@ -289,6 +293,7 @@ def test_slow_clients_are_cut_off(server):
     assert httpx.get(f"{base}/healthz").status_code == 200
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("server", [{"max_upload_bytes": "100000"}], indirect=True)
 def test_a_chunked_body_over_the_limit_is_413(server):
     base, _, _ = server

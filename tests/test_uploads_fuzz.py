@@ -125,6 +125,7 @@ VARIANTS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("strace") is None, reason="strace is not installed")
 def test_the_loader_opens_nothing_outside_the_upload_at_the_system_call_level(tmp_path):
     """Every variant that passes the checks is loaded by pymeshlab under strace: no open()
