@@ -71,3 +71,17 @@ def sphere() -> tuple[np.ndarray, np.ndarray]:
 @pytest.fixture(scope="session")
 def small_sphere() -> tuple[np.ndarray, np.ndarray]:
     return sphere_mesh(3)
+
+
+@pytest.fixture
+def client(tmp_path):
+    """The service in-process (TestClient), with its data dir as ``client.data_dir``."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.config import Settings
+
+    settings = Settings(data_dir=tmp_path / "data", workers=2, sync_time_limit_s=300)
+    with TestClient(create_app(settings)) as test_client:
+        test_client.data_dir = settings.data_dir
+        yield test_client

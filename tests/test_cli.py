@@ -36,7 +36,10 @@ def test_no_arguments_filters_the_bundled_bunny(tmp_path):
     assert {"mahf_r2_t10", "mahf_re_luminance_t10", "mahf_re_normals_x_t10"} <= {
         p.name for p in vertex.properties}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "fusion" in out.stdout and out.stderr == ""
+    assert "fusion" in out.stdout
+    # no progress bar without a terminal; only the estimate of a run expected over 5 s
+    assert all(line.startswith("mahf: about ") and line.endswith(" s")
+               for line in out.stderr.splitlines()), out.stderr
 
 
 def test_json_figures_and_several_scales(tmp_path, sphere_obj, capsys):

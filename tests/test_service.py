@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import signal
 import socket
 import struct
@@ -31,14 +32,6 @@ def sphere_obj() -> bytes:
     vertices, faces = sphere_mesh(3)
     return ("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
             + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)).encode()
-
-
-@pytest.fixture
-def client(tmp_path):
-    settings = Settings(data_dir=tmp_path / "data", workers=2, sync_time_limit_s=300)
-    with TestClient(create_app(settings)) as test_client:
-        test_client.data_dir = settings.data_dir
-        yield test_client
 
 
 def problem_of(response, status: int) -> str:
@@ -269,10 +262,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_service(data_dir: Path, port: int) -> subprocess.Popen:
+def start_service(data_dir: Path, port: int, **settings: str) -> subprocess.Popen:
+    """A real server on loopback; ``settings`` become ``MAHF_<NAME>`` variables."""
     command = [sys.executable, "-c", "from service.main import main; main()", "--port",
                str(port), "--data-dir", str(data_dir), "--log-level", "warning"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    environment = {**os.environ, **{f"MAHF_{k.upper()}": v for k, v in settings.items()}}
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               env=environment)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:

@@ -22,7 +22,15 @@ import httpx
 import pytest
 from conftest import SAMPLES
 from fastapi.testclient import TestClient
-from test_service import OBJ, free_port, png_header, problem_of, sphere_obj, wait_done
+from test_service import (
+    OBJ,
+    free_port,
+    png_header,
+    problem_of,
+    sphere_obj,
+    start_service,
+    wait_done,
+)
 
 from service.app import create_app
 from service.config import Settings
@@ -30,35 +38,10 @@ from service.runner import engine_workers, process_start, stop_orphan
 
 
 @pytest.fixture
-def client(tmp_path):
-    settings = Settings(data_dir=tmp_path / "data", workers=2, sync_time_limit_s=300)
-    with TestClient(create_app(settings)) as test_client:
-        test_client.data_dir = settings.data_dir
-        yield test_client
-
-
-def start(data_dir: Path, port: int, **env: str) -> subprocess.Popen:
-    command = [sys.executable, "-c", "from service.main import main; main()", "--port",
-               str(port), "--data-dir", str(data_dir), "--log-level", "warning"]
-    environment = {**os.environ, **{f"MAHF_{k.upper()}": v for k, v in env.items()}}
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                               env=environment)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return process
-        except httpx.TransportError:
-            time.sleep(0.2)
-    process.kill()
-    raise AssertionError("the service did not start")
-
-
-@pytest.fixture
 def server(tmp_path, request):
     env = getattr(request, "param", {})
     port = free_port()
-    process = start(tmp_path / "data", port, **env)
+    process = start_service(tmp_path / "data", port, **env)
     yield f"http://127.0.0.1:{port}", process, tmp_path / "data"
     process.terminate()
     try:
