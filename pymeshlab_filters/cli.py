@@ -116,7 +116,7 @@ def filter_command(args: argparse.Namespace) -> int:
         params = run_params(args)
     except ValidationError as error:
         first = error.errors()[0]
-        flag = "--" + "-".join(str(part) for part in first["loc"][:1]).replace("_", "-")
+        flag = "--" + str(first["loc"][0]).replace("_", "-")
         print(f"mahf: error: {flag}: {first['msg']}", file=sys.stderr)
         return 2
     progress = ProgressBar(not args.quiet and sys.stderr.isatty())

@@ -129,7 +129,7 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
                           repair_non_manifold=params.repair_non_manifold)
     signal = params.signal or default_signal(ms.current_mesh())
-    cost = estimate(ms, params)
+    cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
     if budget is not None:
         budget(cost)
     report("filter", 0.0)

@@ -76,21 +76,6 @@ class RequestLimits:
         await self.app(scope, limited, send)
 
 
-def checkers(settings: Settings) -> ProcessPoolExecutor:
-    """Processes that check and rewrite uploads, beside the API process's event loop."""
-    import multiprocessing
-
-    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else \
-        "spawn"
-    context = multiprocessing.get_context(method)
-    return ProcessPoolExecutor(max(1, settings.workers), mp_context=context,
-                               initializer=_checker_init)
-
-
-def _checker_init() -> None:
-    import service.uploads  # noqa: F401  (imported once per checker)
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     store = JobStore(settings)
@@ -100,7 +85,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         dispatcher.start()
-        app.state.checkers = checkers(settings)
+        # processes that check and rewrite uploads, beside the API process's event loop
+        app.state.checkers = ProcessPoolExecutor(settings.workers, mp_context=runner.context)
         try:
             yield
         finally:

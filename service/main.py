@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     from .server import protocol
 
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
-                http=protocol(settings.header_timeout_s), timeout_keep_alive=5)
+                http=protocol(settings.header_timeout_s))
     return 0
 
 

@@ -163,9 +163,8 @@ async def receive_body(request: Request, folder: Path, settings: Settings) -> Bo
 
 
 def parse_json_object(text: str) -> dict[str, Any]:
-    """``params`` as a dict, or UploadError(422) saying what is wrong with it."""
-    if len(text) > MAX_PARAMS_BYTES:
-        raise UploadError(413, f"params is longer than {MAX_PARAMS_BYTES} bytes")
+    """``params`` (at most :data:`MAX_PARAMS_BYTES`, enforced as it arrives) as a dict, or
+    UploadError(422) saying what is wrong with it."""
     try:
         data = json.loads(text or "{}")
     except (ValueError, RecursionError):

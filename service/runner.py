@@ -28,7 +28,8 @@ def _context() -> multiprocessing.context.BaseContext:
     # A fork server forks clean children (no threads of the API process in them).
     if "forkserver" in multiprocessing.get_all_start_methods():
         context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["pymeshlab_filters.pipeline", "service.worker"])
+        context.set_forkserver_preload(["pymeshlab_filters.pipeline", "service.worker",
+                                        "service.uploads"])
         return context
     return multiprocessing.get_context("spawn")
 

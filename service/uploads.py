@@ -1,13 +1,14 @@
 """Uploads, made safe before pymeshlab reads a byte.
 
-A request's files land in a fresh folder under bare names. A zip is unpacked member by member
-(no absolute names, ``..``, links or nested zips; caps on members, sizes and compression
-ratio). Then every file pymeshlab will read is **rewritten from an allow-list**: OBJ, MTL and
-PLY-header lines that are recognised and checked are written out in canonical form, with every
-file reference reduced to a bare name that is in the upload; every other line is dropped, and
-a line with a control character, or longer than :data:`MAX_LINE` bytes, refuses the upload.
-No spelling the checks do not know (a NUL inside a keyword, ``obj_info TextureFile``,
-``TextureFile:`` without a space) can reach a reader, because only the canonical lines do.
+A request's files land in a fresh folder under bare names (:mod:`service.receive`). A zip
+is unpacked member by member (no absolute names, ``..``, links or nested zips; caps on
+members, sizes and compression ratio). Then every file pymeshlab will read is **rewritten
+from an allow-list**: OBJ, MTL and PLY-header lines that are recognised and checked are
+written out in canonical form, with every file reference reduced to a bare name that is in
+the upload; every other line is dropped, and a line with a control character, or longer
+than :data:`MAX_LINE` bytes, refuses the upload. No spelling the checks do not know (a NUL
+inside a keyword, ``obj_info TextureFile``, ``TextureFile:`` without a space) can reach a
+reader, because only the canonical lines do.
 
 PLY headers are checked against the file size and the caps (every element needs a property,
 so a body must hold what the header declares); OBJ counts and face indices are checked;
@@ -21,7 +22,7 @@ import re
 import shutil
 import stat
 import zipfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO
@@ -112,32 +113,6 @@ def copy_limited(source: BinaryIO, target: Path, budget: int, what: str) -> int:
                 raise UploadError(413, f"{what} is larger than the service takes")
             out.write(chunk)
     return written
-
-
-def store_files(files: Iterable[tuple[str, BinaryIO]], folder: Path, settings: Settings
-                ) -> Upload:
-    """Write the uploaded files into ``folder`` (new, empty) and check everything in them."""
-    folder.mkdir(parents=True, exist_ok=False)
-    items = list(files)
-    if not items:
-        raise UploadError(400, "no file was uploaded (send the mesh as 'files')")
-    names = [bare_name(name) for name, _ in items]
-    if len(items) > settings.max_files:
-        raise UploadError(413, f"{len(items)} files in one upload (limit {settings.max_files})")
-    total = 0
-    for name, (_, stream) in zip(names, items, strict=True):
-        if _suffix(name) == ".zip":
-            if len(items) > 1:
-                raise UploadError(400, "send one .zip alone, not beside other files")
-            copy_limited(stream, folder / ".upload.zip", settings.max_upload_bytes, "the zip")
-            total = unpack_zip(folder, settings)
-            break
-        check_suffix(name)
-        if (folder / name).exists():
-            raise UploadError(400, f"{name!r} was uploaded twice")
-        total += copy_limited(stream, folder / name, settings.max_upload_bytes - total,
-                              "the upload")
-    return check_folder(folder, settings, total)
 
 
 def unpack_zip(folder: Path, settings: Settings) -> int:
@@ -453,9 +428,7 @@ def rewrite_obj(path: Path, names: dict[str, str], settings: Settings) -> tuple[
                 line = "mtllib " + " ".join(listed)
             elif key in ("call", "csh"):
                 raise UploadError(400, f"OBJ line {number}: '{key}' statements are refused")
-            elif key in ("usemtl", "o", "g", "s") and len(words) >= 2:
-                line = " ".join(words)
-            else:
+            elif key not in ("usemtl", "o", "g", "s") or len(words) < 2:
                 continue
             out.write(line if key == "mtllib" else " ".join(words))
     if vertices == 0:

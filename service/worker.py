@@ -19,6 +19,8 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+from .store import write_progress
+
 STATUS_FILE = "status.json"
 
 
@@ -54,8 +56,6 @@ class _Progress:
         now = time.monotonic()
         if not (self.database and self.job_id) or (now - self.last < 0.5 and fraction < 1.0):
             return
-        from .store import write_progress
-
         self.last = now
         self.connection = write_progress(self.database, self.job_id, stage, fraction,
                                          self.connection)

@@ -244,3 +244,14 @@ def test_the_estimate_counts_scales_orders_channels_and_the_method():
     many = estimate(ms, Params(signal="normals", t=[5, 10, 15, 20, 25, 30, 35, 40], k=8))
     assert many.seconds > 10 * base.seconds    # what the service's budgets now refuse
     assert estimate(ms, Params(variant="laguerre")).method == "diffusion"
+
+
+def test_the_parameter_model_lists_the_engines_choices():
+    from mahf import params
+    from pymeshlab_filters import engine
+    from pymeshlab_filters.signals import SIGNALS
+
+    assert params.KINDS == engine.KINDS and params.METHODS == engine.METHODS
+    assert params.VARIANTS == engine.VARIANTS and params.MAX_ORDER == engine.MAX_ORDER
+    assert params.SIGNALS == SIGNALS
+    assert Params(t=3).t == [3.0] and Params(t=[3, 4]).t == [3.0, 4.0]

@@ -194,7 +194,7 @@ def test_a_100_mib_part_does_not_grow_the_api_process(server):
     grown = high_water_mib(process.pid) - before
     print(f"API process VmHWM grew by {grown:.1f} MiB for a 100 MiB part")
     assert grown < 16
-    assert not list((data_dir / "jobs").glob("*/input"))[1:]   # only the warm-up job's
+    assert len(list((data_dir / "jobs").iterdir())) == 1      # the refused upload left nothing
 
 
 @pytest.mark.slow
@@ -350,3 +350,12 @@ def test_the_api_process_imports_no_numerics(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          timeout=60)
     assert out.stdout.strip() == "[]", out.stderr[-1000:]
+
+
+def test_several_jobs_states_at_once(client):
+    first = client.post("/v1/jobs", files=[("files", ("ball.obj", OBJ))]).json()["job_id"]
+    second = client.post("/v1/jobs", files=[("files", ("ball.obj", OBJ))]).json()["job_id"]
+    unknown = "0" * 32
+    listed = client.get("/v1/jobs", params={"ids": f"{first},{unknown},{second}"}).json()
+    assert [job["job_id"] for job in listed] == [second, first]     # newest first
+    problem_of(client.get("/v1/jobs", params={"ids": "../etc"}), 422)

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from service.config import Settings
-from service.uploads import UploadError, check_folder, store_files
+from service.uploads import UploadError, check_folder, check_upload
 
 SETTINGS = Settings(data_dir=Path(tempfile.gettempdir()) / "mahf-fuzz-unused")
 TRIANGLE = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n"
@@ -155,11 +155,20 @@ def test_the_loader_opens_nothing_outside_the_upload_at_the_system_call_level(tm
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["3"] * len(meshes)
     opened = log.read_text()
-    assert str(tmp_path / "u0") in opened or str(tmp_path / "u1") in opened  # strace saw opens
-    assert str(decoys) not in opened
+    # pymeshlab changes into the mesh's folder and opens by relative name: count the loads,
+    # and look for the decoys by name, which also catches relative references to them
+    assert opened.count('openat(AT_FDCWD, "m.') >= len(meshes)
+    assert "secret.png" not in opened and "x.mtl" not in opened
 
 
 # -- structure-aware fuzzing: nothing but refusals ------------------------------------------
+
+def write(folder: Path, files: dict[str, bytes]) -> None:
+    """Files as the service's receiver leaves them, then the checks it runs."""
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    check_upload(folder, SETTINGS, sum(map(len, files.values())), zipped=False)
+
 
 names = st.one_of(
     st.sampled_from(["m.obj", "m.ply", "m.mtl", "t.png", ".", "", "..", "a/../m.obj", "/abs.obj",
@@ -187,7 +196,8 @@ def test_generated_zips_are_refused_or_accepted_never_an_error(members, corrupt)
         data[corrupt] ^= 0x5A
     root = Path(tempfile.mkdtemp())
     try:
-        store_files([("u.zip", io.BytesIO(bytes(data)))], root / "in", SETTINGS)
+        (root / ".upload.zip").write_bytes(bytes(data))
+        check_upload(root, SETTINGS, len(data), zipped=True)
     except UploadError as error:
         assert 400 <= error.status < 500
     finally:
@@ -217,8 +227,7 @@ def test_generated_ply_headers_are_refused_or_accepted_never_an_error(lines, bod
     root = Path(tempfile.mkdtemp())
     try:
         data = ("ply\n" + "\n".join(lines) + "\nend_header\n").encode("latin-1") + body
-        store_files([("m.ply", io.BytesIO(data)), ("t.png", io.BytesIO(PNG))], root / "in",
-                    SETTINGS)
+        write(root, {"m.ply": data, "t.png": PNG})
     except UploadError as error:
         assert 400 <= error.status < 500
     finally:
@@ -232,9 +241,8 @@ def test_generated_ply_headers_are_refused_or_accepted_never_an_error(lines, bod
 def test_generated_obj_and_mtl_are_refused_or_accepted_never_an_error(obj, mtl):
     root = Path(tempfile.mkdtemp())
     try:
-        store_files([("m.obj", io.BytesIO("\n".join(obj).encode("utf-8", "surrogatepass"))),
-                     ("m.mtl", io.BytesIO("\n".join(mtl).encode("utf-8", "surrogatepass"))),
-                     ("t.png", io.BytesIO(PNG))], root / "in", SETTINGS)
+        write(root, {"m.obj": "\n".join(obj).encode("utf-8", "surrogatepass"),
+                     "m.mtl": "\n".join(mtl).encode("utf-8", "surrogatepass"), "t.png": PNG})
     except UploadError as error:
         assert 400 <= error.status < 500
     finally:

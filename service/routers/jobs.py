@@ -104,7 +104,7 @@ def job_result(store: StoreDep, job_id: str):
                responses={200: {"model": JobStatus, "description": "cancelled"},
                           204: {"description": "removed"}, **problems(404)})
 def delete_job(settings: SettingsDep, store: StoreDep, dispatcher: DispatcherDep,
-               request: Request, job_id: str):
+               job_id: str):
     row = _row(store, job_id)
     if row["state"] in ACTIVE and dispatcher.cancel(job_id):
         return status_of(settings, store.get(job_id))
