@@ -31,7 +31,7 @@ def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
 
     import pymeshlab_filters
     from pymeshlab_filters import engine
-    from pymeshlab_filters.cli import bundled_mesh
+    from pymeshlab_filters.samples import bundled_mesh
 
     name, _, times = mesh.partition("@")
     ms = pymeshlab.MeshSet()
@@ -49,8 +49,9 @@ def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
     solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian)
     setup = time.perf_counter() - started
     started = time.perf_counter()
-    response = solver.response(normals, t, k=1, variant=variant)
+    out = solver.responses({"normals": normals}, t, 1, variant=variant)
     filtering = time.perf_counter() - started
+    response = out["normals", float(t), 1]
     assert response.shape == normals.shape
     started = time.perf_counter()
     solver.mhw(normals, t)
@@ -58,12 +59,12 @@ def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
     del response
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    method = str(solver.figures.get("method", "-"))
+    method = out.method
     if method.startswith(("chebyshev diffusion", "rational diffusion")):
         method = "diffusion"  # the Laguerre variant: whole-signal heat diffusions
     return {"mesh": mesh, "vertices": len(vertices), "t_edge": t_edge, "variant": variant,
             "laplacian": laplacian, "method": method,
-            "support": (solver.figures.get("mean_support") or [0])[0],
+            "support": (out.mean_support or [0])[0],
             "setup_s": setup, "filter_s": filtering, "mhw_s": baseline,
             "peak_mb": max(peak, children)}
 
@@ -73,7 +74,7 @@ def main() -> int:
     parser.add_argument("--meshes", nargs="+", default=list(MESHES))
     parser.add_argument("--t", type=float, nargs="+", default=[5.0, 10.0, 30.0])
     parser.add_argument("--variant", default="paper", choices=("paper", "laguerre"))
-    parser.add_argument("--laplacian", default="cotan")
+    parser.add_argument("--laplacian", default="auto")
     parser.add_argument("--case", nargs=2, metavar=("MESH", "T"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.case:

@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 SIGNALS = ("normals", "luminance", "fusion", "quality")
 T_UNITS = ("edge", "absolute")
 KINDS = ("cotan", "robust", "knn", "graph")
+LAPLACIANS = ("auto", *KINDS)
 METHODS = ("auto", "exact", "chebyshev", "rational")
 VARIANTS = ("paper", "laguerre")
 FILTERS = ("mahf", "mhw")
@@ -51,8 +52,9 @@ class RunParams(BaseModel):
                    description="harmonic order (1 edges, 2 corners, 3 forks, 4 crosses)")
     beta: float = Field(1 / 3, ge=0, le=1000,
                         description="weight of R²_N in the fusion R²_L + beta R²_N")
-    laplacian: Literal[KINDS] = Field(  # type: ignore[valid-type]
-        "cotan", description="Laplace–Beltrami discretization (robust for poor scans)")
+    laplacian: Literal[LAPLACIANS] = Field(  # type: ignore[valid-type]
+        "auto", description="Laplace–Beltrami discretization; auto: cotan, or robust (intrinsic "
+                            "Delaunay) where cotan's spectrum is wide (fans, needles, slivers)")
     method: Literal[METHODS] = Field(  # type: ignore[valid-type]
         "auto", description="how the heat kernel is computed")
     variant: Literal[VARIANTS] = Field(  # type: ignore[valid-type]

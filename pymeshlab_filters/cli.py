@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Literal, get_args, get_origin
 
@@ -15,18 +16,7 @@ from mahf.params import RunParams
 
 from .pipeline import run
 from .render import VIEWS, render
-
-DEFAULT_MESH = "bunny10k_textured.obj"
-
-
-def bundled_mesh(name: str = DEFAULT_MESH) -> Path:
-    """A mesh that ships in pymeshlab's wheel (``pymeshlab/tests/sample_meshes``)."""
-    import pymeshlab
-
-    path = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / name
-    if not path.is_file():
-        raise FileNotFoundError(f"pymeshlab's bundled mesh {name} is missing from {path.parent}")
-    return path
+from .samples import DEFAULT_MESH, bundled_mesh
 
 
 def add_run_options(p: argparse.ArgumentParser) -> None:
@@ -75,15 +65,22 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--view", choices=tuple(VIEWS), default="front", help="picture view")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes for the kernel (default: the cores this process may use)")
     return p
 
 
 class ProgressBar:
-    """Stage progress on stderr (tqdm), silent when quiet or not a terminal."""
+    """Stage progress on stderr: a tqdm bar on a terminal, else a line every
+    :data:`LINE_SECONDS` (for logs and CI); nothing when quiet."""
 
-    def __init__(self, enabled: bool) -> None:
+    LINE_SECONDS = 10.0
+
+    def __init__(self, enabled: bool, terminal: bool = True) -> None:
         self.bar = None
-        if enabled:
+        self.lines = enabled and not terminal
+        self.started = self.last = time.monotonic()
+        if enabled and terminal:
             from tqdm import tqdm
 
             self.bar = tqdm(total=100, file=sys.stderr, leave=False, unit="%",
@@ -91,6 +88,13 @@ class ProgressBar:
         self.weights = {"load": (0, 5), "clean": (5, 10), "filter": (10, 92), "save": (92, 100)}
 
     def __call__(self, stage: str, fraction: float) -> None:
+        if self.lines:
+            now = time.monotonic()
+            if now - self.last >= self.LINE_SECONDS:
+                self.last = now
+                print(f"mahf: {stage} {100 * min(max(fraction, 0.0), 1.0):.0f}% "
+                      f"({now - self.started:.0f} s)", file=sys.stderr, flush=True)
+            return
         if self.bar is None:
             return
         low, high = self.weights.get(stage, (0, 100))
@@ -119,14 +123,17 @@ def filter_command(args: argparse.Namespace) -> int:
         flag = "--" + str(first["loc"][0]).replace("_", "-")
         print(f"mahf: error: {flag}: {first['msg']}", file=sys.stderr)
         return 2
-    progress = ProgressBar(not args.quiet and sys.stderr.isatty())
+    progress = ProgressBar(not args.quiet, sys.stderr.isatty())
 
     def show(cost) -> None:
         if not args.quiet and cost.seconds > 5:
             progress.write(f"mahf: {cost.describe()}")
 
     try:
-        ms, figures = run(source, output, params, stage=progress, budget=show)
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {args.workers}")
+        ms, figures = run(source, output, params, stage=progress, budget=show,
+                          workers=args.workers)
         picture = None
         if not args.no_png:
             progress("save", 0.5)

@@ -14,9 +14,10 @@ import pymeshlab
 from numpy.typing import NDArray
 
 from . import engine
-from .cli import bundled_mesh
+from .filters import mesh_arrays
 from .preprocess import preprocess
 from .render import render
+from .samples import bundled_mesh
 from .signals import luminance
 
 
@@ -44,9 +45,9 @@ def load(name: str) -> Mesh:
     ms = pymeshlab.MeshSet()
     ms.load_new_mesh(str(bundled_mesh(name)))
     preprocess(ms)
-    m = ms.current_mesh()
-    return Mesh(m.vertex_matrix().copy(), m.face_matrix().copy(),
-                m.vertex_normal_matrix().copy(), ms)
+    vertices, faces, normals = mesh_arrays(ms.current_mesh())
+    assert faces is not None
+    return Mesh(vertices, faces, normals, ms)
 
 
 def sphere(subdiv: int = 4) -> Mesh:
@@ -139,9 +140,8 @@ def make_figures(folder: Path, log: Callable[[str], None] = print) -> Path:
                  row / mass, f"K_t(i, ·), t = {t:g}", f"icosphere 2562 vertices, cotan, t={t:g}",
                  label="K_t", colormap="magma", view="iso", percentiles=(0.0, 100.0))
     row50 = kernel_row(ball, pole, np.array([50.0 * ball.h2]))[0]
-    e1, e2 = engine.tangent_frames(ball.normals)
-    delta = ball.vertices - ball.vertices[pole]
-    theta = np.arctan2(delta @ e2[pole], delta @ e1[pole])
+    everyone = np.arange(len(ball.vertices))
+    theta = engine.azimuths(ball.vertices, ball.normals, np.full_like(everyone, pole), everyone)
     for k in range(4):
         values = row50 * np.cos(k * theta)
         if k:

@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 
 from . import engine
 from .attributes import set_vertex_attribute
-from .engine.filters import mexican_hat
 from .signals import SIGNALS, vertex_signal
 
 T_UNITS = ("edge", "absolute")
@@ -58,7 +57,7 @@ def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
     """
     if t_unit not in T_UNITS:
         raise ValueError(f"t_unit must be one of {', '.join(T_UNITS)}; got {t_unit!r}")
-    times = engine.heat.as_times(t)
+    times = engine.as_times(t)
     h = engine.mean_edge_length(vertices, faces)
     return (times * h**2 if t_unit == "edge" else times), h
 
@@ -94,7 +93,7 @@ def _check_common(beta: float, attribute: str) -> None:
 
 def compute_scalar_by_mahf_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
-    t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "cotan",
+    t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "auto",
     method: str = "auto", variant: str = "paper", tol: float = 1e-4, centered: bool = False,
     attribute: str = "mahf", progress: Progress | None = None, workers: int | None = None,
 ) -> dict[str, Any]:
@@ -112,7 +111,8 @@ def compute_scalar_by_mahf_per_vertex(
     t_unit : {"edge", "absolute"}, ``t`` in mean edge lengths squared, or in the mesh's units
     k : int in [0, 8], the harmonic order (1 edges, 2 corners, 3 forks, 4 crosses)
     beta : float >= 0, the weight of ``R²_N`` in the fusion
-    laplacian : {"cotan", "robust", "knn", "graph"}
+    laplacian : {"auto", "cotan", "robust", "knn", "graph"}; "auto" is cotan unless its
+        spectrum is wide (fans, needles, slivers), then robust (intrinsic Delaunay)
     method : {"auto", "exact", "chebyshev", "rational"}, how kernel rows are computed
     variant : {"paper", "laguerre"}
     tol : float, kernel truncation relative to each row's maximum
@@ -141,13 +141,13 @@ def compute_scalar_by_mahf_per_vertex(
     mesh = ms.current_mesh()
     vertices, faces, normals = mesh_arrays(mesh)
     times, h = absolute_times(t, t_unit, vertices, faces)
-    k = engine.filters.check_order(k)
+    k = engine.check_order(k)
     signals = _signals_for(mesh, signal)
     solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method,
                                  workers=workers)
     responses = solver.responses(signals, times, k, variant=variant, centered=centered,
                                  progress=progress)
-    user_times = engine.heat.as_times(t)
+    user_times = engine.as_times(t)
     attributes: dict[str, NDArray] = {}
     quality = None
     for t_abs, t_user in zip(times, user_times, strict=True):
@@ -177,8 +177,8 @@ def compute_scalar_by_mahf_per_vertex(
         "filter": "mahf", "signal": signal, "k": k, "variant": variant, "centered": centered,
         "t": times.tolist(), "sigma": np.sqrt(2 * times).tolist(),
         "t_edge": (times / h**2).tolist(), "mean_edge_length": h,
-        "mean_support": solver.figures.get("mean_support"),
-        "method": solver.figures.get("method"), "laplacian": laplacian,
+        "mean_support": responses.mean_support,
+        "method": responses.method, "laplacian": solver.kernel.kind,
         "vertices": len(vertices), "seconds": time.perf_counter() - started,
         "attributes": sorted(attributes),
     }
@@ -186,8 +186,8 @@ def compute_scalar_by_mahf_per_vertex(
 
 def compute_scalar_by_mhw_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
-    t_unit: str = "edge", beta: float = 1 / 3, laplacian: str = "cotan",
-    attribute: str = "mhw",
+    t_unit: str = "edge", beta: float = 1 / 3, laplacian: str = "auto",
+    attribute: str = "mhw", progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Isotropic Mexican-hat wavelet ``t M^-1 L H_t s`` (Kirgo et al.); quality = ``sum_c w_c²``.
 
@@ -204,8 +204,9 @@ def compute_scalar_by_mhw_per_vertex(
     kernel = engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
     attributes: dict[str, NDArray] = {}
     quality = None
-    per_signal = {name: mexican_hat(kernel, value, times) for name, value in signals.items()}
-    for s, t_user in enumerate(engine.heat.as_times(t)):
+    per_signal = {name: kernel.mexican_hat(value, times, progress=progress)
+                  for name, value in signals.items()}
+    for s, t_user in enumerate(engine.as_times(t)):
         suffix = _label(float(t_user))
         w2 = np.zeros(len(vertices))
         for name, values in per_signal.items():
@@ -223,7 +224,7 @@ def compute_scalar_by_mhw_per_vertex(
     return {
         "filter": "mhw", "signal": signal, "t": times.tolist(),
         "sigma": np.sqrt(2 * times).tolist(), "t_edge": (times / h**2).tolist(),
-        "mean_edge_length": h, "laplacian": laplacian, "vertices": len(vertices),
+        "mean_edge_length": h, "laplacian": kernel.kind, "vertices": len(vertices),
         "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
     }
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,9 +37,14 @@ Stage = Callable[[str, float], None]
 SECONDS_PER_STEP = 4.3e-9
 SECONDS_PER_RATIONAL = 1.8e-6
 SECONDS_PER_PRODUCT = 1.2e-9
-SECONDS_PER_DIFFUSION = 1e-5
-# set-up (Laplacian, spectral bound, frames, tree), mostly serial
+# per operator entry, diffused column and Chebyshev step (one process: sparse products)
+SECONDS_PER_DIFFUSION = 3e-9
+# set-up (Laplacian, spectral bound, frames, tree), mostly serial; the whole-signal
+# diffusions need the Laplacian and the bound only
 SECONDS_PER_VERTEX = 3.6e-5
+DIFFUSION_SETUP_PER_VERTEX = 9e-6
+# robust-laplacian's point-cloud Laplacian (neighbours and local Delaunay), per point
+CLOUD_SETUP_PER_POINT = 3.7e-5
 
 
 @dataclass
@@ -56,8 +62,11 @@ class Estimate:
         if not self.support:
             return f"{self.vertices} vertices by whole-signal diffusion: roughly " \
                    f"{self.seconds:.0f} s"
-        return (f"about {self.support:.0f} kernel entries per vertex over {self.vertices} "
+        text = (f"about {self.support:.0f} kernel entries per vertex over {self.vertices} "
                 f"vertices ({self.method}): roughly {self.seconds:.0f} s")
+        if self.seconds > 60:
+            text += "; the Laguerre variant (--variant laguerre) or a smaller t is faster"
+        return text
 
 
 def _channels(mesh: pymeshlab.Mesh, signal: str, centered: bool) -> int:
@@ -67,47 +76,45 @@ def _channels(mesh: pymeshlab.Mesh, signal: str, centered: bool) -> int:
 
 def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = None
              ) -> Estimate:
-    """The support of a kernel row cut at ``tol`` (the vertices within
-    ``sqrt(4 t log(1/tol))`` at the mesh's mean density, per time), the method ``auto``
-    picks and its Chebyshev degree (from a Lanczos estimate of the spectrum's top), and the
-    time from these, the times, the orders and the signal's channels."""
-    from .engine.heat import (
-        AUTO_EXACT_VERTICES,
-        MAX_CHEBYSHEV_DEGREE,
-        chebyshev_degree,
-        largest_eigenvalue,
-        symmetric_operator,
-    )
-    from .engine.laplacian import face_areas
-    from .engine.parallel import default_workers
+    """What a run will cost, from the kernel's own set-up (Laplacian, merged nodes, spectral
+    bound; the filter builds the same again, 0.2 s on 28k vertices).
 
+    Kernel rows: the support cut at ``tol`` (the nodes within the kernel's support radius
+    at the mesh's mean density, per time), the method ``auto`` picks and its Chebyshev
+    degree; then the harmonic products per entry, time, order and channel. Whole-signal
+    diffusion (the Laguerre variant, MHW): the diffusion's degree times the operator's
+    entries times the diffused columns (monomials up to ``k`` times channels).
+    """
     mesh = ms.current_mesh()
     n = mesh.vertex_number()
-    times = np.asarray(params.t, dtype=float)
-    if mesh.face_number() == 0 or params.filter == "mhw" or params.variant == "laguerre":
-        return Estimate(n, 0.0, SECONDS_PER_DIFFUSION * n * len(times), "diffusion")
-    workers = workers or default_workers()
-    vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
-    area = float(face_areas(vertices, faces).sum())
+    workers = workers or engine.default_workers()
+    vertices = mesh.vertex_matrix()
+    faces = mesh.face_matrix() if mesh.face_number() else None
     scale = engine.mean_edge_length(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
-    radius2 = 4.0 * times * scale * np.log(1.0 / max(params.tol, 1e-12))
+    kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
+                               tol=params.tol, workers=1)
+    times = np.asarray(params.t, dtype=float) * scale
+    channels = _channels(mesh, params.signal or "normals", params.centered)
+    cloud = CLOUD_SETUP_PER_POINT * n if faces is None else 0.0
+    if params.filter == "mhw" or params.variant == "laguerre":
+        order = 0 if params.filter == "mhw" else params.k
+        fields = (order + 1) * (order + 2) * (order + 3) // 6
+        steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
+        seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
+            + DIFFUSION_SETUP_PER_VERTEX * n + cloud
+        return Estimate(n, 0.0, seconds, "diffusion", steps)
+    area = float(kernel.node_mass.sum())
+    radius2 = np.array([kernel.support_radius(float(t)) ** 2 for t in times])
     supports = np.minimum(float(n), np.pi * radius2 * n / max(area, 1e-300))
-    L, M = engine.laplacian(vertices, faces, kind=params.laplacian)
-    bound = largest_eigenvalue(symmetric_operator(L, M))
-    degree = chebyshev_degree(times * scale, bound)
-    method = params.method
-    if method == "auto":
-        method = "exact" if n <= AUTO_EXACT_VERTICES else \
-            "chebyshev" if degree <= MAX_CHEBYSHEV_DEGREE else "rational"
+    degree = kernel.degree(times)
+    method = kernel.choose_method(times)
     entries = n * float(supports.max())
     if method == "rational":
-        kernel = SECONDS_PER_RATIONAL * entries * len(times)
+        rows = SECONDS_PER_RATIONAL * entries * len(times)
     else:
-        kernel = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
-    signal = params.signal or "normals"
-    products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * _channels(
-        mesh, signal, params.centered) * (1 + params.k)
-    seconds = (kernel + products) / workers + SECONDS_PER_VERTEX * n
+        rows = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
+    products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * channels * (1 + params.k)
+    seconds = (rows + products) / workers + SECONDS_PER_VERTEX * n + cloud
     return Estimate(n, float(supports.max()), seconds, method, degree)
 
 
@@ -133,16 +140,15 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     if budget is not None:
         budget(cost)
     report("filter", 0.0)
-    if params.filter == "mhw":
-        figures = compute_scalar_by_mhw_per_vertex(
-            ms, signal=signal, t=params.t, t_unit=params.t_unit, beta=params.beta,
-            laplacian=params.laplacian)
-    else:
-        figures = compute_scalar_by_mahf_per_vertex(
-            ms, signal=signal, t=params.t, t_unit=params.t_unit, k=params.k, beta=params.beta,
-            laplacian=params.laplacian, method=params.method, variant=params.variant,
-            tol=params.tol, centered=params.centered, workers=workers,
-            progress=lambda done, total: report("filter", done / total))
+    function = compute_scalar_by_mhw_per_vertex if params.filter == "mhw" else \
+        compute_scalar_by_mahf_per_vertex
+    accepted = inspect.signature(function).parameters
+    # every parameter the filter takes, by the name it has in RunParams
+    keywords = {name: value for name, value in params.model_dump().items() if name in accepted}
+    keywords.update(signal=signal, progress=lambda done, total: report("filter", done / total))
+    if "workers" in accepted:
+        keywords["workers"] = workers
+    figures = function(ms, **keywords)
     report("save", 0.0)
     save_result(ms, output_path, figures["attributes"], colors=params.colors)
     report("save", 1.0)

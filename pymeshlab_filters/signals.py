@@ -9,6 +9,8 @@ import numpy as np
 import pymeshlab
 from numpy.typing import NDArray
 
+from .engine import face_areas
+
 SIGNALS = ("normals", "luminance", "fusion", "quality")
 # Rec. 709 luma weights of gamma-encoded R, G, B.
 REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -90,9 +92,7 @@ def texture_luminance(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
         wedge = mesh.wedge_tex_coord_matrix().reshape(len(faces), 3, 2)
     else:
         wedge = mesh.vertex_tex_coord_matrix()[faces]
-    points = mesh.vertex_matrix()
-    a, b, c = (points[faces[:, i]] for i in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    area = face_areas(mesh.vertex_matrix(), faces)
     total = np.zeros(mesh.vertex_number())
     weight = np.zeros(mesh.vertex_number())
     for corner in range(3):

@@ -86,6 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):
         dispatcher.start()
         # processes that check and rewrite uploads, beside the API process's event loop
+        app.state.checker_context = runner.context
         app.state.checkers = ProcessPoolExecutor(settings.workers, mp_context=runner.context)
         try:
             yield

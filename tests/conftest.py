@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pymeshlab
 import pytest
 
-SAMPLES = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes"
+from pymeshlab_filters.samples import SAMPLES, near_duplicates  # noqa: F401  (shared)
 
 
 @pytest.fixture

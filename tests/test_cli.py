@@ -37,8 +37,11 @@ def test_no_arguments_filters_the_bundled_bunny(tmp_path):
         p.name for p in vertex.properties}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "fusion" in out.stdout
-    # no progress bar without a terminal; only the estimate of a run expected over 5 s
-    assert all(line.startswith("mahf: about ") and line.endswith(" s")
+    # no progress bar without a terminal: the estimate of a run expected over 5 s, and a
+    # progress line every 10 s
+    import re
+
+    assert all(re.fullmatch(r"mahf: (about .* s|(load|clean|filter|save) \d+% \(\d+ s\))", line)
                for line in out.stderr.splitlines()), out.stderr
 
 
@@ -123,3 +126,68 @@ def test_figures_writes_every_picture_and_the_index(tmp_path, capsys):
     for name in EXPECTED_FIGURES:
         assert f"src='{name}'" in page
         assert (folder / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as listing:
+            text = listing.read()
+    except OSError:
+        return []
+    return [int(p) for p in text.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["kill the parent", "Ctrl-C"])
+def test_stopping_the_command_leaves_no_workers(tmp_path, how):
+    import os
+    import signal
+    import time
+
+    from conftest import SAMPLES
+
+    command = [sys.executable, "-m", "pymeshlab_filters.cli", str(SAMPLES / "bunny.obj"),
+               "-o", str(tmp_path / "out.ply"), "--t", "30", "--no-png", "--workers", "2"]
+    run = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           start_new_session=True)
+    deadline = time.monotonic() + 120
+    workers: list[int] = []
+    while time.monotonic() < deadline and len(workers) < 2 and run.poll() is None:
+        workers = _children(run.pid)
+        time.sleep(0.05)
+    assert len(workers) == 2, "the filter's worker processes never started"
+    if how == "Ctrl-C":   # a terminal sends SIGINT to the whole process group
+        os.killpg(run.pid, signal.SIGINT)
+        assert run.wait(timeout=60) == 130
+        assert "mahf: interrupted" in run.stderr.read().decode()
+    else:
+        run.kill()
+        run.wait(timeout=10)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
+        time.sleep(0.1)
+    assert not any(_alive(pid) for pid in workers)
+
+
+def test_progress_is_a_line_every_few_seconds_without_a_terminal(capsys):
+    from pymeshlab_filters.cli import ProgressBar
+
+    progress = ProgressBar(True, terminal=False)
+    progress.LINE_SECONDS = 0.0
+    progress("filter", 0.5)
+    progress.LINE_SECONDS = 3600.0
+    progress("filter", 0.75)      # within the interval: nothing
+    progress.close()
+    assert capsys.readouterr().err.splitlines() == ["mahf: filter 50% (0 s)"]
+    quiet = ProgressBar(False, terminal=False)
+    quiet.LINE_SECONDS = 0.0
+    quiet("filter", 0.5)
+    assert capsys.readouterr().err == ""

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import load_sample, sphere_mesh
+from conftest import load_sample, near_duplicates, sphere_mesh
 
 from pymeshlab_filters import engine
-from pymeshlab_filters.engine.heat import HeatKernel, chebyshev_coefficients, contour_nodes
+from pymeshlab_filters.engine.expm import chebyshev_coefficients, chebyshev_columns, contour_nodes
+from pymeshlab_filters.engine.heat import HeatKernel
 
 
 @pytest.fixture(scope="module")
@@ -80,27 +81,30 @@ def test_several_times_in_one_pass_match_one_at_a_time():
     assert together[1].nnz > 3 * together[0].nnz
 
 
-@pytest.fixture(scope="module", params=["cotan", "robust"])
+@pytest.fixture(scope="module", params=["cotan", "cotan unmerged", "robust"])
 def bunny5k(request):
-    """pymeshlab's 5k textured bunny: skinny triangles make its cotan spectrum wide (the
-    rational method's case); its intrinsic Delaunay Laplacian is the Chebyshev method's."""
+    """pymeshlab's 5k textured bunny: slivers and near-duplicates make its cotan spectrum wide
+    (λmax h² 2,887: the rational method's case) until their stiff edges are merged (122: the
+    Chebyshev method's); its intrinsic Delaunay Laplacian is the Chebyshev method's."""
     vertices, faces, _ = load_sample("bunny10k_textured.obj")
     assert len(vertices) == 5051
-    kernel = HeatKernel(vertices, faces, kind=request.param)
+    kind, *unmerged = request.param.split()
+    kernel = HeatKernel(vertices, faces, kind=kind,
+                        stiffness_limit=np.inf if unmerged else 4.0)
     h2 = engine.mean_edge_length(vertices, faces) ** 2
-    return kernel, 10 * h2
+    return kernel, 10 * h2, request.param
 
 
 @pytest.mark.slow
 def test_fast_method_matches_exact_on_a_5k_mesh(bunny5k):
-    kernel, t = bunny5k
+    kernel, t, case = bunny5k
     method = kernel.choose_method([t])
-    assert method == {"cotan": "rational", "robust": "chebyshev"}[kernel.kind]
+    assert method == ("rational" if case == "cotan unmerged" else "chebyshev")
     exact = kernel.operator(t, method="exact")
     fast = kernel.operator(t, method=method)
-    peak = exact.max(axis=1).toarray()
+    peak = abs(exact).max(axis=1).toarray()
     error = abs(fast - exact).max(axis=1).toarray() / peak
-    assert error.max() <= 1e-3
+    assert error.max() <= kernel.accuracy + kernel.tol   # the two may cut one entry apart
 
 
 def test_bad_arguments_are_named(small_sphere):
@@ -133,7 +137,6 @@ def test_whole_signal_diffusion_methods_agree():
 
 def test_hop_ordered_patches_change_nothing():
     """Restricting each Chebyshev step to the rows its terms can reach is exact."""
-    from pymeshlab_filters.engine.heat import chebyshev_columns
     from pymeshlab_filters.engine.patches import hop_levels
 
     vertices, faces = sphere_mesh(3)
@@ -145,7 +148,85 @@ def test_hop_ordered_patches_change_nothing():
     position = np.empty_like(order)
     position[order] = np.arange(len(order))
     for times in ([0.01], [0.01, 0.05]):
-        plain = chebyshev_columns(kernel.S, local, np.array(times), kernel.bound)
+        plain = chebyshev_columns(kernel.S, local, np.array(times), kernel.bound, 1e-5)
         ordered = chebyshev_columns(kernel.S[order][:, order], position[local], np.array(times),
-                                    kernel.bound, levels[order])
+                                    kernel.bound, 1e-5, levels[order])
         np.testing.assert_allclose(ordered[:, position], plain, atol=1e-6)
+
+
+def _reference_rows(L, M, rows, t):
+    """Rows of ``exp(-t M^-1 L)`` by scipy's ``expm_multiply``: ``H^T e_i = exp(-t L M^-1) e_i``."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import expm_multiply
+
+    unit = np.zeros((len(M), len(rows)))
+    unit[rows, np.arange(len(rows))] = 1.0
+    return expm_multiply(-t * (L @ sp.diags(1.0 / M)).tocsc(), unit).T
+
+
+@pytest.mark.parametrize("method", ["chebyshev", "rational"])
+def test_rows_meet_the_stated_accuracy_against_expm_multiply(method):
+    """Each row within ``accuracy`` (1e-4) of its maximum, on a mesh with obtuse triangles
+    (cow.obj, 53% obtuse), at 2 and 10 h², for the vertices' own operator (nothing merged)."""
+    vertices, faces, _ = load_sample("cow.obj")
+    kernel = HeatKernel(vertices, faces, tol=0.0, stiffness_limit=np.inf)
+    h2 = engine.mean_edge_length(vertices, faces) ** 2
+    rows = np.random.default_rng(3).choice(kernel.n, 12, replace=False)
+    for t in (2 * h2, 10 * h2):
+        block = kernel.block(rows, [t], method=method)
+        dense = np.zeros((len(rows), kernel.n))
+        dense[:, block.cols] = block.values[0]
+        reference = _reference_rows(kernel.L, kernel.M, rows, t)
+        error = np.abs(dense - reference).max(axis=1) / np.abs(reference).max(axis=1)
+        assert error.max() <= kernel.accuracy, (t / h2, error.max())
+
+
+def test_negative_entries_are_kept_and_rows_sum_to_one():
+    """cow.obj's cotan kernel has negative entries; they are truncated by magnitude, so rows
+    still sum to one (they summed to 1 ± 1.2e-2 when only positive entries were kept)."""
+    vertices, faces, _ = load_sample("cow.obj")
+    h2 = engine.mean_edge_length(vertices, faces) ** 2
+    kernel = HeatKernel(vertices, faces, kind="cotan", stiffness_limit=np.inf, method="exact")
+    H = kernel.operator(5 * h2)
+    assert H.data.min() < -1e-3 * H.data.max()
+    np.testing.assert_allclose(np.asarray(H.sum(axis=1)).ravel(), 1.0, atol=2e-3)
+
+
+def test_graph_kind_spreads_like_the_metric_ones():
+    """``kind="graph"`` on a mesh over 200 vertices (the Lanczos start vector was in its null
+    space) with ``t`` in length² like the others: supports within a factor 2 of robust's."""
+    vertices, faces = sphere_mesh(4)
+    h2 = engine.mean_edge_length(vertices, faces) ** 2
+    graph = HeatKernel(vertices, faces, kind="graph")
+    robust = HeatKernel(vertices, faces, kind="robust")
+    support = [k.operator(10 * h2).getnnz(axis=1).mean() for k in (graph, robust)]
+    assert 0.5 < support[0] / support[1] < 2.0, support
+    assert support[1] > 300
+
+
+def test_merged_kernel_rows_sum_to_one_and_conserve_heat(rng):
+    """A sphere with 40 near-duplicate vertices: they merge, the spectrum's top falls to the
+    clean sphere's, every vertex has a row that sums to one, ``Σ M H u = Σ M u``, and the
+    vertices of one node share their row."""
+    clean = sphere_mesh(3)
+    vertices, faces = near_duplicates(*clean, 40, rng)
+    h2 = engine.mean_edge_length(*clean) ** 2
+    kernel = HeatKernel(vertices, faces, tol=0.0, method="exact")
+    unmerged = HeatKernel(vertices, faces, stiffness_limit=np.inf)
+    aggregation = kernel.aggregation
+    assert len(kernel.nodes) == len(clean[0])
+    assert unmerged.bound > 50 * HeatKernel(*clean).bound   # measured 77 times
+    assert kernel.bound < 1.5 * HeatKernel(*clean).bound
+    H = kernel.operator(10 * h2).toarray()
+    np.testing.assert_allclose(H.sum(axis=1), 1.0, atol=1e-9)
+    u = np.cos(vertices[:, 0] * 5)
+    assert kernel.M @ (H @ u) == pytest.approx(kernel.M @ u, rel=1e-9)
+    label = aggregation.label
+    pair = np.flatnonzero(np.bincount(label) > 1)[0]
+    members = np.flatnonzero(label == pair)
+    np.testing.assert_array_equal(H[members[0]], H[members[1]])
+    vertices_of, position = aggregation.members(np.array([pair, 0]))
+    np.testing.assert_array_equal(label[vertices_of], np.array([pair, 0])[position])
+    np.testing.assert_allclose(aggregation.lift(aggregation.restrict(np.ones(kernel.n))), 1.0)
+    # the diffusion and the rows agree
+    np.testing.assert_allclose(kernel.diffuse(u, [10 * h2])[0], H @ u, atol=1e-8)

@@ -252,6 +252,24 @@ def test_the_parameter_model_lists_the_engines_choices():
     from pymeshlab_filters.signals import SIGNALS
 
     assert params.KINDS == engine.KINDS and params.METHODS == engine.METHODS
+    assert params.LAPLACIANS == engine.LAPLACIANS
     assert params.VARIANTS == engine.VARIANTS and params.MAX_ORDER == engine.MAX_ORDER
     assert params.SIGNALS == SIGNALS
     assert Params(t=3).t == [3.0] and Params(t=[3, 4]).t == [3.0, 4.0]
+
+
+def test_every_run_parameter_reaches_the_run():
+    """A field of RunParams is either a keyword of a filter (passed by name by
+    ``pipeline.run``) or one of the few the pipeline itself uses: none is dropped."""
+    import inspect
+
+    from mahf.params import RunParams
+    from pymeshlab_filters.filters import (
+        compute_scalar_by_mahf_per_vertex,
+        compute_scalar_by_mhw_per_vertex,
+    )
+
+    taken = set(inspect.signature(compute_scalar_by_mahf_per_vertex).parameters) | set(
+        inspect.signature(compute_scalar_by_mhw_per_vertex).parameters)
+    used_by_the_pipeline = {"filter", "min_component_faces", "repair_non_manifold", "colors"}
+    assert set(RunParams.model_fields) - taken == used_by_the_pipeline

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import signal
 import socket
 import struct
@@ -88,8 +89,11 @@ def test_job_life_cycle(client):
     assert response.headers["location"].endswith(f"/v1/jobs/{job['job_id']}")
     assert job["state"] in ("queued", "running")
     early = client.get(f"/v1/jobs/{job['job_id']}/result")
-    if early.status_code != 200:
-        assert "is queued" in problem_of(early, 409) or "is running" in early.json()["detail"]
+    state = client.get(f"/v1/jobs/{job['job_id']}").json()["state"]
+    # no result before it is done: 409 naming the state it was in
+    assert early.status_code == 409 or state == "done"
+    if early.status_code == 409:
+        assert re.search(r"is (queued|running)", problem_of(early, 409))
     done = wait_done(client, job["job_id"])
     assert done["state"] == "done" and done["progress"] == 1.0 and done["attempts"] == 1
     assert done["figures"]["k"] == 2 and done["result"].endswith("/result")
@@ -106,10 +110,13 @@ def test_cancel_a_running_job(client):
     data = (SAMPLES / "bunny.obj").read_bytes()
     job = client.post("/v1/jobs", files=[("files", ("bunny.obj", data))],
                       data={"params": json.dumps({"t": [30]})}).json()
-    for _ in range(100):
-        if client.get(f"/v1/jobs/{job['job_id']}").json()["state"] == "running":
+    for _ in range(300):
+        state = client.get(f"/v1/jobs/{job['job_id']}").json()["state"]
+        if state == "running":
             break
         time.sleep(0.1)
+    assert state == "running"
+    assert client.get("/healthz").json()["running"] == 1
     cancelled = client.delete(f"/v1/jobs/{job['job_id']}")
     assert cancelled.status_code == 200 and cancelled.json()["state"] == "cancelled"
     assert "is cancelled" in problem_of(client.get(f"/v1/jobs/{job['job_id']}/result"), 409)
@@ -381,13 +388,27 @@ MALFORMED = {
 }
 
 
+# what each malformed input gets: the status and the message that names its fault
+MALFORMED_ANSWER = {
+    "empty ply": (400, "the PLY has no valid header"),
+    "empty obj": (400, "the OBJ has no vertices"),
+    "random ply": (400, "the PLY has no valid header"),
+    "random obj": (400, "OBJ line 1 has a control character"),
+    "ascii ply with nan": (422, "a point cloud needs at least 2 points"),
+    "negative list length": (422, "Bad vertex index in face"),
+    "all faces degenerate": (422, "a point cloud Laplacian needs at least 4 points, got 3"),
+    "collinear faces only": (422, "nothing is left of the mesh after cleaning"),
+    "a single vertex": (422, "a point cloud needs at least 2 points"),
+}
+
+
 @pytest.mark.parametrize("case", sorted(MALFORMED))
 def test_malformed_mesh_gets_a_4xx_problem(client, case):
     name, data = MALFORMED[case]
+    status, message = MALFORMED_ANSWER[case]
     started = time.monotonic()
     response = client.post("/v1/filter", files=[("files", (name, data))])
-    assert response.status_code in (400, 413, 415, 422), response.text[:300]
-    assert response.headers["content-type"].startswith("application/problem+json")
+    assert message in problem_of(response, status)
     assert str(client.data_dir) not in response.text
     assert time.monotonic() - started < 30
     assert client.get("/healthz").status_code == 200

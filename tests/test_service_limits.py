@@ -359,3 +359,24 @@ def test_several_jobs_states_at_once(client):
     listed = client.get("/v1/jobs", params={"ids": f"{first},{unknown},{second}"}).json()
     assert [job["job_id"] for job in listed] == [second, first]     # newest first
     problem_of(client.get("/v1/jobs", params={"ids": "../etc"}), 422)
+
+
+def test_a_dead_upload_checker_costs_one_503_not_the_service(client):
+    import os
+    import signal
+
+    from conftest import sphere_mesh
+
+    vertices, faces = sphere_mesh(2)
+    obj = ("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
+           + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)).encode()
+    assert client.post("/v1/filter", files=[("files", ("a.obj", obj))]).status_code == 200
+    checkers = client.app.state.checkers
+    for pid in list(checkers._processes):   # as the kernel's OOM killer would
+        os.kill(pid, signal.SIGKILL)
+    time.sleep(0.5)
+    failed = client.post("/v1/filter", files=[("files", ("a.obj", obj))])
+    assert "the upload checker stopped" in failed.json()["detail"]
+    assert failed.status_code == 503
+    assert client.app.state.checkers is not checkers
+    assert client.post("/v1/filter", files=[("files", ("a.obj", obj))]).status_code == 200

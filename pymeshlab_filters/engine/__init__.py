@@ -1,21 +1,27 @@
 """The MAHF engine: numpy/scipy only, arrays in, arrays out, ``t`` in the mesh's units."""
 
-from .filters import (
+from .expm import chebyshev_degree
+from .frames import azimuths, tangent_frames, unit_normals
+from .geometry import mean_edge_length
+from .harmonic import (
                       MAX_ORDER,
                       VARIANTS,
                       MahfSolver,
+                      Responses,
+                      check_order,
                       direction,
                       mahf,
                       mhw,
                       squared_modulus,
 )
-from .frames import azimuths, tangent_frames, unit_normals
-from .geometry import mean_edge_length
-from .heat import METHODS, HeatKernel, heat_operator
-from .laplacian import KINDS, laplacian
+from .heat import LAPLACIANS, METHODS, HeatKernel, as_times, heat_operator
+from .laplacian import KINDS, face_areas, laplacian
+from .parallel import default_workers
 
 __all__ = [
-    "KINDS", "MAX_ORDER", "METHODS", "VARIANTS", "HeatKernel", "MahfSolver", "azimuths",
-    "direction", "heat_operator", "laplacian", "mahf", "mean_edge_length",
-    "mhw", "squared_modulus", "tangent_frames", "unit_normals",
+    "KINDS", "LAPLACIANS", "MAX_ORDER", "METHODS", "VARIANTS", "HeatKernel", "MahfSolver",
+    "Responses",
+    "as_times", "azimuths", "chebyshev_degree", "check_order", "default_workers", "direction",
+    "face_areas", "heat_operator", "laplacian", "mahf", "mean_edge_length", "mhw",
+    "squared_modulus", "tangent_frames", "unit_normals",
 ]

@@ -1,5 +1,8 @@
 """The heat operator ``H_t = exp(-t M^-1 L)``: localized rows, and diffusion of whole signals.
 
+The kernel owns the set-up (operator, stiff-mode aggregation, spectral bound, support radius,
+patches); the matrix functions it applies are in :mod:`.expm`.
+
 Everything goes through the symmetric form ``S = M^-1/2 L M^-1/2``:
 ``H_t = M^-1/2 exp(-t S) M^1/2``, so ``H_t[i, j] = M_i^-1/2 exp(-tS)[j, i] M_j^1/2`` and a row
 of ``H_t`` is a column of ``exp(-tS)`` rescaled. Methods:
@@ -10,32 +13,48 @@ of ``H_t`` is a column of ``exp(-tS)`` rescaled. Methods:
     Per patch (see :mod:`.patches`), the Chebyshev expansion of ``exp(-t x)`` on
     ``[0, lambda_max]`` applied to the patch's unit vectors. The coefficients are
     ``(2 - δ_m0) (-1)^m I_m(a) e^-a`` with ``a = t lambda_max / 2``; one recursion serves every
-    ``t``. Its degree grows like ``sqrt(t lambda_max)``: fast on good meshes.
+    ``t``. Its degree grows like ``sqrt(t lambda_max)``.
 ``"rational"``
     Per patch, ``exp(-tS) ≈ sum_l w_l (z_l + tS)^-1`` from the trapezoid rule on a hyperbolic
     contour around the spectrum (Weideman & Trefethen 2007), one sparse LU per node. Its cost
-    does not depend on ``lambda_max``: the choice for meshes with bad triangles.
+    does not depend on ``lambda_max``.
 ``"auto"``
     ``"exact"`` for tiny meshes, ``"chebyshev"`` when its degree is at most
     :data:`MAX_CHEBYSHEV_DEGREE`, else ``"rational"``.
+
+Before any of them, edges whose two-vertex mode is far stiffer than the mesh's typical edge
+(slivers, near-duplicate vertices, clusters of tiny triangles) have their ends merged
+(:mod:`.coarsen`), so that the spectral bound, hence the cost, is set by the mesh's size and
+``t / h²`` rather than by its worst triangles.
+
+Accuracy: the kernel's rows are computed to ``accuracy`` (default 1e-4, the default ``tol``)
+times their maximum, before the entries below ``tol`` times the maximum are dropped.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
-from scipy.special import ive
 
-from .geometry import as_vertices
-from .laplacian import laplacian
+from .coarsen import STIFFNESS_LIMIT, Aggregation, aggregate_stiff
+from .expm import (
+    chebyshev_apply,
+    chebyshev_columns,
+    chebyshev_degree,
+    largest_eigenvalue,
+    rational_apply,
+    rational_columns,
+    symmetric_operator,
+)
+from .geometry import as_vertices, mean_edge_length
+from .laplacian import KINDS, laplacian
 from .parallel import default_workers, map_patches
 from .patches import Patch, hop_levels, make_patch, spatial_clusters
 
@@ -43,9 +62,8 @@ METHODS = ("auto", "exact", "chebyshev", "rational")
 MAX_CHEBYSHEV_DEGREE = 300
 EXACT_MAX_VERTICES = 6000
 AUTO_EXACT_VERTICES = 400
-# Relative accuracy the localized methods aim at (row error / row maximum).
-ACCURACY = 1e-5
-RATIONAL_NODES = 12
+# Accuracy of the localized rows, relative to each row's maximum: the default truncation.
+ACCURACY = 1e-4
 HALO_MARGIN = 1.0
 # Relative accuracy of whole-signal diffusion (the Laguerre variant and MHW), the Chebyshev
 # degree above which it switches to the rational method, and that method's nodes (24: 2e-12).
@@ -56,6 +74,11 @@ DIFFUSION_NODES = 24
 # mesh's: sqrt(0.8) = 0.89 of the steps saved pays for a Lanczos estimate per patch.
 LOCAL_BOUND_RATIO = 0.8
 CLUSTER_SIZES = {"chebyshev": 64, "rational": 128, "exact": 256}
+# The Laplacians a kernel takes: "auto" is cotan unless its merged spectrum's top passes
+# AUTO_COTAN_BOUND / h² (clean meshes: 8.8 to 17.3; the bundled textured bunny 122, the cow
+# 79, a plane in long fans 5,134), then robust; robust for a point cloud.
+LAPLACIANS = ("auto", *KINDS)
+AUTO_COTAN_BOUND = 30.0
 
 
 def as_times(t: float | Sequence[float] | NDArray) -> NDArray[np.float64]:
@@ -75,93 +98,14 @@ def as_times(t: float | Sequence[float] | NDArray) -> NDArray[np.float64]:
     return times
 
 
-def symmetric_operator(L: sp.spmatrix, M: NDArray[np.float64]) -> sp.csr_matrix:
-    """``S = M^-1/2 L M^-1/2``, symmetric PSD with the spectrum of ``M^-1 L``.
-
-    Parameters
-    ----------
-    L : (N, N) scipy.sparse
-    M : (N,) float, positive
-
-    Returns
-    -------
-    S : (N, N) scipy.sparse.csr_matrix
-    """
-    scale = sp.diags(1.0 / np.sqrt(M))
-    return (scale @ L @ scale).tocsr()
-
-
-def largest_eigenvalue(S: sp.spmatrix) -> float:
-    """An upper bound of the largest eigenvalue of symmetric PSD ``S`` (Lanczos, plus margin)."""
-    n = S.shape[0]
-    gershgorin = float(abs(S).sum(axis=1).max())
-    if n <= 200:
-        return float(np.linalg.eigvalsh(S.toarray())[-1]) * 1.001 + 1e-12
-    try:
-        # The Ritz value is within tol (relative) of the top eigenvalue; the margin is 20
-        # times that, since a bound below the spectrum makes the Chebyshev terms grow.
-        value = spla.eigsh(S, k=1, which="LA", tol=1e-3, return_eigenvectors=False,
-                           v0=np.ones(n), maxiter=max(1000, n))[0]
-    except spla.ArpackNoConvergence:
-        return gershgorin
-    return min(float(value) * 1.02, gershgorin)
-
-
-def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
-                           accuracy: float | None = None) -> NDArray[np.float64]:
-    """Chebyshev coefficients of ``exp(-t x)`` on ``x in [0, bound]``, one row per time.
-
-    Returns
-    -------
-    coefficients : (T, d + 1) float, truncated where the tail falls below ``accuracy``
-    """
-    accuracy = ACCURACY if accuracy is None else accuracy
-    a = times * bound / 2.0
-    # |c_m| ~ exp(-m^2 / 2a) / sqrt(2 pi a) while m < a, faster after: this degree is enough.
-    top = int(math.sqrt(2.0 * float(a.max()) * math.log(1.0 / accuracy + 1.0))) + 12
-    top = min(top, int(float(a.max())) + 60)
-    m = np.arange(top + 1)
-    coeffs = 2.0 * ive(m[None, :], a[:, None]) * np.where(m % 2 == 0, 1.0, -1.0)
-    coeffs[:, 0] /= 2.0
-    # Keep the shortest expansion whose dropped tail is below the accuracy for every time.
-    tail = np.cumsum(np.abs(coeffs[:, ::-1]), axis=1)[:, ::-1].max(axis=0)
-    below = np.flatnonzero(tail < accuracy)
-    degree = max(1, int(below[0]) - 1) if below.size else top
-    return coeffs[:, : degree + 1]
-
-
-def chebyshev_degree(times: NDArray[np.float64], bound: float,
-                     accuracy: float | None = None) -> int:
-    """Degree the Chebyshev method needs for ``times`` with spectral bound ``bound``."""
-    return chebyshev_coefficients(times, bound, accuracy).shape[1] - 1
-
-
-def contour_nodes(n: int = RATIONAL_NODES) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
-    """Nodes ``z_l`` and weights ``w_l`` with ``exp(-x) ≈ Re sum_l w_l / (z_l + x)``, ``x >= 0``.
-
-    Trapezoid rule with ``n`` points on the hyperbola ``z(θ) = μ (1 + sin(iθ - α))`` of
-    Weideman & Trefethen (2007), in the half ``Im z >= 0`` (the other half is the conjugate):
-    error about ``3.2^-n``.
-    """
-    alpha, h = 1.1721, 1.0818 / (n / 2.0)
-    mu = 4.4920 * (n / 2.0)
-    # Bromwich: exp(-x) = 1/(2πi) ∫ e^z / (z + x) dz on a contour left of -x; midpoint nodes
-    # at θ = ±(l + 1/2) h, the lower half being the conjugates of the upper.
-    theta = (np.arange(n // 2) + 0.5) * h
-    z = mu * (1.0 + np.sin(1j * theta - alpha))
-    dz = mu * 1j * np.cos(1j * theta - alpha)
-    weights = 2.0 * h / (2j * np.pi) * np.exp(z) * dz
-    return z, weights
-
-
 @dataclass(frozen=True)
 class KernelBlock:
-    """Rows of ``H_t`` for one cluster, zero below ``tol`` times each row's maximum.
+    """Rows of ``H_t`` for one cluster, zero below ``tol`` times each row's largest magnitude.
 
     Attributes
     ----------
-    rows : (C,) int
-    cols : (P,) int
+    rows : (C,) int, vertices
+    cols : (P,) int, vertices
     values : (T, C, P) float, ``values[s, a, b] = H_{t_s}[rows[a], cols[b]]``
     """
 
@@ -178,29 +122,42 @@ class HeatKernel:
     vertices : (N, 3) float
     faces : (F, 3) int or None
         None for a point cloud.
-    kind : {"cotan", "robust", "knn", "graph"}
-        See :func:`pymeshlab_filters.engine.laplacian`.
+    kind : {"auto", "cotan", "robust", "knn", "graph"}
+        See :func:`pymeshlab_filters.engine.laplacian`; ``"auto"`` (the default) is
+        ``"cotan"`` unless its spectrum, stiff edges merged, is wide (see
+        :data:`AUTO_COTAN_BOUND`), then ``"robust"``. :attr:`kind` is the one used. For
+        ``"graph"`` the operator is rescaled by its length scale, so that ``t`` is in length²
+        as for the others.
     method : {"auto", "exact", "chebyshev", "rational"}
         See the module documentation.
     tol : float in [0, 1)
-        Entries below ``tol`` times their row's maximum are dropped.
+        Entries whose magnitude is below ``tol`` times their row's largest are dropped.
+    accuracy : float in (0, 0.1]
+        Error of the computed rows relative to their maximum (before ``tol`` drops entries).
+    stiffness_limit : float > 1
+        Edges stiffer than this many times the median edge have their ends merged
+        (:func:`.coarsen.aggregate_stiff`); ``math.inf`` keeps every vertex.
     operator : (L, M), optional
         A precomputed Laplacian, instead of ``kind``.
     cluster_size : int, optional
         Rows computed together (one patch); by default 64 for ``"chebyshev"`` (sparse times
-        dense blocks) and 512 for ``"rational"`` (whose cost is the factorizations).
-    workers : int or None
-        Processes for the patches (default: :func:`.parallel.default_workers`).
+        dense blocks) and 128 for ``"rational"`` (whose cost is the factorizations).
+    workers : int, optional
+        Processes for the patches (default: the cores this process may use).
 
     Attributes
     ----------
-    L, M, S : the stiffness, mass and symmetric operator
-    bound : float, an upper bound of the spectrum of ``M^-1 L``
-    length_scale : float, length² per unit of ``t`` (1 for the metric kinds)
+    L, M : the vertices' stiffness and mass
+    aggregation : :class:`.coarsen.Aggregation`, the nodes the kernel is computed on
+    S : the nodes' symmetric operator
+    bound : float, an upper bound of the spectrum of ``S``
+    length_scale : float, length² per unit of ``t`` of the given operator (1 for the metric
+        kinds; the graph kind is rescaled by it)
     """
 
     def __init__(self, vertices: ArrayLike, faces: ArrayLike | None = None, *,
-                 kind: str = "cotan", method: str = "auto", tol: float = 1e-4,
+                 kind: str = "auto", method: str = "auto", tol: float = 1e-4,
+                 accuracy: float = ACCURACY, stiffness_limit: float = STIFFNESS_LIMIT,
                  operator: tuple[sp.spmatrix, NDArray] | None = None,
                  cluster_size: int | None = None,
                  workers: int | None = None) -> None:
@@ -208,11 +165,12 @@ class HeatKernel:
             raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
         if not (0.0 <= float(tol) < 1.0):
             raise ValueError(f"tol must be in [0, 1), got {tol}")
+        if not (0.0 < float(accuracy) <= 0.1):
+            raise ValueError(f"accuracy must be in (0, 0.1], got {accuracy}")
+        if kind not in LAPLACIANS:
+            raise ValueError(f"kind must be one of {', '.join(LAPLACIANS)}; got {kind!r}")
         self.points = as_vertices(vertices)
-        self.kind = kind if operator is None else "given"
-        if operator is None:
-            L, M = laplacian(self.points, faces, kind=kind)
-        else:
+        if operator is not None:
             L, M = operator
             L = sp.csr_matrix(L, dtype=np.float64)
             M = np.asarray(M, dtype=np.float64)
@@ -220,32 +178,63 @@ class HeatKernel:
             if L.shape != (n, n) or M.shape != (n,):
                 raise ValueError(f"operator must be (L, M) of shapes ({n}, {n}) and ({n},), got "
                                  f"{L.shape} and {M.shape}")
-        self.L, self.M = L, M
-        self.S = symmetric_operator(L, M)
+            self._set_operator("given", L, M, stiffness_limit)
+        elif kind == "auto" and faces is not None:
+            # cotangent weights where they are sound (the paper's operator, cheap); intrinsic
+            # Delaunay ones where even merged they leave the spectrum wide (fans, needles)
+            self._set_operator("cotan", *laplacian(self.points, faces, kind="cotan"),
+                               stiffness_limit)
+            h = mean_edge_length(self.points, faces)
+            if self.bound * h * h > AUTO_COTAN_BOUND:
+                self._set_operator("robust", *laplacian(self.points, faces, kind="robust"),
+                                   stiffness_limit)
+        else:
+            kind = "robust" if kind == "auto" else kind
+            self._set_operator(kind, *laplacian(self.points, faces, kind=kind), stiffness_limit)
         self.tol = float(tol)
+        self.accuracy = float(accuracy)
         self.method = method
         self.cluster_size = cluster_size
         self.workers = default_workers() if workers is None else int(workers)
-        self.bound = largest_eigenvalue(self.S)
-        self.length_scale = self._length_scale()
         self._tree: cKDTree | None = None
         self._local_bounds: bool | None = None
         self._lookup: NDArray[np.int64] | None = None
         self._renumbered: tuple[sp.csr_matrix, NDArray[np.int64]] | None = None
         self._eig: tuple[NDArray, NDArray] | None = None
 
+    def _set_operator(self, kind: str, L: sp.spmatrix, M: NDArray, stiffness_limit: float
+                      ) -> None:
+        """The operator, its merged nodes, symmetric form and spectral bound."""
+        self.kind = kind
+        self.length_scale = _length_scale(self.points, L, M)
+        if kind == "graph":
+            # hops to length²: t means the same as for the metric kinds
+            L = L / self.length_scale
+            self.length_scale = 1.0
+        self.L, self.M = L, M
+        self.aggregation: Aggregation = aggregate_stiff(L, M, self.points, stiffness_limit)
+        self.nodes = self.aggregation.centroids(self.points)
+        self.node_mass = self.aggregation.M
+        self.S = symmetric_operator(self.aggregation.L, self.node_mass)
+        self.bound = largest_eigenvalue(self.S)
+        # the smallest row peaks: the absolute accuracy per time is set by them
+        self._small_mass = float(np.percentile(self.node_mass, 5))
+
     @property
     def n(self) -> int:
+        """Number of vertices."""
         return len(self.points)
 
-    def _length_scale(self) -> float:
-        """Median of ``(1/4) sum_j w_ij |p_i - p_j|^2 / M_i``: the squared length one unit of
-        ``t`` diffuses over (1 for a consistent Laplacian, about ``1.5 h²`` for ``"graph"``)."""
-        W = -sp.triu(self.L, k=1).tocoo()
-        d2 = ((self.points[W.row] - self.points[W.col]) ** 2).sum(axis=1)
-        moment = np.bincount(W.row, W.data * d2, self.n) + np.bincount(W.col, W.data * d2, self.n)
-        ratio = 0.25 * moment / self.M
-        return float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
+    def column_accuracy(self, times: NDArray) -> NDArray[np.float64]:
+        """Absolute accuracy per time on unit columns of ``exp(-tS)``: :attr:`accuracy` times
+        a low estimate of a row's peak, ``M / (4 pi t)`` (a Gaussian's on a surface), at most 1.
+        """
+        return self.accuracy * np.minimum(1.0, self._small_mass / (4 * math.pi * times))
+
+    def degree(self, times: ArrayLike) -> int:
+        """The Chebyshev degree the kernel rows need for these times."""
+        times = as_times(times)
+        return chebyshev_degree(times, self.bound, self.column_accuracy(times))
 
     def choose_method(self, times: ArrayLike) -> str:
         """The method ``"auto"`` resolves to for these times (others are returned as given)."""
@@ -253,33 +242,35 @@ class HeatKernel:
             return self.method
         if self.n <= AUTO_EXACT_VERTICES:
             return "exact"
-        if chebyshev_degree(as_times(times), self.bound) <= MAX_CHEBYSHEV_DEGREE:
-            return "chebyshev"
-        return "rational"
+        return "chebyshev" if self.degree(times) <= MAX_CHEBYSHEV_DEGREE else "rational"
 
     def halo(self, t_max: float) -> float:
         """Radius around a cluster that the kept entries need, the zero boundary included.
 
         Entries are kept down to ``tol`` of the peak, at radius ``r = sqrt(4 t log(1/tol))``
         for a Gaussian; the zero boundary at ``D`` perturbs them by about its mirror image,
-        ``exp(-(2D - r)^2 / 4t)``, held below :data:`ACCURACY`.
+        ``exp(-(2D - r)^2 / 4t)``, held below :attr:`accuracy`.
         """
         spread = 4.0 * t_max * self.length_scale
-        kept = math.sqrt(spread * math.log(1.0 / max(self.tol, 1e-12)))
-        mirror = math.sqrt(spread * math.log(1.0 / ACCURACY))
+        kept = self.support_radius(t_max)
+        mirror = math.sqrt(spread * math.log(1.0 / self.accuracy))
         return 0.5 * (kept + mirror) * HALO_MARGIN
+
+    def support_radius(self, t: float) -> float:
+        """Radius of a row's kept entries: ``sqrt(4 t log(1/tol))`` (a Gaussian's)."""
+        return math.sqrt(4.0 * t * self.length_scale * math.log(1.0 / max(self.tol, 1e-12)))
 
     def clusters(self, method: str = "chebyshev", times: ArrayLike | None = None
                  ) -> list[NDArray[np.int64]]:
-        """The units of work: clusters of nearby rows, each computed over its own patch.
+        """The units of work: clusters of nearby nodes, each computed over its own patch.
 
-        Only the row indices are listed; a worker makes the patch (a ball query), so the list
+        Only the node indices are listed; a worker makes the patch (a ball query), so the list
         stays small however large the mesh. Decided here, before any worker is forked: the
         k-d tree, and whether patches get their own spectral bound.
         """
         self.tree()
         self._spatial()
-        clusters = spatial_clusters(self.points, self.cluster_size or
+        clusters = spatial_clusters(self.nodes, self.cluster_size or
                                     CLUSTER_SIZES.get(method, 64))
         if method == "chebyshev" and times is not None and self._local_bounds is None:
             self._local_bounds = self._patch_bounds_pay(clusters, as_times(times))
@@ -299,9 +290,9 @@ class HeatKernel:
         return float(np.median(ratios)) < LOCAL_BOUND_RATIO
 
     def tree(self) -> cKDTree:
-        """The k-d tree of the vertices (built on first use)."""
+        """The k-d tree of the nodes (built on first use)."""
         if self._tree is None:
-            self._tree = cKDTree(self.points)
+            self._tree = cKDTree(self.nodes)
         return self._tree
 
     def submatrix(self, cols: NDArray[np.int64]) -> sp.csr_matrix:
@@ -312,7 +303,7 @@ class HeatKernel:
         """
         spatial, rank = self._spatial()
         if self._lookup is None:
-            self._lookup = np.full(self.n, -1, dtype=np.int64)
+            self._lookup = np.full(len(self.nodes), -1, dtype=np.int64)
         # rows of a spatially numbered copy: a patch's rows lie close together in memory
         ids = rank[cols]
         rows = spatial[ids]
@@ -327,17 +318,17 @@ class HeatKernel:
         return out
 
     def _spatial(self) -> tuple[sp.csr_matrix, NDArray[np.int64]]:
-        """``S`` renumbered in spatial order (k-d leaves), and each vertex's new number."""
+        """``S`` renumbered in spatial order (k-d leaves), and each node's new number."""
         if self._renumbered is None:
-            order = np.concatenate(spatial_clusters(self.points, 64))
-            rank = np.empty(self.n, np.int64)
-            rank[order] = np.arange(self.n)
+            order = np.concatenate(spatial_clusters(self.nodes, 64))
+            rank = np.empty(len(self.nodes), np.int64)
+            rank[order] = np.arange(len(self.nodes))
             self._renumbered = (self.S[order][:, order].tocsr(), rank)
         return self._renumbered
 
     def patch(self, rows: NDArray[np.int64], times: NDArray) -> Patch:
-        """The patch the rows' kernel needs for these times."""
-        return make_patch(rows, self.points, self.tree(), self.halo(float(times.max())))
+        """The patch (of nodes) the kernel of the nodes ``rows`` needs for these times."""
+        return make_patch(rows, self.nodes, self.tree(), self.halo(float(times.max())))
 
     # -- rows of H -------------------------------------------------------------------------
 
@@ -346,9 +337,14 @@ class HeatKernel:
         times = as_times(times)
         rows = np.asarray(rows, dtype=np.int64)
         method = method or self.choose_method(times)
+        nodes = np.unique(self.aggregation.label[rows])
         if method == "exact":
-            return self._exact_block(rows, times)
-        return self.patch_block(rows, times, method)
+            block = self._exact_block(nodes, times)
+        else:
+            block = self.patch_block(nodes, times, method)
+        where = {int(r): a for a, r in enumerate(block.rows)}
+        pick = np.array([where[int(r)] for r in rows], dtype=np.int64)
+        return KernelBlock(rows, block.cols, np.ascontiguousarray(block.values[:, pick]))
 
     def blocks(self, times: ArrayLike, *, method: str | None = None,
                ) -> Iterator[KernelBlock]:
@@ -359,21 +355,29 @@ class HeatKernel:
         times = as_times(times)
         method = method or self.choose_method(times)
         if method == "exact":
-            for cluster in spatial_clusters(self.points, CLUSTER_SIZES["exact"]):
+            for cluster in spatial_clusters(self.nodes, CLUSTER_SIZES["exact"]):
                 yield self._exact_block(cluster, times)
             return
         work = [(rows, times, method) for rows in self.clusters(method, times)]
         yield from map_patches(_kernel_block, self, work, self.workers)
 
     def _finish(self, rows: NDArray, cols: NDArray, columns: NDArray) -> KernelBlock:
-        """From columns of ``exp(-tS)`` ``(T, P, C)`` to the block of thresholded rows of ``H``,
-        without the patch's columns that no row reaches."""
+        """From columns of ``exp(-tS)`` ``(T, P, C)`` at nodes to the block of thresholded rows
+        of ``H`` at vertices, without the columns that no row reaches."""
+        mass = self.node_mass
         values = np.swapaxes(columns, 1, 2).astype(np.float64)
-        values *= (1.0 / np.sqrt(self.M[rows]))[None, :, None]
-        values *= np.sqrt(self.M[cols])[None, None, :]
-        peak = values.max(axis=2, keepdims=True)
+        values *= (1.0 / np.sqrt(mass[rows]))[None, :, None]
+        values *= np.sqrt(mass[cols])[None, None, :]
+        if self.aggregation.merged:
+            # a node's row is its vertices' row; a node's column is shared by mass
+            row_vertices, row_at = self.aggregation.members(rows)
+            col_vertices, col_at = self.aggregation.members(cols)
+            share = self.M[col_vertices] / mass[cols[col_at]]
+            values = values[:, row_at][:, :, col_at] * share[None, None, :]
+            rows, cols = row_vertices, col_vertices
         if self.tol > 0:
-            values[values < self.tol * peak] = 0.0
+            magnitude = np.abs(values)
+            values[magnitude < self.tol * magnitude.max(axis=2, keepdims=True)] = 0.0
             reached = values.any(axis=(0, 1))
             if not reached.all():
                 return KernelBlock(rows, cols[reached], np.ascontiguousarray(
@@ -381,22 +385,25 @@ class HeatKernel:
         return KernelBlock(rows, cols, values)
 
     def _exact_block(self, rows: NDArray[np.int64], times: NDArray) -> KernelBlock:
-        if self.n > EXACT_MAX_VERTICES:
+        if len(self.nodes) > EXACT_MAX_VERTICES:
             raise ValueError(f"method='exact' is for meshes of at most {EXACT_MAX_VERTICES} "
-                             f"vertices, got {self.n}; use 'chebyshev' or 'rational'")
+                             f"vertices, got {len(self.nodes)}; use 'chebyshev' or "
+                             f"'rational'")
         if self._eig is None:
             lam, vec = scipy.linalg.eigh(self.S.toarray(), driver="evd")
             self._eig = (np.maximum(lam, 0.0), vec)
         lam, vec = self._eig
-        cols = np.arange(self.n)
+        cols = np.arange(len(self.nodes))
         # exp(-tS)[:, rows] = V diag(exp(-t lam)) V[rows].T
         columns = np.stack([(vec * np.exp(-t * lam)) @ vec[rows].T for t in times])
         return self._finish(rows, cols, columns)
 
     def patch_block(self, rows: NDArray[np.int64], times: NDArray, method: str) -> KernelBlock:
-        """Kernel rows of a cluster, over its patch, by ``"chebyshev"`` or ``"rational"``."""
+        """Kernel rows of a cluster of nodes, over its patch, by ``"chebyshev"`` or
+        ``"rational"``."""
         patch = self.patch(rows, times)
         S = self.submatrix(patch.cols)
+        accuracy = self.column_accuracy(times)
         if method == "chebyshev":
             # The patch's spectrum lies inside the mesh's (Cauchy interlacing) and is often
             # narrower away from the worst triangles: a tighter bound is a lower degree.
@@ -408,10 +415,12 @@ class HeatKernel:
             position = np.empty(len(levels), np.int64)
             position[order] = np.arange(len(order))
             columns = chebyshev_columns(S[order][:, order], position[patch.local_rows], times,
-                                        bound, levels[order])
+                                        bound, accuracy, levels[order])
             return self._finish(patch.rows, patch.cols[order], columns)
         elif method == "rational":
-            columns = rational_columns(S, patch.local_rows, times)
+            # the contour rule's error is about 3.2^-nodes
+            nodes = 2 * math.ceil(math.log(1.0 / float(accuracy.min())) / math.log(3.2) / 2)
+            columns = rational_columns(S, patch.local_rows, times, nodes)
         else:
             raise ValueError(f"unknown method {method!r}")
         return self._finish(patch.rows, patch.cols, columns)
@@ -446,13 +455,13 @@ class HeatKernel:
     def diffusion_method(self, times: ArrayLike) -> str:
         """How :meth:`diffuse` works for these times: ``"chebyshev"`` (one recursion shared
         by every column and time) unless its degree passes :data:`MAX_DIFFUSION_DEGREE`
-        (skinny triangles, a wide spectrum), then ``"rational"`` (one sparse LU per
-        quadrature node, whatever the spectrum)."""
+        (a wide spectrum), then ``"rational"`` (one sparse LU per quadrature node, whatever
+        the spectrum)."""
         degree = chebyshev_degree(as_times(times), self.bound, DIFFUSION_ACCURACY)
         return "chebyshev" if degree <= MAX_DIFFUSION_DEGREE else "rational"
 
-    def diffuse(self, signal: ArrayLike, times: ArrayLike, *, method: str | None = None
-                ) -> NDArray[np.float64]:
+    def diffuse(self, signal: ArrayLike, times: ArrayLike, *, method: str | None = None,
+                progress: Callable[[int, int], None] | None = None) -> NDArray[np.float64]:
         """``H_t u`` for every time, without forming ``H``, to about 1e-12 relative.
 
         Parameters
@@ -460,146 +469,66 @@ class HeatKernel:
         signal : (N,) or (N, C) float
         times : float or (T,) float
         method : {"chebyshev", "rational"}, default :meth:`diffusion_method`
+        progress : callable(done, total), optional, told the steps (or factorizations) done
 
         Returns
         -------
         out : (T, N) or (T, N, C) float
         """
         times = as_times(times)
-        method = method or self.diffusion_method(times)
         u = np.asarray(signal, dtype=np.float64)
-        flat = u.reshape(self.n, -1)
-        root = np.sqrt(self.M)[:, None]
+        columns = self._diffuse_nodes(self.aggregation.restrict(u.reshape(self.n, -1)), times,
+                                      method, progress)
+        return self.aggregation.lift(columns, axis=1).reshape((len(times), *u.shape))
+
+    def _diffuse_nodes(self, flat: NDArray, times: NDArray, method: str | None,
+                       progress: Callable[[int, int], None] | None = None) -> NDArray:
+        """``(T, C, K)``: the nodes' values ``(C, K)`` diffused for every time."""
+        method = method or self.diffusion_method(times)
+        root = np.sqrt(self.node_mass)[:, None]
         if method == "chebyshev":
             columns = chebyshev_apply(self.S, root * flat, times, self.bound,
-                                      accuracy=DIFFUSION_ACCURACY)
+                                      accuracy=DIFFUSION_ACCURACY, progress=progress)
         elif method == "rational":
-            columns = rational_apply(self.S, root * flat, times, DIFFUSION_NODES)
+            columns = rational_apply(self.S, root * flat, times, DIFFUSION_NODES, progress)
         else:
             raise ValueError(f"method must be chebyshev or rational, got {method!r}")
-        return (columns / root[None]).reshape((len(times), *u.shape))
+        return columns / root[None]
+
+    def mexican_hat(self, signal: ArrayLike, times: ArrayLike, *,
+                    progress: Callable[[int, int], None] | None = None
+                    ) -> NDArray[np.float64]:
+        """``t M^-1 L H_t u`` for every time (Kirgo et al.'s Mexican-hat wavelet).
+
+        Returns
+        -------
+        out : (T,) + signal.shape float
+        """
+        times = as_times(times)
+        u = np.asarray(signal, dtype=np.float64)
+        smoothed = self._diffuse_nodes(self.aggregation.restrict(u.reshape(self.n, -1)),
+                                       times, None, progress)
+        rate = np.stack([times[s] * (self.aggregation.L @ smoothed[s]) / self.node_mass[:, None]
+                         for s in range(len(times))])
+        return self.aggregation.lift(rate, axis=1).reshape((len(times), *u.shape))
 
 
-def chebyshev_apply(S: sp.spmatrix, X: NDArray, times: NDArray, bound: float,
-                    accuracy: float | None = None) -> NDArray:
-    """``exp(-t S) X`` for each time by the Chebyshev recursion on ``[0, bound]``.
-
-    Parameters
-    ----------
-    S : (P, P) scipy.sparse, symmetric with spectrum in ``[0, bound]``
-    X : (P, C) float
-    times : (T,) float
-    accuracy : absolute accuracy aimed at, for unit columns of ``X``
-
-    Returns
-    -------
-    out : (T, P, C), of the dtype of ``X``
-    """
-    coeffs = chebyshev_coefficients(times, bound, accuracy).astype(X.dtype)
-    # y = (2/bound) x - 1 maps the spectrum to [-1, 1]; A = 2 Y folds the recursion's factor 2.
-    A = ((4.0 / bound) * S - 2.0 * sp.identity(S.shape[0])).astype(X.dtype).tocsr()
-    degree = coeffs.shape[1] - 1
-    prev = X
-    cur = 0.5 * (A @ X)
-    out = coeffs[:, 0, None, None] * prev[None] + coeffs[:, 1, None, None] * cur[None]
-    for m in range(2, degree + 1):
-        nxt = A @ cur
-        nxt -= prev
-        prev, cur = cur, nxt
-        for s in range(len(times)):
-            out[s] += coeffs[s, m] * cur
-    return out
-
-
-def _row_prefix(A: sp.csr_matrix, rows: int) -> sp.csr_matrix:
-    """The first ``rows`` rows of a CSR matrix, sharing its arrays (no copy)."""
-    end = A.indptr[rows]
-    return sp.csr_matrix((A.data[:end], A.indices[:end], A.indptr[: rows + 1]),
-                         shape=(rows, A.shape[1]))
-
-
-def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
-                      bound: float, levels: NDArray[np.int64] | None = None
-                      ) -> NDArray[np.float32]:
-    """Columns ``local`` of ``exp(-t S)`` on a patch, ``(T, P, C)`` (single precision).
-
-    ``levels``, when given, are the patch vertices' hop distances from ``local``, sorted
-    (the patch ordered by them): a degree-``m`` term of a unit column reaches ``m`` hops, so
-    each step multiplies only the rows it can reach — exact, and the early steps are cheap.
-    For one time, Clenshaw's recurrence ``b_k = c_k E + A b_{k+1} - b_{k+2}`` (``A = 2Y``,
-    ``E`` the unit columns): a step is one sparse product and one subtraction.
-    """
-    P, width = S.shape[0], len(local)
-    columns = np.arange(width)
-    coeffs = chebyshev_coefficients(times, bound).astype(np.float32)
-    degree = coeffs.shape[1] - 1
-    A = ((4.0 / bound) * S - 2.0 * sp.identity(P)).astype(np.float32).tocsr()
-    if levels is None:
-        reach = np.full(degree + 2, P)
-    else:
-        reach = np.searchsorted(levels, np.arange(degree + 2), side="right")
-    if len(times) > 1:  # the forward recursion, shared by every time
-        prev = np.zeros((P, width), np.float32)
-        prev[local, columns] = 1.0
-        cur = np.zeros_like(prev)
-        cur[: reach[1]] = 0.5 * (_row_prefix(A, reach[1]) @ prev)
-        out = coeffs[:, 0, None, None] * prev[None] + coeffs[:, 1, None, None] * cur[None]
-        for m in range(2, degree + 1):
-            rows = reach[m]
-            # prev's buffer (m - 2 hops) becomes T_m: rows beyond `rows` are still zero
-            np.subtract(_row_prefix(A, rows) @ cur, prev[:rows], out=prev[:rows])
-            prev, cur = cur, prev
-            for s in range(len(times)):
-                out[s, :rows] += coeffs[s, m] * cur[:rows]
-        return out
-    c = coeffs[0]
-    later = np.zeros((P, width), np.float32)    # b_{k+2}
-    current = np.zeros_like(later)              # b_{k+1}
-    for step, k in enumerate(range(degree, 0, -1)):
-        rows = reach[step]
-        # later's buffer (step - 2 hops) becomes b_k
-        np.subtract(_row_prefix(A, rows) @ current, later[:rows], out=later[:rows])
-        later[local, columns] += c[k]
-        later, current = current, later
-    out = 0.5 * (A @ current)
-    out -= later
-    out[local, columns] += c[0]
-    return out[None]
-
-
-def rational_apply(S: sp.spmatrix, X: NDArray, times: NDArray, nodes: int = RATIONAL_NODES
-                   ) -> NDArray[np.float64]:
-    """``exp(-t S) X`` for each time by contour quadrature: ``Re sum_l w_l (z_l + tS)^-1 X``.
-
-    Returns
-    -------
-    out : (T, P, C) float
-    """
-    points, weights = contour_nodes(nodes)
-    identity = sp.identity(S.shape[0], format="csc")
-    S = sp.csc_matrix(S)
-    rhs = np.asarray(X, dtype=np.complex128)
-    out = np.zeros((len(times), *X.shape))
-    for s, t in enumerate(times):
-        for z, w in zip(points, weights, strict=True):
-            lu = spla.splu((t * S + z * identity).astype(np.complex128))
-            out[s] += (w * lu.solve(rhs)).real
-    return out
-
-
-def rational_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray
-                     ) -> NDArray[np.float64]:
-    """Columns ``local`` of ``exp(-t S)`` on a patch by contour quadrature, ``(T, P, C)``."""
-    unit = np.zeros((S.shape[0], len(local)))
-    unit[local, np.arange(len(local))] = 1.0
-    return rational_apply(S, unit, times)
+def _length_scale(points: NDArray, L: sp.spmatrix, M: NDArray) -> float:
+    """Median of ``(1/4) sum_j w_ij |p_i - p_j|^2 / M_i``: the squared length one unit of
+    ``t`` diffuses over (1 for a consistent Laplacian, about ``1.5 h²`` for ``"graph"``)."""
+    n = len(points)
+    W = -sp.triu(L, k=1).tocoo()
+    d2 = ((points[W.row] - points[W.col]) ** 2).sum(axis=1)
+    moment = np.bincount(W.row, W.data * d2, n) + np.bincount(W.col, W.data * d2, n)
+    ratio = 0.25 * moment / M
+    return float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
 
 
 def _kernel_block(kernel: HeatKernel, work: tuple[NDArray, NDArray, str]) -> KernelBlock:
     return kernel.patch_block(*work)
 
 
-def heat_operator(vertices: ArrayLike, faces: ArrayLike | None, t: float, *, kind: str = "cotan",
+def heat_operator(vertices: ArrayLike, faces: ArrayLike | None, t: float, *, kind: str = "auto",
                   tol: float = 1e-4, method: str = "auto") -> sp.csr_matrix:
     """Localized heat operator ``H_t = exp(-t M^-1 L)``.
 
@@ -609,7 +538,7 @@ def heat_operator(vertices: ArrayLike, faces: ArrayLike | None, t: float, *, kin
     faces : (F, 3) int or None
     t : float, > 0, in the mesh's units (length²); the kernel's width is ``sigma = sqrt(2t)``
     kind : {"cotan", "robust", "knn", "graph"}
-    tol : float, entries below ``tol`` times their row's maximum are dropped
+    tol : float, entries below ``tol`` times their row's largest magnitude are dropped
     method : {"auto", "exact", "chebyshev", "rational"}
 
     Returns

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
@@ -21,18 +22,31 @@ _CONTEXT: dict[str, Any] = {}
 
 
 def default_workers() -> int:
-    """Worker processes to use: ``MAHF_WORKERS`` if set, else the cores this process may use."""
-    configured = os.environ.get("MAHF_WORKERS")
-    if configured:
-        return max(1, int(configured))
+    """Worker processes to use: the cores this process may use."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to end this process when its parent ends (``PR_SET_PDEATHSIG``): a killed
+    or interrupted parent leaves no workers behind."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() == 1:  # the parent is already gone
+        os._exit(1)
+
+
 def _initialize(function: Callable, context: Any) -> None:
     from threadpoolctl import threadpool_limits
+
+    _die_with_parent()
 
     # Several processes each with multi-threaded BLAS oversubscribe the cores.
     threadpool_limits(1)

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import asyncio
 import shutil
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import Depends, Request
+from fastapi import Depends, HTTPException, Request
 from pydantic import ValidationError
 
 from mahf.params import ServiceParams
@@ -98,8 +100,18 @@ async def receive(request: Request, folder: Path, settings: Settings) -> Receive
         params = parse_params(body.params)
 
         loop = asyncio.get_running_loop()
-        upload = await loop.run_in_executor(request.app.state.checkers, check_upload,
-                                            body.folder, settings, body.size, body.zipped)
+        checkers = request.app.state.checkers
+        try:
+            upload = await loop.run_in_executor(checkers, check_upload, body.folder, settings,
+                                                body.size, body.zipped)
+        except BrokenProcessPool:
+            # a checker died (killed, out of memory): a fresh pool serves the next uploads
+            if request.app.state.checkers is checkers:
+                request.app.state.checkers = ProcessPoolExecutor(
+                    settings.workers, mp_context=request.app.state.checker_context)
+                checkers.shutdown(wait=False, cancel_futures=True)
+            raise HTTPException(503, "the upload checker stopped while reading this upload; "
+                                     "send it again") from None
         return Received(upload, params)
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)

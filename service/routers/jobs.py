@@ -107,7 +107,11 @@ def delete_job(settings: SettingsDep, store: StoreDep, dispatcher: DispatcherDep
                job_id: str):
     row = _row(store, job_id)
     if row["state"] in ACTIVE and dispatcher.cancel(job_id):
-        return status_of(settings, store.get(job_id))
+        cancelled = store.get(job_id)
+        # a concurrent DELETE may have removed it once cancelled: this request still did
+        if cancelled is None:
+            cancelled = {**dict(row), "state": "cancelled", "result": None}
+        return status_of(settings, cancelled)
     if store.delete_finished(job_id):
         return Response(status_code=204)
     row = store.get(job_id)   # another request changed it meanwhile

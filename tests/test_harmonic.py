@@ -264,12 +264,10 @@ def test_laguerre_order_one_is_2t_times_the_tangential_gradient_on_a_plane():
 
 
 @pytest.mark.slow
-def test_laguerre_accuracy_on_a_scan_for_the_orders_it_states(monkeypatch):
+def test_laguerre_accuracy_on_a_scan_for_the_orders_it_states():
     """The expansion cancels like (mesh size / sigma)^k: on the 86k face scan at t = 10 h² it
     holds 1e-4 up to k = 3 (the docstring's statement), against kernel rows computed apart."""
     from conftest import load_sample
-
-    import pymeshlab_filters.engine.heat as heat
 
     vertices, faces, normals = load_sample("rangemaps/face000.ply")
     h = engine.mean_edge_length(vertices, faces)
@@ -277,9 +275,9 @@ def test_laguerre_accuracy_on_a_scan_for_the_orders_it_states(monkeypatch):
     signal = np.sin(vertices[:, 0] / (20 * h)) + (vertices[:, 1] > np.median(vertices[:, 1]))
     solver = MahfSolver(vertices, faces, normals, tol=1e-12)
     rows = np.random.default_rng(0).choice(len(vertices), 20, replace=False)
-    with monkeypatch.context() as patch:  # reference rows far more accurate than the default
-        patch.setattr(heat, "ACCURACY", 1e-12)
-        block = solver.kernel.block(rows, [t], method="chebyshev")
+    # reference rows far more accurate than the default
+    reference = engine.HeatKernel(vertices, faces, tol=1e-12, accuracy=1e-12)
+    block = reference.block(rows, [t], method="chebyshev")
     offsets = engine.frames.tangent_offsets(vertices, rows, block.cols, solver.e1, solver.e2)
     out = solver.responses({"s": signal}, t, [1, 2, 3], variant="laguerre")
     for k in (1, 2, 3):

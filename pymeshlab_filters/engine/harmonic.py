@@ -13,7 +13,8 @@ tangent-plane distance. The pair ``j = i`` has no azimuth and contributes only f
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from math import comb, factorial
 from typing import Any
 
@@ -21,13 +22,13 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from .expm import chebyshev_degree
 from .frames import tangent_coordinates, tangent_frames, unit_normals
 from .geometry import as_vertices
-from .heat import DIFFUSION_ACCURACY, HeatKernel, KernelBlock, as_times, chebyshev_degree
+from .heat import DIFFUSION_ACCURACY, HeatKernel, KernelBlock, as_times
 from .parallel import map_patches
 
 VARIANTS = ("paper", "laguerre")
-_CONSTANT = "\0constant"
 MAX_ORDER = 8
 
 
@@ -97,6 +98,35 @@ def _monomial_exponents(degree: int) -> list[tuple[int, int, int]]:
     return [(a, b, degree - a - b) for a in range(degree + 1) for b in range(degree + 1 - a)]
 
 
+@dataclass(frozen=True)
+class Responses(Mapping):
+    """What one query of a :class:`MahfSolver` gives: a read-only mapping
+    ``(name, t, k) -> complex response`` shaped like the signal, and how it was computed.
+
+    Attributes
+    ----------
+    data : dict ``(name, t, k)`` -> (N,) or (N, C) complex
+    method : str, how the kernel was applied (``"chebyshev"``, ``"rational"``, ``"exact"``,
+        or the whole-signal diffusion of the Laguerre variant)
+    mean_support : list of float, kernel entries per row per time (paper variant), else None
+    seconds : float, the query's wall time
+    """
+
+    data: dict[tuple[str, float, int], NDArray[np.complex128]]
+    method: str
+    mean_support: list[float] | None
+    seconds: float
+
+    def __getitem__(self, key: tuple[str, float, int]) -> NDArray[np.complex128]:
+        return self.data[key]
+
+    def __iter__(self) -> Iterator[tuple[str, float, int]]:
+        return iter(self.data)
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
 class MahfSolver:
     """Set up once (Laplacian, kernel, frames), then filter many signals, orders and scales.
 
@@ -105,40 +135,43 @@ class MahfSolver:
     vertices : (N, 3) float
     faces : (F, 3) int or None (point cloud)
     normals : (N, 3) float, any non-zero length
-    kind : {"cotan", "robust", "knn", "graph"}
+    kind : {"auto", "cotan", "robust", "knn", "graph"}, see :class:`.heat.HeatKernel`
     tol : float, kernel entries below ``tol`` times the row maximum are dropped
     method : {"auto", "exact", "chebyshev", "rational"}, how kernel rows are computed
     frames : (N, 3) float, optional, projected on the tangent planes to give ``e1``
     operator : (L, M), optional, a precomputed Laplacian
     workers : int, optional, processes for the kernel patches
+    **kernel : further :class:`.heat.HeatKernel` keywords (``accuracy``, ``stiffness_limit``)
 
-    The Laplacian, spectral bound, frames and patches are built once; each call computes the
-    kernel rows patch by patch and applies them to every signal, order and time it was asked
-    for before discarding them, so memory stays at a few patches whatever the mesh size.
+    The Laplacian, spectral bound, frames and patches are built once and not changed by a
+    query; each query computes the kernel rows patch by patch and applies them to every
+    signal, order and time it was asked for before discarding them, so memory stays at a few
+    patches whatever the mesh size.
 
     Examples
     --------
     >>> solver = MahfSolver(vertices, faces, normals)                # doctest: +SKIP
     >>> out = solver.responses({"n": normals}, t=[5.0, 10.0], k=[1, 2])  # doctest: +SKIP
     >>> r2 = squared_modulus(out["n", 10.0, 1])                      # doctest: +SKIP
+    >>> out.method, out.mean_support                                 # doctest: +SKIP
     """
 
     def __init__(self, vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, *,
-                 kind: str = "cotan", tol: float = 1e-4, method: str = "auto",
+                 kind: str = "auto", tol: float = 1e-4, method: str = "auto",
                  frames: ArrayLike | None = None,
                  operator: tuple[sp.spmatrix, NDArray] | None = None,
-                 workers: int | None = None) -> None:
+                 workers: int | None = None, **kernel: Any) -> None:
         started = time.perf_counter()
         self.points = as_vertices(vertices)
         self.normals = unit_normals(normals, len(self.points))
         self.kernel = HeatKernel(self.points, faces, kind=kind, method=method, tol=tol,
-                                 operator=operator, workers=workers)
+                                 operator=operator, workers=workers, **kernel)
         self.e1, self.e2 = tangent_frames(self.normals, frames)
-        self.figures: dict[str, Any] = {"setup_seconds": time.perf_counter() - started,
-                                        "spectral_bound": self.kernel.bound}
+        self.setup_seconds = time.perf_counter() - started
 
     @property
     def n(self) -> int:
+        """Number of vertices."""
         return len(self.points)
 
     # -- filters -----------------------------------------------------------------------------
@@ -146,7 +179,7 @@ class MahfSolver:
     def responses(self, signals: Mapping[str, ArrayLike], t: float | Sequence[float],
                   k: int | Sequence[int] = 1, *, variant: str = "paper",
                   centered: bool = False, progress: Callable[[int, int], None] | None = None
-                  ) -> dict[tuple[str, float, int], NDArray[np.complex128]]:
+                  ) -> Responses:
         """Filter every signal at every time and order, with one pass over the kernel.
 
         Parameters
@@ -164,7 +197,7 @@ class MahfSolver:
 
         Returns
         -------
-        responses : dict ``(name, t, k)`` -> complex array shaped like the signal
+        :class:`Responses`, ``(name, t, k)`` -> complex array shaped like the signal
         """
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {', '.join(VARIANTS)}; got {variant!r}")
@@ -173,27 +206,26 @@ class MahfSolver:
         if not signals:
             raise ValueError("signals must name at least one signal")
         arrays = {name: check_signal(value, self.n, name) for name, value in signals.items()}
-        if centered:
-            arrays[_CONSTANT] = np.ones(self.n)
+        columns = [a.reshape(self.n, -1) for a in arrays.values()]
+        if centered:  # the response to the constant 1, the last column
+            columns.append(np.ones((self.n, 1)))
+        stacked = np.concatenate(columns, axis=1)
         started = time.perf_counter()
+        support = None
         if variant == "laguerre":
-            out = self._laguerre(arrays, times, orders)
+            result, method = self._laguerre(stacked, times, orders, progress)
             if progress is not None:
                 progress(1, 1)
         else:
-            out = self._paper(arrays, times, orders, progress)
+            result, method, support = self._paper(stacked, times, orders, progress)
         if centered:
-            for t_value in times:
-                for order in orders:
-                    leak = out.pop((_CONSTANT, float(t_value), order))
-                    if order == 0:
-                        continue
-                    for name in signals:
-                        value = arrays[name]
-                        out[name, float(t_value), order] -= (
-                            leak * value if value.ndim == 1 else leak[:, None] * value)
-        self.figures["filter_seconds"] = time.perf_counter() - started
-        return out
+            leak = result[..., -1:]
+            result = result[..., :-1]
+            for a, order in enumerate(orders):
+                if order:
+                    result[:, a] -= leak[:, a] * stacked[None, :, :-1]
+        return Responses(self._unstack(arrays, times, orders, result), method, support,
+                         time.perf_counter() - started)
 
     def response(self, signal: ArrayLike, t: float, *, k: int = 1, variant: str = "paper",
                  centered: bool = False) -> NDArray[np.complex128]:
@@ -201,9 +233,9 @@ class MahfSolver:
         out = self.responses({"signal": signal}, t, k, variant=variant, centered=centered)
         return out["signal", float(t), check_order(k)]
 
-    def _paper(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int],
-               progress: Callable[[int, int], None] | None = None) -> dict:
-        stacked = np.concatenate([a.reshape(self.n, -1) for a in arrays.values()], axis=1)
+    def _paper(self, stacked: NDArray, times: NDArray, orders: list[int],
+               progress: Callable[[int, int], None] | None = None
+               ) -> tuple[NDArray, str, list[float]]:
         method = self.kernel.choose_method(times)
         result = np.zeros((len(times), len(orders), self.n, stacked.shape[1]), np.complex128)
         support = np.zeros(len(times))
@@ -221,8 +253,7 @@ class MahfSolver:
             support += count
             if progress is not None:
                 progress(done, total)
-        self.figures.update(method=method, mean_support=(support / self.n).tolist())
-        return self._unstack(arrays, times, orders, result)
+        return result, method, (support / self.n).tolist()
 
     def _unstack(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int],
                  result: NDArray) -> dict:
@@ -238,14 +269,14 @@ class MahfSolver:
             start += width
         return out
 
-    def _laguerre(self, arrays: dict[str, NDArray], times: NDArray, orders: list[int]) -> dict:
+    def _laguerre(self, stacked: NDArray, times: NDArray, orders: list[int],
+                  progress: Callable[[int, int], None] | None = None) -> tuple[NDArray, str]:
         # ((p_j - p_i)·a_i)^k with a_i = e1_i + 1j e2_i, expanded in monomials of p_j: each
         # monomial times the signal is diffused once, for all times, channels and orders.
         # Coordinates are centered and scaled to the unit box; the expansion still cancels
         # like (mesh radius / sigma)^k times the diffusion's 1e-12: measured on the 86k face
         # scan at t = 10 h², 5e-6 (k = 1), 1e-4 (k = 3), 1e-3 (k = 6), 3e-3 (k = 8); on
         # meshes a few sigma across, 3e-8 up to k = 8.
-        stacked = np.concatenate([a.reshape(self.n, -1) for a in arrays.values()], axis=1)
         centre = self.points.mean(axis=0)
         scale = float(np.abs(self.points - centre).max()) or 1.0
         q = (self.points - centre) / scale
@@ -255,12 +286,13 @@ class MahfSolver:
         fields = np.stack([np.prod(q ** np.array(e), axis=1)[:, None] * stacked
                            for e in exponents], axis=1)  # (N, E, C)
         method = self.kernel.diffusion_method(times)
-        diffused = self.kernel.diffuse(fields.reshape(self.n, -1), times, method=method)
+        diffused = self.kernel.diffuse(fields.reshape(self.n, -1), times, method=method,
+                                       progress=progress)
         if method == "chebyshev":
             degree = chebyshev_degree(times, self.kernel.bound, DIFFUSION_ACCURACY)
-            self.figures["method"] = f"chebyshev diffusion (degree {degree})"
+            used = f"chebyshev diffusion (degree {degree})"
         else:
-            self.figures["method"] = "rational diffusion (24-node contour, sparse LU)"
+            used = "rational diffusion (24-node contour, sparse LU)"
         diffused = diffused.reshape(len(times), self.n, len(exponents), stacked.shape[1])
         index = {e: i for i, e in enumerate(exponents)}
         c = (q * axis).sum(axis=1)  # q_i · a_i
@@ -272,7 +304,7 @@ class MahfSolver:
                     coef = factorial(m) / (factorial(e[0]) * factorial(e[1]) * factorial(e[2]))
                     weight = outer * coef * np.prod(axis ** np.array(e), axis=1)
                     result[:, a] += weight[None, :, None] * diffused[:, :, index[e], :]
-        return self._unstack(arrays, times, orders, result)
+        return result, used
 
     def mhw(self, signal: ArrayLike, t: float | Sequence[float]) -> NDArray[np.float64]:
         """Mexican-hat wavelet ``t M^-1 L H_t s`` (isotropic baseline).
@@ -281,15 +313,8 @@ class MahfSolver:
         -------
         out : (N,) or (N, C) float for one time; ``(T, ...)`` for a sequence of times
         """
-        out = mexican_hat(self.kernel, check_signal(signal, self.n), as_times(t))
+        out = self.kernel.mexican_hat(check_signal(signal, self.n), as_times(t))
         return out[0] if np.ndim(t) == 0 else out
-
-
-def mexican_hat(kernel: HeatKernel, signal: NDArray, times: NDArray) -> NDArray[np.float64]:
-    """``t M^-1 L H_t s`` for each time: ``(T,) + signal.shape``."""
-    smoothed = kernel.diffuse(signal, times).reshape(len(times), kernel.n, -1)
-    out = [times[s] * (kernel.L @ smoothed[s]) / kernel.M[:, None] for s in range(len(times))]
-    return np.stack(out).reshape((len(times), *signal.shape))
 
 
 def _apply_block(solver: MahfSolver, block: KernelBlock, signal: NDArray, orders: list[int]
@@ -333,7 +358,7 @@ def _filter_patch(context: tuple[MahfSolver, NDArray, list[int]],
 
 
 def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signal: ArrayLike,
-         t: float, *, k: int = 1, kind: str = "cotan", tol: float = 1e-4,
+         t: float, *, k: int = 1, kind: str = "auto", tol: float = 1e-4,
          frames: ArrayLike | None = None, variant: str = "paper", method: str = "auto",
          centered: bool = False) -> NDArray[np.complex128]:
     """Order-``k`` multiscale anisotropic harmonic filter of a per-vertex signal.
@@ -346,7 +371,7 @@ def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signa
     signal : (N,) or (N, C) float
     t : float, > 0, absolute heat time (length²), ``sigma = sqrt(2t)``
     k : int in [0, 8]
-    kind : {"cotan", "robust", "knn", "graph"}
+    kind : {"auto", "cotan", "robust", "knn", "graph"}, see :class:`.heat.HeatKernel`
     tol : float, kernel truncation relative to each row's maximum
     frames : (N, 3) float, optional, whose tangent projection is ``e1``
     variant : {"paper", "laguerre"}
@@ -364,7 +389,7 @@ def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signa
 
 
 def mhw(vertices: ArrayLike, faces: ArrayLike | None, signal: ArrayLike, t: float, *,
-        kind: str = "cotan") -> NDArray[np.float64]:
+        kind: str = "auto") -> NDArray[np.float64]:
     """Isotropic Mexican-hat wavelet ``t M^-1 L H_t s`` (``-t dH_t/dt s``), Kirgo et al.
 
     Parameters
@@ -379,4 +404,4 @@ def mhw(vertices: ArrayLike, faces: ArrayLike | None, signal: ArrayLike, t: floa
     w : real array shaped like ``signal``; aggregate as ``(w**2).sum(axis=1)``
     """
     kernel = HeatKernel(vertices, faces, kind=kind, tol=0.0)
-    return mexican_hat(kernel, check_signal(signal, kernel.n), as_times(t))[0]
+    return kernel.mexican_hat(check_signal(signal, kernel.n), as_times(t))[0]

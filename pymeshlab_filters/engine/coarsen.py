@@ -1,0 +1,189 @@
+"""Stiff-mode aggregation: the same surface's operator without the modes a sliver adds.
+
+A sliver, a pair of nearly coincident vertices or a cluster of tiny triangles makes an edge
+whose two-vertex mode ``w_ij (1/M_i + 1/M_j)`` is far above the rest of the spectrum of
+``M^-1 L``. Those modes decay within ``1/λ``, long before any heat time the filter uses, but
+they set the spectral bound, and with it the Chebyshev degree (``sqrt(t λmax)``): on the
+bundled textured bunny ``λmax h²`` is 2,887 with cotangent weights and 57 with intrinsic
+Delaunay ones, against 21.6 on the clean 28k bunny.
+
+Merging the two ends of every such edge into one node (mass ``M_i + M_j``, Galerkin operator
+``Pᵀ L P`` with ``P`` the piecewise-constant prolongation) removes the fast mode and keeps the
+slow ones: a node's value is what its vertices share once the fast mode has decayed. Rounds
+of greedy pairwise matching, stiffest edges first, run until no edge that may merge (short,
+or with an end of small mass: see :func:`aggregate_stiff`) is stiffer than ``limit`` times
+the median edge. Measured with intrinsic Delaunay weights: the stiffest edge
+of clean meshes is 2.9 (bone) to 7.9 (the 28k bunny) times the median, and 8 of the bunny's
+28,088 vertices merge, one of the airplane's 5,400, none of the bone's, 57 of the face scan's
+85,182 (slivers on its border: 4% of the median mass, its top mode, λmax h² 73 to 18); on
+the textured bunny 701 of 5,051 merge, ``λmax h²`` falls from 57 to 21 and ``R²`` (exact
+kernels, normals, k = 1, t = 10 h²) moves by 3.4% (relative L2); on the bunny decimated
+without quality constraints, whose R² differs from the good bunny's by 3.1%, merging makes
+that 3.2%.
+
+A row of the kernel at vertex ``i`` is then its node's row, shared among the node's vertices
+by mass: ``H[i, j] = Hc[a(i), a(j)] M_j / Mc[a(j)]``. Rows still sum to one and the heat
+still conserves ``Σ M u``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+# Edges stiffer than this many times the median edge are merged (see the module's figures).
+STIFFNESS_LIMIT = 4.0
+# ... if they are shorter than this share of the spacing, sqrt(median vertex mass).
+SHORT_EDGE = 0.7
+# ... or if one end's mass is under this share of the median.
+SMALL_MASS = 0.25
+MAX_ROUNDS = 16
+
+
+def edge_stiffness(L: sp.spmatrix, M: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """Each edge's two-vertex mode ``w_ij (1/M_i + 1/M_j)``, ``w_ij = -L_ij``.
+
+    Returns
+    -------
+    i, j : (E,) int, the edges with ``i < j``
+    stiffness : (E,) float (negative for a negative weight)
+    """
+    W = -sp.triu(L, k=1).tocoo()
+    return W.row.astype(np.int64), W.col.astype(np.int64), W.data * (1 / M[W.row] + 1 / M[W.col])
+
+
+@dataclass(frozen=True)
+class Aggregation:
+    """Vertices grouped into nodes, and the operator on the nodes.
+
+    Attributes
+    ----------
+    label : (N,) int, the node of each vertex
+    L : (C, C) scipy.sparse.csr_matrix, ``Pᵀ L P``
+    M : (C,) float, the nodes' masses
+    vertex_mass : (N,) float, the vertices' masses
+    """
+
+    label: NDArray[np.int64]
+    L: sp.csr_matrix
+    M: NDArray[np.float64]
+    vertex_mass: NDArray[np.float64]
+
+    @property
+    def merged(self) -> bool:
+        """Whether any vertices were merged (else the nodes are the vertices)."""
+        return len(self.M) < len(self.label)
+
+    def restrict(self, u: NDArray) -> NDArray:
+        """Mass-weighted mean of ``(N, ...)`` values over each node: ``(C, ...)``."""
+        if not self.merged:
+            return u
+        weights = self.vertex_mass.reshape((-1,) + (1,) * (u.ndim - 1))
+        total = np.zeros((len(self.M), *u.shape[1:]), dtype=np.result_type(u, np.float64))
+        np.add.at(total, self.label, weights * u)
+        return total / self.M.reshape((-1,) + (1,) * (u.ndim - 1))
+
+    def lift(self, values: NDArray, axis: int = 0) -> NDArray:
+        """Node values ``(..., C, ...)`` given to the vertices: ``(..., N, ...)``."""
+        return values if not self.merged else np.take(values, self.label, axis=axis)
+
+    def centroids(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The nodes' mass-weighted centroids, ``(C, 3)``."""
+        return self.restrict(points)
+
+    def members(self, nodes: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """The vertices of ``nodes``, and for each the position of its node in ``nodes``.
+
+        Returns
+        -------
+        vertices : (V,) int
+        position : (V,) int, ``label[vertices] == nodes[position]``
+        """
+        if not self.merged:
+            return nodes, np.arange(len(nodes))
+        order, starts = self._index()
+        counts = starts[nodes + 1] - starts[nodes]
+        position = np.repeat(np.arange(len(nodes)), counts)
+        offset = np.arange(len(position)) - np.repeat(np.cumsum(counts) - counts, counts)
+        return order[starts[nodes][position] + offset], position
+
+    def _index(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        cached = self.__dict__.get("_by_node")
+        if cached is None:
+            order = np.argsort(self.label, kind="stable")
+            starts = np.concatenate([[0], np.cumsum(np.bincount(self.label,
+                                                                minlength=len(self.M)))])
+            cached = (order, starts)
+            object.__setattr__(self, "_by_node", cached)
+        return cached
+
+
+def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.float64],
+                    limit: float = STIFFNESS_LIMIT) -> Aggregation:
+    """Merge the ends of every stiff edge (``limit`` times the median edge) that is short or
+    has an end of small mass.
+
+    Short: under :data:`SHORT_EDGE` times the spacing ``sqrt(median M)`` (a regular grid's;
+    long spokes of fans do not change it). Small mass: under :data:`SMALL_MASS` times the
+    median (a vertex whose only faces are slivers, as on scan borders). A stiff edge of
+    ordinary length between ordinary vertices gets its weight from a tiny angle (a needle or
+    a fan of the cotangent Laplacian), not from two points that heat equalizes at once, and
+    merging it would coarsen the surface.
+
+    Parameters
+    ----------
+    L : (N, N) scipy.sparse, symmetric, rows summing to zero
+    M : (N,) float, positive
+    points : (N, 3) float
+    limit : float > 1; ``inf`` merges nothing
+
+    Returns
+    -------
+    Aggregation
+    """
+    if not limit > 1:
+        raise ValueError(f"limit must be greater than 1, got {limit}")
+    L = sp.csr_matrix(L, dtype=np.float64)
+    M = np.asarray(M, dtype=np.float64)
+    label = np.arange(len(M))
+    i, j, stiffness = edge_stiffness(L, M)
+    positive = stiffness[stiffness > 0]
+    if positive.size == 0 or not np.isfinite(limit):
+        return Aggregation(label, L, M, M)
+    threshold = limit * float(np.median(positive))
+    typical = float(np.median(M))
+    short = SHORT_EDGE * math.sqrt(typical)
+    Lc, Mc, centers = L, M, points
+    for _ in range(MAX_ROUNDS):
+        mergeable = (np.linalg.norm(centers[i] - centers[j], axis=1) < short) | (
+            np.minimum(Mc[i], Mc[j]) < SMALL_MASS * typical)
+        stiff = np.flatnonzero((stiffness > threshold) & mergeable)
+        if stiff.size == 0:
+            break
+        node = _match(i, j, stiff[np.argsort(-stiffness[stiff], kind="stable")], len(Mc))
+        P = sp.csr_matrix((np.ones(len(Mc)), (np.arange(len(Mc)), node)),
+                          shape=(len(Mc), int(node.max()) + 1))
+        Lc = (P.T @ Lc @ P).tocsr()
+        Lc.eliminate_zeros()
+        centers = (P.T @ (Mc[:, None] * centers)) / (P.T @ Mc)[:, None]
+        Mc = P.T @ Mc
+        label = node[label]
+        i, j, stiffness = edge_stiffness(Lc, Mc)
+    return Aggregation(label, Lc, Mc, M)
+
+
+def _match(i: NDArray[np.int64], j: NDArray[np.int64], edges: NDArray[np.int64], n: int
+           ) -> NDArray[np.int64]:
+    """Greedy matching over ``edges`` in the given order; each vertex's new node number."""
+    partner = np.arange(n)
+    taken = np.zeros(n, bool)
+    for a, b in zip(i[edges].tolist(), j[edges].tolist(), strict=True):
+        if not (taken[a] or taken[b]):
+            taken[a] = taken[b] = True
+            partner[b] = a
+    return np.unique(partner, return_inverse=True)[1].astype(np.int64)

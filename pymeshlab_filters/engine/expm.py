@@ -1,0 +1,246 @@
+"""Matrix functions of a symmetric positive semi-definite sparse ``S``: ``exp(-t S)`` applied to
+blocks of vectors, and the spectral bound they need. Pure numerics, no mesh.
+
+``chebyshev_*``
+    The Chebyshev expansion of ``exp(-t x)`` on ``[0, bound]``, coefficients
+    ``(2 - δ_m0) (-1)^m I_m(a) e^-a`` with ``a = t bound / 2``. Its degree grows like
+    ``sqrt(t bound)``.
+``rational_*``
+    ``exp(-tS) ≈ Re sum_l w_l (z_l + tS)^-1`` from the trapezoid rule on a hyperbolic contour
+    (Weideman & Trefethen 2007), one sparse LU per node; its cost does not depend on the
+    spectrum.
+
+Every function takes its accuracy as an argument: an absolute bound on the error of each
+column of ``exp(-t S) X`` for unit columns of ``X``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import ive
+
+RATIONAL_NODES = 12
+
+
+def symmetric_operator(L: sp.spmatrix, M: NDArray[np.float64]) -> sp.csr_matrix:
+    """``S = M^-1/2 L M^-1/2``, symmetric PSD with the spectrum of ``M^-1 L``.
+
+    Parameters
+    ----------
+    L : (N, N) scipy.sparse
+    M : (N,) float, positive
+
+    Returns
+    -------
+    S : (N, N) scipy.sparse.csr_matrix
+    """
+    scale = sp.diags(1.0 / np.sqrt(M))
+    return (scale @ L @ scale).tocsr()
+
+
+def largest_eigenvalue(S: sp.spmatrix) -> float:
+    """An upper bound of the largest eigenvalue of symmetric PSD ``S`` (Lanczos, plus margin).
+
+    The start vector is pseudo-random (seeded): a constant one lies in the null space of a
+    graph Laplacian, from which Lanczos cannot start. Where ARPACK fails, the Gershgorin
+    bound is returned.
+    """
+    n = S.shape[0]
+    gershgorin = float(abs(S).sum(axis=1).max())
+    if n <= 200:
+        return float(np.linalg.eigvalsh(S.toarray())[-1]) * 1.001 + 1e-12
+    start = np.random.default_rng(0).uniform(0.5, 1.5, n)
+    try:
+        # The Ritz value is within tol (relative) of the top eigenvalue; the margin is 20
+        # times that, since a bound below the spectrum makes the Chebyshev terms grow.
+        value = spla.eigsh(S, k=1, which="LA", tol=1e-3, return_eigenvectors=False,
+                           v0=start, maxiter=max(1000, n))[0]
+    except (spla.ArpackNoConvergence, spla.ArpackError):
+        return gershgorin
+    return min(float(value) * 1.02, gershgorin)
+
+
+def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
+                           accuracy: float | ArrayLike) -> NDArray[np.float64]:
+    """Chebyshev coefficients of ``exp(-t x)`` on ``x in [0, bound]``, one row per time.
+
+    Parameters
+    ----------
+    times : (T,) float
+    bound : float, an upper bound of the spectrum
+    accuracy : float or (T,) float, the largest sum of dropped coefficients (the sup-norm
+        error on ``[0, bound]``), per time
+
+    Returns
+    -------
+    coefficients : (T, d + 1) float, one degree for all times, the lowest that meets every
+        time's accuracy
+    """
+    accuracy = np.broadcast_to(np.asarray(accuracy, dtype=np.float64), times.shape)
+    a = times * bound / 2.0
+    # |c_m| ~ exp(-m^2 / 2a) / sqrt(2 pi a) while m < a, faster after: this degree is enough.
+    top = int(math.sqrt(2.0 * float(a.max()) * math.log(1.0 / float(accuracy.min()) + 1.0))) + 12
+    top = min(top, int(float(a.max())) + 60)
+    m = np.arange(top + 1)
+    coeffs = 2.0 * ive(m[None, :], a[:, None]) * np.where(m % 2 == 0, 1.0, -1.0)
+    coeffs[:, 0] /= 2.0
+    # Keep the shortest expansion whose dropped tail is below the accuracy for every time.
+    tail = np.cumsum(np.abs(coeffs[:, ::-1]), axis=1)[:, ::-1]
+    below = np.flatnonzero((tail < accuracy[:, None]).all(axis=0))
+    degree = max(1, int(below[0]) - 1) if below.size else top
+    return coeffs[:, : degree + 1]
+
+
+def chebyshev_degree(times: NDArray[np.float64], bound: float,
+                     accuracy: float | ArrayLike) -> int:
+    """Degree the Chebyshev method needs for ``times`` with spectral bound ``bound``."""
+    return chebyshev_coefficients(times, bound, accuracy).shape[1] - 1
+
+
+def contour_nodes(n: int = RATIONAL_NODES) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
+    """Nodes ``z_l`` and weights ``w_l`` with ``exp(-x) ≈ Re sum_l w_l / (z_l + x)``, ``x >= 0``.
+
+    Trapezoid rule with ``n`` points on the hyperbola ``z(θ) = μ (1 + sin(iθ - α))`` of
+    Weideman & Trefethen (2007), in the half ``Im z >= 0`` (the other half is the conjugate):
+    error about ``3.2^-n``.
+    """
+    alpha, h = 1.1721, 1.0818 / (n / 2.0)
+    mu = 4.4920 * (n / 2.0)
+    # Bromwich: exp(-x) = 1/(2πi) ∫ e^z / (z + x) dz on a contour left of -x; midpoint nodes
+    # at θ = ±(l + 1/2) h, the lower half being the conjugates of the upper.
+    theta = (np.arange(n // 2) + 0.5) * h
+    z = mu * (1.0 + np.sin(1j * theta - alpha))
+    dz = mu * 1j * np.cos(1j * theta - alpha)
+    weights = 2.0 * h / (2j * np.pi) * np.exp(z) * dz
+    return z, weights
+
+
+def chebyshev_apply(S: sp.spmatrix, X: NDArray, times: NDArray, bound: float,
+                    accuracy: float | ArrayLike,
+                    progress: Callable[[int, int], None] | None = None) -> NDArray:
+    """``exp(-t S) X`` for each time by the Chebyshev recursion on ``[0, bound]``.
+
+    Parameters
+    ----------
+    S : (P, P) scipy.sparse, symmetric with spectrum in ``[0, bound]``
+    X : (P, C) float
+    times : (T,) float
+    accuracy : absolute accuracy aimed at, for unit columns of ``X``
+    progress : callable(done, total), optional, told the steps done every 16 steps
+
+    Returns
+    -------
+    out : (T, P, C), of the dtype of ``X``
+    """
+    coeffs = chebyshev_coefficients(times, bound, accuracy).astype(X.dtype)
+    # y = (2/bound) x - 1 maps the spectrum to [-1, 1]; A = 2 Y folds the recursion's factor 2.
+    A = ((4.0 / bound) * S - 2.0 * sp.identity(S.shape[0])).astype(X.dtype).tocsr()
+    degree = coeffs.shape[1] - 1
+    prev = X
+    cur = 0.5 * (A @ X)
+    out = coeffs[:, 0, None, None] * prev[None] + coeffs[:, 1, None, None] * cur[None]
+    for m in range(2, degree + 1):
+        nxt = A @ cur
+        nxt -= prev
+        prev, cur = cur, nxt
+        for s in range(len(times)):
+            out[s] += coeffs[s, m] * cur
+        if progress is not None and m % 16 == 0:
+            progress(m, degree)
+    return out
+
+
+def _row_prefix(A: sp.csr_matrix, rows: int) -> sp.csr_matrix:
+    """The first ``rows`` rows of a CSR matrix, sharing its arrays (no copy)."""
+    end = A.indptr[rows]
+    return sp.csr_matrix((A.data[:end], A.indices[:end], A.indptr[: rows + 1]),
+                         shape=(rows, A.shape[1]))
+
+
+def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
+                      bound: float, accuracy: float | ArrayLike,
+                      levels: NDArray[np.int64] | None = None) -> NDArray[np.float32]:
+    """Columns ``local`` of ``exp(-t S)`` on a patch, ``(T, P, C)`` (single precision).
+
+    ``levels``, when given, are the patch vertices' hop distances from ``local``, sorted
+    (the patch ordered by them): a degree-``m`` term of a unit column reaches ``m`` hops, so
+    each step multiplies only the rows it can reach — exact, and the early steps are cheap.
+    For one time, Clenshaw's recurrence ``b_k = c_k E + A b_{k+1} - b_{k+2}`` (``A = 2Y``,
+    ``E`` the unit columns): a step is one sparse product and one subtraction.
+    """
+    P, width = S.shape[0], len(local)
+    columns = np.arange(width)
+    coeffs = chebyshev_coefficients(times, bound, accuracy).astype(np.float32)
+    degree = coeffs.shape[1] - 1
+    A = ((4.0 / bound) * S - 2.0 * sp.identity(P)).astype(np.float32).tocsr()
+    if levels is None:
+        reach = np.full(degree + 2, P)
+    else:
+        reach = np.searchsorted(levels, np.arange(degree + 2), side="right")
+    if len(times) > 1:  # the forward recursion, shared by every time
+        prev = np.zeros((P, width), np.float32)
+        prev[local, columns] = 1.0
+        cur = np.zeros_like(prev)
+        cur[: reach[1]] = 0.5 * (_row_prefix(A, reach[1]) @ prev)
+        out = coeffs[:, 0, None, None] * prev[None] + coeffs[:, 1, None, None] * cur[None]
+        for m in range(2, degree + 1):
+            rows = reach[m]
+            # prev's buffer (m - 2 hops) becomes T_m: rows beyond `rows` are still zero
+            np.subtract(_row_prefix(A, rows) @ cur, prev[:rows], out=prev[:rows])
+            prev, cur = cur, prev
+            for s in range(len(times)):
+                out[s, :rows] += coeffs[s, m] * cur[:rows]
+        return out
+    c = coeffs[0]
+    later = np.zeros((P, width), np.float32)    # b_{k+2}
+    current = np.zeros_like(later)              # b_{k+1}
+    for step, k in enumerate(range(degree, 0, -1)):
+        rows = reach[step]
+        # later's buffer (step - 2 hops) becomes b_k
+        np.subtract(_row_prefix(A, rows) @ current, later[:rows], out=later[:rows])
+        later[local, columns] += c[k]
+        later, current = current, later
+    out = 0.5 * (A @ current)
+    out -= later
+    out[local, columns] += c[0]
+    return out[None]
+
+
+def rational_apply(S: sp.spmatrix, X: NDArray, times: NDArray, nodes: int = RATIONAL_NODES,
+                   progress: Callable[[int, int], None] | None = None) -> NDArray[np.float64]:
+    """``exp(-t S) X`` for each time by contour quadrature: ``Re sum_l w_l (z_l + tS)^-1 X``.
+
+    ``progress(done, total)`` is told the factorizations done.
+
+    Returns
+    -------
+    out : (T, P, C) float
+    """
+    points, weights = contour_nodes(nodes)
+    identity = sp.identity(S.shape[0], format="csc")
+    S = sp.csc_matrix(S)
+    rhs = np.asarray(X, dtype=np.complex128)
+    out = np.zeros((len(times), *X.shape))
+    for s, t in enumerate(times):
+        for node, (z, w) in enumerate(zip(points, weights, strict=True)):
+            lu = spla.splu((t * S + z * identity).astype(np.complex128))
+            out[s] += (w * lu.solve(rhs)).real
+            if progress is not None:
+                progress(s * len(points) + node + 1, len(times) * len(points))
+    return out
+
+
+def rational_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
+                     nodes: int = RATIONAL_NODES) -> NDArray[np.float64]:
+    """Columns ``local`` of ``exp(-t S)`` on a patch by contour quadrature, ``(T, P, C)``."""
+    unit = np.zeros((S.shape[0], len(local)))
+    unit[local, np.arange(len(local))] = 1.0
+    return rational_apply(S, unit, times, nodes)
+
+

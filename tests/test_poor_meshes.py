@@ -1,0 +1,134 @@
+"""Poor meshes and point clouds: the same surface gives the same R², at a cost set by its size.
+
+Each poor input is generated from a good one: the bundled 28k bunny decimated without quality
+constraints (slivers and near-duplicate vertices), a plane re-triangulated with long fans, and
+a jittered point cloud whose density steps by four. The good one is the bunny remeshed
+isotropically. R² is compared at the poor input's points, the good mesh's R² carried there by
+libigl's closest points and barycentric coordinates. The tolerance is the subdivision test's:
+relative L2 ≤ 0.08, correlation ≥ 0.985.
+"""
+
+from __future__ import annotations
+
+import igl  # libigl (a test extra): the independent closest-point reference
+import numpy as np
+import pymeshlab
+import pytest
+from conftest import SAMPLES, grid_mesh, load_sample
+
+from pymeshlab_filters import engine
+from pymeshlab_filters.filters import mesh_arrays
+from pymeshlab_filters.samples import fan_strips, sliver_bunny, stepped_cloud
+
+
+def _arrays(ms: pymeshlab.MeshSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ms.compute_normal_per_vertex(weightmode="By Angle")
+    vertices, faces, normals = mesh_arrays(ms.current_mesh())
+    return vertices, faces, normals
+
+
+def _good(scale: float) -> dict:
+    """The bunny remeshed isotropically at ``scale`` times its mean edge length, its R²."""
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(SAMPLES / "bunny.obj"))
+    mesh = ms.current_mesh()
+    h = engine.mean_edge_length(mesh.vertex_matrix(), mesh.face_matrix())
+    ms.meshing_isotropic_explicit_remeshing(iterations=6,
+                                            targetlen=pymeshlab.PureValue(scale * h))
+    vertices, faces, normals = _arrays(ms)
+    h = engine.mean_edge_length(vertices, faces)
+    t = 10 * h * h
+    solver = engine.MahfSolver(vertices, faces, normals)
+    r2 = engine.squared_modulus(solver.response(normals, t))
+    return {"ms": ms, "vertices": vertices, "faces": faces, "t": t, "h": h, "r2": r2}
+
+
+@pytest.fixture(scope="module")
+def good() -> dict:
+    """27k vertices, as many as the bunny."""
+    return _good(1.0)
+
+
+def _at(good: dict, points: np.ndarray) -> np.ndarray:
+    """The good mesh's R² at the closest points of its surface."""
+    vertices, faces = good["vertices"], good["faces"]
+    _, face, closest = igl.point_mesh_squared_distance(points, vertices, faces)
+    corners = faces[face]
+    weights = igl.barycentric_coordinates(closest, *(vertices[corners[:, c]] for c in range(3)))
+    return (weights * good["r2"][corners]).sum(axis=1)
+
+
+def _agreement(r2: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    return (float(np.linalg.norm(r2 - reference) / np.linalg.norm(reference)),
+            float(np.corrcoef(r2, reference)[0, 1]))
+
+
+def test_a_sliver_mesh_gives_the_good_mesh_r2_at_the_same_cost(good):
+    vertices, faces, normals = _arrays(sliver_bunny())
+    h2 = engine.mean_edge_length(vertices, faces) ** 2
+    clean = load_sample("bunny.obj")
+    clean_h2 = engine.mean_edge_length(clean[0], clean[1]) ** 2
+    clean_bound = engine.HeatKernel(*clean[:2], stiffness_limit=np.inf).bound * clean_h2
+    for kind in ("cotan", "robust"):  # the poor mesh's spectrum is wide ...
+        kernel = engine.HeatKernel(vertices, faces, kind=kind, stiffness_limit=np.inf)
+        assert kernel.bound * h2 > 20 * clean_bound
+    solver = engine.MahfSolver(vertices, faces, normals)
+    # ... the kernel's is the clean 28k bunny's, and so is the Chebyshev degree at 10 h²
+    assert solver.kernel.bound * h2 <= 1.5 * clean_bound
+    assert len(solver.kernel.nodes) < len(vertices)
+    r2 = engine.squared_modulus(solver.response(normals, good["t"]))
+    error, correlation = _agreement(r2, _at(good, vertices))
+    assert error <= 0.08 and correlation >= 0.985, (error, correlation)
+
+
+def test_the_laguerre_variant_and_mhw_on_a_sliver_mesh_use_the_fast_diffusion(good):
+    vertices, faces, normals = _arrays(sliver_bunny())
+    solver = engine.MahfSolver(vertices, faces, normals)
+    t = good["t"]
+    assert solver.kernel.diffusion_method([t]) == "chebyshev"
+    unmerged = engine.HeatKernel(vertices, faces, kind="cotan", stiffness_limit=np.inf)
+    # the diffusion's Chebyshev degree, sqrt(t bound): a fifth of the unmerged one's
+    assert solver.kernel.bound < unmerged.bound / 25
+    out = solver.responses({"n": normals}, t, 1, variant="laguerre")
+    assert out.method.startswith("chebyshev diffusion")
+    # the good mesh's Laguerre R², through the same transfer
+    g = good
+    g_solver = engine.MahfSolver(g["vertices"], g["faces"], _arrays(g["ms"])[2])
+    g_r2 = engine.squared_modulus(g_solver.responses({"n": g_solver.normals}, t, 1,
+                                                     variant="laguerre")["n", t, 1])
+    error, correlation = _agreement(engine.squared_modulus(out["n", t, 1]),
+                                    _at({**g, "r2": g_r2}, vertices))
+    assert error <= 0.08 and correlation >= 0.985, (error, correlation)
+    w = solver.mhw(normals, t)
+    g_w = g_solver.mhw(g_solver.normals, t)
+    error, correlation = _agreement((w**2).sum(axis=1),
+                                    _at({**g, "r2": (g_w**2).sum(axis=1)}, vertices))
+    assert error <= 0.08 and correlation >= 0.985, (error, correlation)
+
+
+def test_a_plane_cut_in_long_fans_filters_like_the_grid():
+    n = 90
+    vertices, grid = grid_mesh(n, 1.0 / (n - 1), lattice="square")
+    fans = fan_strips(n, 20)
+    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
+    x, y = vertices[:, 0], vertices[:, 1]
+    luminance = (x > 0.3 + 0.2 * y) + ((x - 0.65) ** 2 + (y - 0.5) ** 2 < 0.02)
+    t = 10 / (n - 1) ** 2
+    out = {}
+    for name, faces in (("grid", grid), ("fans", fans)):
+        solver = engine.MahfSolver(vertices, faces, normals)
+        out[name] = engine.squared_modulus(solver.response(luminance, t, centered=True))
+        assert len(solver.kernel.nodes) == len(vertices)  # long edges never merge
+    error, correlation = _agreement(out["fans"], out["grid"])
+    assert error <= 0.01 and correlation >= 0.9999, (error, correlation)
+
+
+@pytest.mark.slow
+def test_a_point_cloud_whose_density_steps_gives_the_mesh_r2(rng):
+    good = _good(2.0)  # 7k vertices: the cloud has 17k points
+    points, normals = stepped_cloud(good["ms"], rng)
+    assert len(points) > 1.8 * len(good["vertices"])  # four times as dense on one side
+    solver = engine.MahfSolver(points, None, normals)
+    r2 = engine.squared_modulus(solver.response(normals, good["t"]))
+    error, correlation = _agreement(r2, _at(good, points))
+    assert error <= 0.08 and correlation >= 0.985, (error, correlation)
