@@ -91,11 +91,24 @@ def _check_common(beta: float, attribute: str) -> None:
                          f"{attribute!r}")
 
 
+def _check_kernel(kernel: engine.HeatKernel | None, n: int, **settings: Any) -> None:
+    """ValueError unless a given kernel is for ``n`` vertices with these settings."""
+    if kernel is None:
+        return
+    if kernel.n != n:
+        raise ValueError(f"kernel is set up for {kernel.n} vertices, the mesh has {n}")
+    for name, value in settings.items():
+        if getattr(kernel, name) != value:
+            raise ValueError(f"kernel has {name}={getattr(kernel, name)!r}, the filter was "
+                             f"asked for {value!r}")
+
+
 def compute_scalar_by_mahf_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
     t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "auto",
     method: str = "auto", variant: str = "paper", tol: float = 1e-4, centered: bool = False,
     attribute: str = "mahf", progress: Progress | None = None, workers: int | None = None,
+    kernel: engine.HeatKernel | None = None,
 ) -> dict[str, Any]:
     """Multiscale anisotropic harmonic filter of a per-vertex signal; quality = ``R²``.
 
@@ -121,6 +134,9 @@ def compute_scalar_by_mahf_per_vertex(
     attribute : str, prefix of the custom attributes written
     progress : callable(done, total), optional, called as kernel patches complete
     workers : int, optional, processes for the kernel patches (default: the usable cores)
+    kernel : engine.HeatKernel, optional, already set up for this mesh with these
+        ``laplacian``, ``method`` and ``tol`` (as :func:`pymeshlab_filters.pipeline.estimate`
+        leaves it), so that its set-up is not done twice
 
     Returns
     -------
@@ -143,8 +159,9 @@ def compute_scalar_by_mahf_per_vertex(
     times, h = absolute_times(t, t_unit, vertices, faces)
     k = engine.check_order(k)
     signals = _signals_for(mesh, signal)
+    _check_kernel(kernel, len(vertices), tol=tol, method=method)
     solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method,
-                                 workers=workers)
+                               workers=workers, kernel=kernel)
     responses = solver.responses(signals, times, k, variant=variant, centered=centered,
                                  progress=progress)
     user_times = engine.as_times(t)
@@ -188,6 +205,7 @@ def compute_scalar_by_mhw_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
     t_unit: str = "edge", beta: float = 1 / 3, laplacian: str = "auto",
     attribute: str = "mhw", progress: Progress | None = None,
+    kernel: engine.HeatKernel | None = None,
 ) -> dict[str, Any]:
     """Isotropic Mexican-hat wavelet ``t M^-1 L H_t s`` (Kirgo et al.); quality = ``sum_c w_c²``.
 
@@ -201,7 +219,8 @@ def compute_scalar_by_mhw_per_vertex(
     vertices, faces, _ = mesh_arrays(mesh)
     times, h = absolute_times(t, t_unit, vertices, faces)
     signals = _signals_for(mesh, signal)
-    kernel = engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
+    _check_kernel(kernel, len(vertices))
+    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
     attributes: dict[str, NDArray] = {}
     quality = None
     per_signal = {name: kernel.mexican_hat(value, times, progress=progress)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import inspect
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +57,8 @@ class Estimate:
     seconds: float
     method: str = ""
     degree: int = 0
+    # the kernel set up to estimate, which the filter then uses
+    kernel: engine.HeatKernel | None = field(default=None, repr=False, compare=False)
 
     def describe(self) -> str:
         if not self.support:
@@ -77,7 +79,7 @@ def _channels(mesh: pymeshlab.Mesh, signal: str, centered: bool) -> int:
 def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = None
              ) -> Estimate:
     """What a run will cost, from the kernel's own set-up (Laplacian, merged nodes, spectral
-    bound; the filter builds the same again, 0.2 s on 28k vertices).
+    bound), which the returned estimate keeps for the filter to use.
 
     Kernel rows: the support cut at ``tol`` (the nodes within the kernel's support radius
     at the mesh's mean density, per time), the method ``auto`` picks and its Chebyshev
@@ -92,7 +94,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
     faces = mesh.face_matrix() if mesh.face_number() else None
     scale = engine.mean_edge_length(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
     kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
-                               tol=params.tol, workers=1)
+                               tol=params.tol, workers=workers)
     times = np.asarray(params.t, dtype=float) * scale
     channels = _channels(mesh, params.signal or "normals", params.centered)
     cloud = CLOUD_SETUP_PER_POINT * n if faces is None else 0.0
@@ -102,7 +104,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
         steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
         seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
             + DIFFUSION_SETUP_PER_VERTEX * n + cloud
-        return Estimate(n, 0.0, seconds, "diffusion", steps)
+        return Estimate(n, 0.0, seconds, "diffusion", steps, kernel)
     area = float(kernel.node_mass.sum())
     radius2 = np.array([kernel.support_radius(float(t)) ** 2 for t in times])
     supports = np.minimum(float(n), np.pi * radius2 * n / max(area, 1e-300))
@@ -115,7 +117,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
         rows = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
     products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * channels * (1 + params.k)
     seconds = (rows + products) / workers + SECONDS_PER_VERTEX * n + cloud
-    return Estimate(n, float(supports.max()), seconds, method, degree)
+    return Estimate(n, float(supports.max()), seconds, method, degree, kernel)
 
 
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
@@ -148,6 +150,7 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     keywords.update(signal=signal, progress=lambda done, total: report("filter", done / total))
     if "workers" in accepted:
         keywords["workers"] = workers
+    keywords["kernel"] = cost.kernel  # set up once, for the estimate
     figures = function(ms, **keywords)
     report("save", 0.0)
     save_result(ms, output_path, figures["attributes"], colors=params.colors)

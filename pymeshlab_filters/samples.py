@@ -14,6 +14,8 @@ import numpy as np
 import pymeshlab
 from numpy.typing import NDArray
 
+from .engine import mean_edge_length
+
 DEFAULT_MESH = "bunny10k_textured.obj"
 SAMPLES = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes"
 
@@ -103,6 +105,5 @@ def stepped_cloud(ms: pymeshlab.MeshSet, rng: np.random.Generator, jitter: float
     points = np.r_[fv[fv[:, 0] > cut], cv[cv[:, 0] <= cut]]
     normals = np.r_[f.vertex_normal_matrix()[fv[:, 0] > cut],
                     c.vertex_normal_matrix()[cv[:, 0] <= cut]]
-    edges = c.face_matrix()
-    h = float(np.linalg.norm(cv[edges[:, 0]] - cv[edges[:, 1]], axis=1).mean())
+    h = mean_edge_length(cv, c.face_matrix())
     return points + rng.normal(scale=jitter * h, size=points.shape), normals

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pymeshlab
 import pytest
-from conftest import SAMPLES, grid_mesh, sphere_mesh
+from conftest import SAMPLES, grid_mesh, load_sample, sphere_mesh
 from PIL import Image
 from plyfile import PlyData, PlyElement
 
@@ -273,3 +273,28 @@ def test_every_run_parameter_reaches_the_run():
         inspect.signature(compute_scalar_by_mhw_per_vertex).parameters)
     used_by_the_pipeline = {"filter", "min_component_faces", "repair_non_manifold", "colors"}
     assert set(RunParams.model_fields) - taken == used_by_the_pipeline
+
+
+@pytest.mark.parametrize("params", [Params(), Params(variant="laguerre"), Params(filter="mhw")])
+def test_a_run_sets_the_kernel_up_once(tmp_path, monkeypatch, params):
+    """The estimate's kernel (Laplacian, merged nodes, bound) is the one the filter uses: the
+    textured bunny resolves ``auto`` to robust, so one cotan and one robust Laplacian."""
+    import pymeshlab_filters.engine.heat as heat
+
+    built: list[str] = []
+    real = heat.laplacian
+
+    def counting(vertices, faces, *, kind):
+        built.append(kind)
+        return real(vertices, faces, kind=kind)
+
+    monkeypatch.setattr(heat, "laplacian", counting)
+    _, figures = run(SAMPLES / "bunny10k_textured.obj", tmp_path / "out.ply", params)
+    assert built == ["cotan", "robust"]
+    assert figures["laplacian"] == "robust"
+    with pytest.raises(ValueError, match="kernel is set up for 5051 vertices, the mesh has 642"):
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(*sphere_mesh(3)))
+        ms.compute_normal_per_vertex()
+        kernel = engine.HeatKernel(*load_sample("bunny10k_textured.obj")[:2])
+        pymeshlab_filters.compute_scalar_by_mahf_per_vertex(ms, kernel=kernel)

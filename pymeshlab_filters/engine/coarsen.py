@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -106,21 +107,18 @@ class Aggregation:
         """
         if not self.merged:
             return nodes, np.arange(len(nodes))
-        order, starts = self._index()
+        order, starts = self._by_node
         counts = starts[nodes + 1] - starts[nodes]
         position = np.repeat(np.arange(len(nodes)), counts)
         offset = np.arange(len(position)) - np.repeat(np.cumsum(counts) - counts, counts)
         return order[starts[nodes][position] + offset], position
 
-    def _index(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        cached = self.__dict__.get("_by_node")
-        if cached is None:
-            order = np.argsort(self.label, kind="stable")
-            starts = np.concatenate([[0], np.cumsum(np.bincount(self.label,
-                                                                minlength=len(self.M)))])
-            cached = (order, starts)
-            object.__setattr__(self, "_by_node", cached)
-        return cached
+    @cached_property
+    def _by_node(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """The vertices sorted by node, and where each node's run starts."""
+        order = np.argsort(self.label, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(np.bincount(self.label, minlength=len(self.M)))])
+        return order, starts
 
 
 def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.float64],

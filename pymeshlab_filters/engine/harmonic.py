@@ -141,7 +141,9 @@ class MahfSolver:
     frames : (N, 3) float, optional, projected on the tangent planes to give ``e1``
     operator : (L, M), optional, a precomputed Laplacian
     workers : int, optional, processes for the kernel patches
-    **kernel : further :class:`.heat.HeatKernel` keywords (``accuracy``, ``stiffness_limit``)
+    kernel : :class:`.heat.HeatKernel`, optional, one already set up for these vertices
+        (then ``kind``, ``tol``, ``method``, ``operator``, ``workers`` and ``options`` are its)
+    **options : further :class:`.heat.HeatKernel` keywords (``accuracy``, ``stiffness_limit``)
 
     The Laplacian, spectral bound, frames and patches are built once and not changed by a
     query; each query computes the kernel rows patch by patch and applies them to every
@@ -160,12 +162,17 @@ class MahfSolver:
                  kind: str = "auto", tol: float = 1e-4, method: str = "auto",
                  frames: ArrayLike | None = None,
                  operator: tuple[sp.spmatrix, NDArray] | None = None,
-                 workers: int | None = None, **kernel: Any) -> None:
+                 workers: int | None = None, kernel: HeatKernel | None = None,
+                 **options: Any) -> None:
         started = time.perf_counter()
         self.points = as_vertices(vertices)
         self.normals = unit_normals(normals, len(self.points))
-        self.kernel = HeatKernel(self.points, faces, kind=kind, method=method, tol=tol,
-                                 operator=operator, workers=workers, **kernel)
+        if kernel is None:
+            kernel = HeatKernel(self.points, faces, kind=kind, method=method, tol=tol,
+                                operator=operator, workers=workers, **options)
+        elif kernel.n != len(self.points):
+            raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")
+        self.kernel = kernel
         self.e1, self.e2 = tangent_frames(self.normals, frames)
         self.setup_seconds = time.perf_counter() - started
 
