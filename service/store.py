@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import shutil
 import sqlite3
 import threading
@@ -160,9 +161,7 @@ class JobStore:
         """A finished job keeps its result only; its row's size follows."""
         folder = self.folder(job_id)
         shutil.rmtree(folder / "input", ignore_errors=True)
-        size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()) \
-            if folder.exists() else 0
-        self.set_bytes(job_id, size)
+        self.set_bytes(job_id, _tree_size(folder))
 
     def expire(self, now: float | None = None) -> int:
         """Remove finished jobs older than the results' time to live."""
@@ -172,3 +171,14 @@ class JobStore:
             f"SELECT id FROM jobs WHERE state IN ({marks}) AND finished IS NOT NULL AND "
             "finished < ?", (*FINISHED, cutoff)).fetchall()
         return sum(self.delete_finished(row["id"]) for row in rows)
+
+
+def _tree_size(folder: Path) -> int:
+    """Bytes of the files under `folder`; 0 if it is gone, even while being walked (a
+    concurrent DELETE may remove a job's folder at any moment)."""
+    size = 0
+    for root, _dirs, files in os.walk(folder):   # os.walk ignores vanished folders
+        for name in files:
+            with contextlib.suppress(FileNotFoundError):
+                size += os.stat(os.path.join(root, name)).st_size
+    return size

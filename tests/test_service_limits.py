@@ -236,6 +236,39 @@ def test_concurrent_deletes_of_one_job_never_500(client):
     assert set(statuses) <= {200, 204, 404} and 200 in statuses, statuses
 
 
+def test_sizing_a_job_folder_while_it_is_removed_never_raises(tmp_path):
+    """The race behind a 500 seen in CI: a cancelled job's size is taken while a concurrent
+    DELETE removes its folder. Walked 3,000 times under churn (the former rglob raised
+    FileNotFoundError on about one walk in six here)."""
+    import shutil
+    import threading
+
+    from service.store import _tree_size
+    stop, errors = threading.Event(), []
+
+    def churn():
+        while not stop.is_set():
+            for sub in ("a", "a/b", "a/b/c"):
+                (tmp_path / sub).mkdir(parents=True, exist_ok=True)
+                (tmp_path / sub / "part").write_bytes(b"x" * 10)
+            shutil.rmtree(tmp_path / "a", ignore_errors=True)
+
+    thread = threading.Thread(target=churn)
+    thread.start()
+    sizes = set()
+    try:
+        for _ in range(3000):
+            try:
+                sizes.add(_tree_size(tmp_path))
+            except OSError as error:
+                errors.append(error)
+    finally:
+        stop.set()
+        thread.join()
+    assert errors == [] and sizes <= {0, 10, 20, 30}, (errors[:1], sizes)
+    assert _tree_size(tmp_path / "gone") == 0
+
+
 def test_a_reused_pid_is_never_killed():
     sleeper = subprocess.Popen(["sleep", "30"])
     try:
