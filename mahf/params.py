@@ -22,7 +22,7 @@ LAPLACIANS = ("auto", *KINDS)
 METHODS = ("auto", "exact", "chebyshev", "rational")
 VARIANTS = ("paper", "laguerre")
 FILTERS = ("mahf", "mhw")
-FORMATS = ("ply", "obj")
+FORMATS = ("ply", "obj", "glb")
 MAX_ORDER = 8
 MAX_TIMES = 8
 DEFAULT_TOL = 1e-4
@@ -92,7 +92,9 @@ class ServiceParams(RunParams):
     """The ``params`` of an upload: :class:`RunParams` and the format of the result."""
 
     format: Literal[FORMATS] = Field(  # type: ignore[valid-type]
-        "ply", description="ply: binary PLY with quality; obj: zip of OBJ + MTL + texture")
+        "ply", description="ply: binary PLY with quality and the attributes; obj: zip of OBJ + "
+                           "MTL + texture; glb: glTF binary with colours, _R2 and the "
+                           "attributes")
 
     def run_params(self) -> RunParams:
         return RunParams(**self.model_dump(exclude={"format"}))

@@ -1,16 +1,22 @@
 """Multiscale Anisotropic Harmonic Filters for pymeshlab.
 
 ``import pymeshlab_filters`` adds ``compute_scalar_by_mahf_per_vertex`` and
-``compute_scalar_by_mhw_per_vertex`` to ``pymeshlab.MeshSet``. The numerical engine
-(numpy/scipy only, no pymeshlab) is :mod:`pymeshlab_filters.engine`.
+``compute_scalar_by_mhw_per_vertex`` to ``pymeshlab.MeshSet``. :func:`load_mesh` reads meshes,
+point clouds and textures pymeshlab alone cannot (JPEG, names with spaces, XYZ/PTS);
+:func:`save_result` writes the results with their attributes (PLY, OBJ, glTF binary) and
+:func:`load_result` reads them back. The numerical engine (numpy/scipy only, no pymeshlab) is
+:mod:`pymeshlab_filters.engine`.
 """
 
 from . import engine
 from .filters import compute_scalar_by_mahf_per_vertex, compute_scalar_by_mhw_per_vertex, register
+from .io import TextureWarning, load_mesh, load_result, read_points, save_result
+from .pipeline import MahfWarning
 from .preprocess import preprocess
 
 register()
 
-__all__ = ["compute_scalar_by_mahf_per_vertex", "compute_scalar_by_mhw_per_vertex", "engine",
-           "preprocess"]
+__all__ = ["MahfWarning", "TextureWarning", "compute_scalar_by_mahf_per_vertex",
+           "compute_scalar_by_mhw_per_vertex", "engine", "load_mesh", "load_result",
+           "preprocess", "read_points", "save_result"]
 __version__ = "0.1.0"

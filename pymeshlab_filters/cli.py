@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import difflib
+import glob
 import json
 import os
+import re
 import sys
 import time
+import warnings
 from pathlib import Path
-from typing import Literal, get_args, get_origin
+from typing import Literal, NoReturn, get_args, get_origin
 
 from pydantic import ValidationError
 
+from mahf.formats import CLOUD_SUFFIXES, INPUT_SUFFIXES, MESH_SUFFIXES, OUTPUT_SUFFIXES
 from mahf.params import RunParams
 
 from .pipeline import run
@@ -47,22 +52,45 @@ def run_params(args: argparse.Namespace) -> RunParams:
     return RunParams(**{name: getattr(args, name) for name in RunParams.model_fields})
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors: the error, a close option if one was mistyped,
+    and where the help is."""
+
+    def error(self, message: str) -> NoReturn:
+        unknown = re.match(r"unrecognized arguments: (\S+)", message)
+        if unknown:
+            options = [o for action in self._actions for o in action.option_strings]
+            close = difflib.get_close_matches(unknown.group(1).split("=")[0], options, n=1)
+            if close:
+                message += f" (did you mean {close[0]}?)"
+        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
+
+
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="mahf",
         description="Multiscale Anisotropic Harmonic Filters: colour a mesh by R² = |r|², "
                     "the strength of the variation of a signal (normals: shape edges; "
                     "luminance: texture edges). With no INPUT, pymeshlab's textured bunny. "
                     "'mahf figures OUTDIR' reproduces the paper's figures.")
-    p.add_argument("input", nargs="?", help=f"PLY or OBJ mesh or point cloud (default: "
-                                            f"pymeshlab's {DEFAULT_MESH})")
-    p.add_argument("-o", "--output", help="output .ply (quality + attributes) or .obj "
-                                          "(texture + vertex colours); default "
-                                          "<name>_mahf.ply in the working directory")
+    p.add_argument("input", nargs="*",
+                   help=f"meshes ({', '.join(MESH_SUFFIXES)}) or point clouds "
+                        f"({', '.join(CLOUD_SUFFIXES)}), folders of them or glob patterns; "
+                        f"several go on past a failing one and end with a table (default: "
+                        f"pymeshlab's {DEFAULT_MESH})")
+    p.add_argument("-o", "--output",
+                   help="output file (.ply: quality + attributes; .obj: texture + vertex "
+                        "colours; .glb: glTF binary for three.js, Blender, model-viewer), or "
+                        "a folder (several inputs); default <name>_mahf.<format> in the "
+                        "working directory")
+    p.add_argument("--format", choices=[s[1:] for s in OUTPUT_SUFFIXES], default=None,
+                   help="output format when -o is a folder or absent (default ply)")
     add_run_options(p)
-    p.add_argument("--png", help="picture path (default: the output's name with .png)")
+    p.add_argument("--png", help="picture path (one input; default: the output's name with "
+                                 ".png)")
     p.add_argument("--no-png", action="store_true", help="do not render a picture")
-    p.add_argument("--view", choices=tuple(VIEWS), default="front", help="picture view")
+    p.add_argument("--view", choices=tuple(VIEWS), default="auto",
+                   help="picture view (default auto: along the shape's thinnest axis)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.add_argument("--workers", type=int, default=None, metavar="N",
@@ -113,9 +141,90 @@ class ProgressBar:
             self.bar.close()
 
 
+def inputs(patterns: list[str]) -> list[Path]:
+    """The files the command's INPUT arguments name: files as given, the meshes and point
+    clouds directly in a folder (sorted), the matches of a glob pattern; no file twice.
+
+    Raises
+    ------
+    FileNotFoundError
+        For a name that is no file or folder and matches nothing.
+    ValueError
+        For a folder or pattern with no mesh in it.
+    """
+    found: list[Path] = []
+    for pattern in patterns:
+        path = Path(pattern)
+        if path.is_dir():
+            listed = sorted(p for p in path.iterdir()
+                            if p.is_file() and p.suffix.lower() in INPUT_SUFFIXES)
+            if not listed:
+                raise ValueError(f"{path} is a folder with no mesh or point cloud in it")
+            found += listed
+        elif path.exists() or not glob.has_magic(pattern):
+            if not path.exists():
+                raise FileNotFoundError(f"no such file: {pattern}")
+            found.append(path)
+        else:
+            matches = sorted(Path(p) for p in glob.glob(pattern, recursive=True)
+                             if Path(p).is_file() and Path(p).suffix.lower() in INPUT_SUFFIXES)
+            if not matches:
+                raise FileNotFoundError(f"no mesh or point cloud matches {pattern}")
+            found += matches
+    unique: dict[Path, Path] = {}
+    for path in found:
+        unique.setdefault(path.resolve(), path)
+    return list(unique.values())
+
+
+def title_of(source: Path, figures: dict, params: RunParams) -> str:
+    """A picture's title: the file, filter, signal, order, scales in the user's unit and
+    their σ = sqrt(2 t) in the mesh's units, and the variant and centring when set."""
+    unit = " h²" if params.t_unit == "edge" else ""
+    scales = ", ".join(f"{t:g}" for t in params.t)
+    sigma = ", ".join(f"{s:.3g}" for s in figures["sigma"])
+    what = "MAHF R²" if figures["filter"] == "mahf" else "MHW w²"
+    parts = [f"{source.name}: {what} of {figures['signal']}"]
+    if figures["filter"] == "mahf":
+        parts.append(f"k = {figures['k']}")
+    parts.append(f"t = {scales}{unit} (σ = {sigma})")
+    if figures["filter"] == "mahf" and params.variant != "paper":
+        parts.append(f"{params.variant} variant")
+    if figures["filter"] == "mahf" and params.centered:
+        parts.append("centered")
+    return ", ".join(parts)
+
+
+def filter_one(source: Path, output: Path, picture: Path | None, params: RunParams,
+               args: argparse.Namespace, progress: ProgressBar) -> dict:
+    """One input: run, save, render; returns the figures."""
+    def show(cost) -> None:
+        if not args.quiet and cost.seconds > 5:
+            progress.write(f"mahf: {cost.describe()}")
+
+    ms, figures = run(source, output, params, stage=progress, budget=show,
+                      workers=args.workers)
+    if picture is not None:
+        progress("save", 0.5)
+        mesh = ms.current_mesh()
+        faces = mesh.face_matrix() if mesh.face_number() else None
+        render(mesh.vertex_matrix(), faces, mesh.vertex_scalar_array(), picture,
+               title=title_of(source, figures, params),
+               label="R²" if figures["filter"] == "mahf" else "w²", view=args.view,
+               normals=mesh.vertex_normal_matrix())
+    return figures
+
+
+def summary(source: Path, figures: dict) -> str:
+    return (f"{figures['filter']} of {figures['signal']} on {source.name}: "
+            f"{figures['vertices']} vertices, t = "
+            + ", ".join(f"{t:.4g}" for t in figures["t"])
+            + " (sigma " + ", ".join(f"{s:.4g}" for s in figures["sigma"]) + "), "
+            + (f"method {figures['method']}, " if figures.get("method") else "")
+            + f"{figures['total_seconds']:.1f} s")
+
+
 def filter_command(args: argparse.Namespace) -> int:
-    source = Path(args.input) if args.input else bundled_mesh()
-    output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_mahf.ply"
     try:
         params = run_params(args)
     except ValidationError as error:
@@ -123,28 +232,37 @@ def filter_command(args: argparse.Namespace) -> int:
         flag = "--" + str(first["loc"][0]).replace("_", "-")
         print(f"mahf: error: {flag}: {first['msg']}", file=sys.stderr)
         return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"mahf: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
+        return 2
+    sources = inputs(args.input) if args.input else [bundled_mesh()]
+    batch = len(sources) > 1 or any(Path(p).is_dir() or (glob.has_magic(p) and not
+                                                          Path(p).exists())
+                                    for p in args.input)
+    suffix = "." + (args.format or "ply")
+    if batch:
+        if args.png:
+            print("mahf: error: --png names one picture; with several inputs the pictures "
+                  "are named after the outputs", file=sys.stderr)
+            return 2
+        folder = Path(args.output) if args.output else Path.cwd()
+        if folder.suffix.lower() in OUTPUT_SUFFIXES and not folder.is_dir():
+            print(f"mahf: error: -o {folder} is a file; with several inputs it names a "
+                  "folder", file=sys.stderr)
+            return 2
+        folder.mkdir(parents=True, exist_ok=True)
+        return batch_command(sources, folder, suffix, params, args)
+    source = sources[0]
+    if args.output and (Path(args.output).is_dir() or args.output.endswith(("/", os.sep))):
+        Path(args.output).mkdir(parents=True, exist_ok=True)
+        output = Path(args.output) / f"{source.stem}_mahf{suffix}"
+    else:
+        output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_mahf{suffix}"
+    picture = None if args.no_png else (Path(args.png) if args.png else
+                                        output.with_suffix(".png"))
     progress = ProgressBar(not args.quiet, sys.stderr.isatty())
-
-    def show(cost) -> None:
-        if not args.quiet and cost.seconds > 5:
-            progress.write(f"mahf: {cost.describe()}")
-
     try:
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be at least 1, got {args.workers}")
-        ms, figures = run(source, output, params, stage=progress, budget=show,
-                          workers=args.workers)
-        picture = None
-        if not args.no_png:
-            progress("save", 0.5)
-            mesh = ms.current_mesh()
-            picture = Path(args.png) if args.png else output.with_suffix(".png")
-            faces = mesh.face_matrix() if mesh.face_number() else None
-            name = "R²" if figures["filter"] == "mahf" else "MHW w²"
-            t_text = ", ".join(f"{t:g}" for t in args.t)
-            render(mesh.vertex_matrix(), faces, mesh.vertex_scalar_array(), picture,
-                   title=f"{source.name}: {figures['filter'].upper()} {figures['signal']}, "
-                         f"k={args.k}, t={t_text} ({args.t_unit})", label=name, view=args.view)
+        figures = filter_one(source, output, picture, params, args, progress)
     finally:
         progress.close()
     if args.json:
@@ -152,16 +270,79 @@ def filter_command(args: argparse.Namespace) -> int:
                           "png": str(picture) if picture else None}, indent=2))
         return 0
     if not args.quiet:
-        print(f"{figures['filter']} of {figures['signal']} on {source.name}: "
-              f"{figures['vertices']} vertices, t = "
-              + ", ".join(f"{t:.4g}" for t in figures["t"])
-              + " (sigma " + ", ".join(f"{s:.4g}" for s in figures["sigma"]) + "), "
-              + (f"method {figures['method']}, " if figures.get("method") else "")
-              + f"{figures['total_seconds']:.1f} s")
+        print(summary(source, figures))
     print(output)
+    for texture in written_textures(output, figures):
+        print(texture)
     if picture:
         print(picture)
     return 0
+
+
+def written_textures(output: Path, figures: dict) -> list[Path]:
+    """The texture images saved beside an output (PLY and OBJ keep the texture)."""
+    if output.suffix.lower() == ".glb":
+        return []
+    return [output.parent / name for name in figures.get("textures", [])
+            if (output.parent / name).is_file()]
+
+
+def batch_command(sources: list[Path], folder: Path, suffix: str, params: RunParams,
+                  args: argparse.Namespace) -> int:
+    """Filter every input into ``folder``, going on past failures; print a table (file,
+    vertices, seconds, status) and return 1 if any failed."""
+    rows: list[tuple[str, str, str, str]] = []
+    used: set[str] = set()
+    results = []
+    for number, source in enumerate(sources, start=1):
+        # a.obj and a.stl give a_mahf and a_stl_mahf
+        name, copy = f"{source.stem}_mahf", 1
+        while name.lower() in used:
+            copy += 1
+            name = f"{source.stem}_{source.suffix[1:].lower()}_mahf" + \
+                (f"_{copy - 1}" if copy > 2 else "")
+        used.add(name.lower())
+        output = folder / f"{name}{suffix}"
+        picture = None if args.no_png else output.with_suffix(".png")
+        if not args.quiet:
+            print(f"mahf: [{number}/{len(sources)}] {source}", file=sys.stderr, flush=True)
+        progress = ProgressBar(not args.quiet, sys.stderr.isatty())
+        started = time.perf_counter()
+        try:
+            figures = filter_one(source, output, picture, params, args, progress)
+        except KeyboardInterrupt:
+            raise
+        except Exception as error:  # one bad file does not stop the batch
+            reason = str(error) if isinstance(error, (ValueError, OSError)) else \
+                f"internal error ({type(error).__name__}): {error}"
+            progress.close()
+            print(f"mahf: error: {source}: {reason}", file=sys.stderr)
+            rows.append((str(source), "", f"{time.perf_counter() - started:.1f}",
+                         f"failed: {reason}"))
+            results.append({"input": str(source), "error": reason})
+            continue
+        progress.close()
+        rows.append((str(source), str(figures["vertices"]), f"{figures['total_seconds']:.1f}",
+                     f"ok: {output}"))
+        results.append({**figures, "input": str(source), "output": str(output),
+                        "png": str(picture) if picture else None})
+    failed = sum(row[3].startswith("failed") for row in rows)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        header = ("file", "vertices", "seconds", "status")
+        widths = [max(len(r[c]) for r in [header, *rows]) for c in range(3)]
+        for row in [header, *rows]:
+            print("  ".join([row[0].ljust(widths[0]), row[1].rjust(widths[1]),
+                             row[2].rjust(widths[2]), row[3]]).rstrip())
+        print(f"{len(rows) - failed} of {len(rows)} done"
+              + (f", {failed} failed" if failed else ""))
+    return 1 if failed else 0
+
+
+def show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as the command's own one-line messages."""
+    print(f"mahf: warning: {message}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,7 +354,10 @@ def main(argv: list[str] | None = None) -> int:
 
             return figures_command(argv[1:])
         args = parser().parse_args(argv)
-        return filter_command(args)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", UserWarning)
+            warnings.showwarning = show_warning
+            return filter_command(args)
     except SystemExit as stop:  # argparse's usage errors and --help
         return int(stop.code or 0)
     except KeyboardInterrupt:

@@ -9,6 +9,7 @@ of figures.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -83,12 +84,18 @@ def _signals_for(mesh: pymeshlab.Mesh, signal: str) -> dict[str, NDArray]:
     return {signal: vertex_signal(mesh, signal)}
 
 
-def _check_common(beta: float, attribute: str) -> None:
+def _check_common(beta: float, prefix: str, attribute: str | None) -> str:
+    """Checks ``beta`` and the attribute prefix; returns the prefix (``attribute`` is its
+    former name, still taken with a DeprecationWarning)."""
     if not np.isfinite(beta) or beta < 0:
         raise ValueError(f"beta must be a finite number >= 0, got {beta}")
-    if not attribute.isidentifier():
-        raise ValueError(f"attribute must be a plain name (letters, digits, _), got "
-                         f"{attribute!r}")
+    if attribute is not None:
+        warnings.warn("attribute= is the prefix of the attributes written: it is now called "
+                      "prefix=", DeprecationWarning, stacklevel=3)
+        prefix = attribute
+    if not prefix.isidentifier():
+        raise ValueError(f"prefix must be a plain name (letters, digits, _), got {prefix!r}")
+    return prefix
 
 
 def _check_kernel(kernel: engine.HeatKernel | None, n: int, **settings: Any) -> None:
@@ -107,8 +114,8 @@ def compute_scalar_by_mahf_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
     t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "auto",
     method: str = "auto", variant: str = "paper", tol: float = 1e-4, centered: bool = False,
-    attribute: str = "mahf", progress: Progress | None = None, workers: int | None = None,
-    kernel: engine.HeatKernel | None = None,
+    prefix: str = "mahf", progress: Progress | None = None, workers: int | None = None,
+    kernel: engine.HeatKernel | None = None, attribute: str | None = None,
 ) -> dict[str, Any]:
     """Multiscale anisotropic harmonic filter of a per-vertex signal; quality = ``R²``.
 
@@ -131,7 +138,9 @@ def compute_scalar_by_mahf_per_vertex(
     tol : float, kernel truncation relative to each row's maximum
     centered : bool, filter ``s_j - s_i`` so that constant signals give exactly zero (the
         paper's filter, ``False``, responds a little to constants at borders and thin parts)
-    attribute : str, prefix of the custom attributes written
+    prefix : str, the start of the custom attributes' names (``mahf_r2_t10``): run the
+        filter twice with different prefixes to keep both results (``attribute=``, its
+        former name, still works with a DeprecationWarning)
     progress : callable(done, total), optional, called as kernel patches complete
     workers : int, optional, processes for the kernel patches (default: the usable cores)
     kernel : engine.HeatKernel, optional, already set up for this mesh with these
@@ -146,12 +155,17 @@ def compute_scalar_by_mahf_per_vertex(
 
     Writes
     ------
-    Vertex quality: ``R²`` of the first ``t``. Per scale ``<attribute>_r2_<t>``; per signal
-    channel ``<attribute>_re_<channel>_<t>`` and ``_im_``; the direction of the variation
-    ``<attribute>_dir_{x,y,z}_<t>`` (for ``k >= 1``).
+    Vertex quality: ``R²`` of the first ``t``, **replacing** the quality the mesh had (as
+    every MeshLab filter that computes a scalar does: the last one owns quality). The custom
+    attributes stay, and hold every result: per scale ``<prefix>_r2_<t>``; per signal
+    channel ``<prefix>_re_<channel>_<t>`` and ``_im_``; the direction of the variation
+    ``<prefix>_dir_{x,y,z}_<t>`` (for ``k >= 1``). An attribute of the same name from an
+    earlier run is overwritten. pymeshlab's ``save_current_mesh`` writes quality but no custom
+    attribute: :func:`pymeshlab_filters.save_result` writes them, and
+    :func:`pymeshlab_filters.load_result` reads them back.
     """
     started = time.perf_counter()
-    _check_common(beta, attribute)
+    prefix = _check_common(beta, prefix, attribute)
     if signal not in SIGNALS and not signal.isidentifier():
         raise ValueError(f"unknown signal {signal!r}")
     mesh = ms.current_mesh()
@@ -172,22 +186,22 @@ def compute_scalar_by_mahf_per_vertex(
         parts = {name: responses[name, float(t_abs), k] for name in signals}
         r2 = sum((beta if (signal == "fusion" and name == "normals") else 1.0)
                  * engine.squared_modulus(value) for name, value in parts.items())
-        attributes[f"{attribute}_r2_{suffix}"] = r2
+        attributes[f"{prefix}_r2_{suffix}"] = r2
         for name, value in parts.items():
             columns = value.reshape(len(vertices), -1)
             channels = "xyz" if name == "normals" else [""]
             for c, channel in enumerate(channels):
                 tag = f"{name}_{channel}" if channel else name
-                attributes[f"{attribute}_re_{tag}_{suffix}"] = columns[:, c].real
-                attributes[f"{attribute}_im_{tag}_{suffix}"] = columns[:, c].imag
+                attributes[f"{prefix}_re_{tag}_{suffix}"] = columns[:, c].real
+                attributes[f"{prefix}_im_{tag}_{suffix}"] = columns[:, c].imag
         if k >= 1:
             main = parts.get("luminance", next(iter(parts.values())))
             if signal == "fusion":
                 main = np.concatenate([parts["luminance"][:, None], parts["normals"]], axis=1)
             d = engine.direction(main, solver.e1, solver.e2, k)
             for c, axis in enumerate("xyz"):
-                attributes[f"{attribute}_dir_{axis}_{suffix}"] = d[:, c]
-        quality = quality or f"{attribute}_r2_{suffix}"
+                attributes[f"{prefix}_dir_{axis}_{suffix}"] = d[:, c]
+        quality = quality or f"{prefix}_r2_{suffix}"
     assert quality is not None
     _write_attributes(ms, attributes, quality)
     return {
@@ -204,17 +218,18 @@ def compute_scalar_by_mahf_per_vertex(
 def compute_scalar_by_mhw_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
     t_unit: str = "edge", beta: float = 1 / 3, laplacian: str = "auto",
-    attribute: str = "mhw", progress: Progress | None = None,
-    kernel: engine.HeatKernel | None = None,
+    prefix: str = "mhw", progress: Progress | None = None,
+    kernel: engine.HeatKernel | None = None, attribute: str | None = None,
 ) -> dict[str, Any]:
     """Isotropic Mexican-hat wavelet ``t M^-1 L H_t s`` (Kirgo et al.); quality = ``sum_c w_c²``.
 
     The baseline the paper compares MAHF with (its Fig. 7). Parameters as
-    :func:`compute_scalar_by_mahf_per_vertex`. Writes ``<attribute>_w2_<t>`` and per channel
-    ``<attribute>_<channel>_<t>``; returns the figures.
+    :func:`compute_scalar_by_mahf_per_vertex`. Writes ``<prefix>_w2_<t>`` and per channel
+    ``<prefix>_<channel>_<t>``, and **replaces** the vertex quality with ``w²`` of the first
+    ``t``: after a MAHF run, its ``R²`` stays in ``mahf_r2_<t>``. Returns the figures.
     """
     started = time.perf_counter()
-    _check_common(beta, attribute)
+    prefix = _check_common(beta, prefix, attribute)
     mesh = ms.current_mesh()
     vertices, faces, _ = mesh_arrays(mesh)
     times, h = absolute_times(t, t_unit, vertices, faces)
@@ -235,9 +250,9 @@ def compute_scalar_by_mhw_per_vertex(
             channels = "xyz" if name == "normals" else [""]
             for c, channel in enumerate(channels):
                 tag = f"{name}_{channel}" if channel else name
-                attributes[f"{attribute}_{tag}_{suffix}"] = columns[:, c]
-        attributes[f"{attribute}_w2_{suffix}"] = w2
-        quality = quality or f"{attribute}_w2_{suffix}"
+                attributes[f"{prefix}_{tag}_{suffix}"] = columns[:, c]
+        attributes[f"{prefix}_w2_{suffix}"] = w2
+        quality = quality or f"{prefix}_w2_{suffix}"
     assert quality is not None
     _write_attributes(ms, attributes, quality)
     return {

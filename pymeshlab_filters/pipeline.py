@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,17 +17,28 @@ from mahf.params import RunParams
 
 from . import engine
 from .filters import compute_scalar_by_mahf_per_vertex, compute_scalar_by_mhw_per_vertex
-from .io import load_mesh, save_result
+from .io import PLACEHOLDER, TextureWarning, has_colors, load_mesh, save_result
 from .preprocess import preprocess
+
+
+class MahfWarning(UserWarning):
+    """Something a run's user should know: a texture read without, a kernel as wide as the
+    mesh."""
+
 
 STAGES = ("load", "clean", "filter", "save")
 
 
 def default_signal(mesh: pymeshlab.Mesh) -> str:
-    """``"fusion"`` for a mesh with a texture or vertex colours, else ``"normals"``."""
-    colours = mesh.vertex_color_matrix() if mesh.has_vertex_color() else np.zeros((1, 4))
-    coloured = bool(mesh.textures()) or np.ptp(colours[:, :3], axis=0).max() > 0
-    return "fusion" if coloured and mesh.face_number() > 0 else "normals"
+    """``"fusion"`` for a mesh with a texture (read, not pymeshlab's placeholder) or for a
+    mesh or point cloud with vertex colours that vary; else ``"normals"``."""
+    textures = mesh.textures()
+    textured = bool(textures) and PLACEHOLDER not in textures and mesh.face_number() > 0
+    return "fusion" if textured or has_colors(mesh) else "normals"
+
+
+# a kernel reaching this fraction of the mesh describes the whole shape: the run warns
+WIDE_KERNEL = 0.5
 
 
 Stage = Callable[[str, float], None]
@@ -57,6 +69,8 @@ class Estimate:
     seconds: float
     method: str = ""
     degree: int = 0
+    # the fraction of the surface in the 2σ disc of the largest time (95% of the kernel)
+    coverage: float = 0.0
     # the kernel set up to estimate, which the filter then uses
     kernel: engine.HeatKernel | None = field(default=None, repr=False, compare=False)
 
@@ -97,6 +111,9 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
                                tol=params.tol, workers=workers)
     times = np.asarray(params.t, dtype=float) * scale
     channels = _channels(mesh, params.signal or "normals", params.centered)
+    area = float(kernel.node_mass.sum())
+    # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight
+    coverage = float(min(1.0, 8 * np.pi * times.max() * kernel.length_scale / max(area, 1e-300)))
     cloud = CLOUD_SETUP_PER_POINT * n if faces is None else 0.0
     if params.filter == "mhw" or params.variant == "laguerre":
         order = 0 if params.filter == "mhw" else params.k
@@ -104,8 +121,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
         steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
         seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
             + DIFFUSION_SETUP_PER_VERTEX * n + cloud
-        return Estimate(n, 0.0, seconds, "diffusion", steps, kernel)
-    area = float(kernel.node_mass.sum())
+        return Estimate(n, 0.0, seconds, "diffusion", steps, coverage, kernel)
     radius2 = np.array([kernel.support_radius(float(t)) ** 2 for t in times])
     supports = np.minimum(float(n), np.pi * radius2 * n / max(area, 1e-300))
     degree = kernel.degree(times)
@@ -117,7 +133,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
         rows = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
     products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * channels * (1 + params.k)
     seconds = (rows + products) / workers + SECONDS_PER_VERTEX * n + cloud
-    return Estimate(n, float(supports.max()), seconds, method, degree, kernel)
+    return Estimate(n, float(supports.max()), seconds, method, degree, coverage, kernel)
 
 
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
@@ -133,12 +149,23 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     report = stage or (lambda name, fraction: None)
     started = time.perf_counter()
     report("load", 0.0)
-    ms = load_mesh(input_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TextureWarning)
+        ms = load_mesh(input_path)
+    textures = [str(w.message) for w in caught if issubclass(w.category, TextureWarning)]
+    notes = list(textures)
     report("clean", 0.0)
     cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
                           repair_non_manifold=params.repair_non_manifold)
     signal = params.signal or default_signal(ms.current_mesh())
     cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
+    if cost.coverage > WIDE_KERNEL:
+        notes.append(f"t = {max(params.t):g}{' h²' if params.t_unit == 'edge' else ''}: the "
+                     f"kernel's 2σ disc covers about {100 * cost.coverage:.0f}% of the "
+                     "surface, so R² describes the whole shape more than its local "
+                     "variation; a smaller t is local")
+    for note in notes:
+        warnings.warn(note, TextureWarning if note in textures else MahfWarning, stacklevel=2)
     if budget is not None:
         budget(cost)
     report("filter", 0.0)
@@ -151,12 +178,20 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     if "workers" in accepted:
         keywords["workers"] = workers
     keywords["kernel"] = cost.kernel  # set up once, for the estimate
-    figures = function(ms, **keywords)
+    try:
+        figures = function(ms, **keywords)
+    except ValueError:
+        if textures and signal in ("luminance", "fusion"):  # say why there is no texture
+            raise ValueError(f"signal {signal!r} needs the mesh's texture: "
+                             f"{textures[0].split('; the mesh')[0]}") from None
+        raise
     report("save", 0.0)
     save_result(ms, output_path, figures["attributes"], colors=params.colors)
     report("save", 1.0)
     figures["cleaning"] = cleaning
     figures["estimate"] = {"support": cost.support, "seconds": cost.seconds}
     figures["faces"] = ms.current_mesh().face_number()
+    figures["warnings"] = notes
+    figures["textures"] = [name for name in ms.current_mesh().textures() if name != PLACEHOLDER]
     figures["total_seconds"] = time.perf_counter() - started
     return ms, figures

@@ -5,7 +5,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import pymeshlab
+
+# neighbours of the plane fitted to estimate a point cloud's normals
+NORMAL_NEIGHBOURS = 10
 
 
 def _counts(ms: pymeshlab.MeshSet) -> tuple[int, int]:
@@ -20,7 +24,9 @@ def preprocess(ms: pymeshlab.MeshSet, *, min_component_faces: int = 0,
     Steps, in order: remove duplicate vertices, unreferenced vertices, null (zero-area) faces
     and duplicate faces; repair non-manifold edges (removing faces) and vertices (splitting
     them); with ``min_component_faces > 0`` drop connected components with fewer faces; then
-    angle-weighted vertex normals (``compute_normal_for_point_clouds`` for a point cloud).
+    angle-weighted vertex normals; a point cloud keeps the normals its file has, else they are
+    estimated (``compute_normal_for_point_clouds``, :data:`NORMAL_NEIGHBOURS` neighbours) and
+    the report says which.
 
     Parameters
     ----------
@@ -77,9 +83,13 @@ def preprocess(ms: pymeshlab.MeshSet, *, min_component_faces: int = 0,
     ms.current_mesh().compact()
     if normals:
         if point_cloud:
-            ms.compute_normal_for_point_clouds(k=10, smoothiter=0)
-            report.append({"step": "point cloud normals", "removed_vertices": 0,
-                           "removed_faces": 0})
+            given = np.linalg.norm(ms.current_mesh().vertex_normal_matrix(), axis=1)
+            if (given > 1e-12).all():
+                step = "point cloud normals from the file"
+            else:
+                ms.compute_normal_for_point_clouds(k=NORMAL_NEIGHBOURS, smoothiter=0)
+                step = f"point cloud normals estimated ({NORMAL_NEIGHBOURS} neighbours)"
+            report.append({"step": step, "removed_vertices": 0, "removed_faces": 0})
         else:
             ms.compute_normal_per_vertex(weightmode="By Angle")
             report.append({"step": "angle-weighted vertex normals", "removed_vertices": 0,

@@ -8,7 +8,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 VIEWS = {
-    # name: (direction towards the camera, up)
+    # name: (direction towards the camera, up); "auto" is chosen from the shape
+    "auto": None,
     "front": ((0, 0, 1), (0, 1, 0)),
     "back": ((0, 0, -1), (0, 1, 0)),
     "left": ((-1, 0, 0), (0, 1, 0)),
@@ -19,15 +20,56 @@ VIEWS = {
 }
 
 
-def view_matrix(view: str) -> NDArray[np.float64]:
-    """Rows: screen right, screen up, towards the camera."""
+def view_matrix(view: str, vertices: ArrayLike | None = None,
+                normals: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Rows: screen right, screen up, towards the camera.
+
+    ``"auto"`` looks along the shape's axis of least extent (principal components of the
+    vertices), from the side most normals face, so that the two largest extents fill the
+    picture (a scan face-on, a capsule from its side); up is the model's +y where it is not
+    the viewing axis, else +z.
+    """
     if view not in VIEWS:
         raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
-    towards, up = (np.asarray(v, dtype=float) for v in VIEWS[view])
-    towards /= np.linalg.norm(towards)
+    if view == "auto":
+        if vertices is None:
+            raise ValueError("view 'auto' needs the vertices")
+        points = np.asarray(vertices, dtype=float)
+        centred = points - points.mean(axis=0)
+        _, _, axes = np.linalg.svd(centred[:: max(1, len(points) // 20000)],
+                                   full_matrices=False)
+        towards = axes[-1]
+        if normals is not None and np.asarray(normals).sum(axis=0) @ towards < 0:
+            towards = -towards
+        up = np.array([0.0, 1.0, 0.0])
+        if abs(up @ towards) > 0.9:
+            up = np.array([0.0, 0.0, 1.0])
+    else:
+        towards, up = (np.asarray(v, dtype=float) for v in VIEWS[view])
+    towards = towards / np.linalg.norm(towards)
     right = np.cross(up, towards)
     right /= np.linalg.norm(right)
     return np.stack([right, np.cross(towards, right), towards])
+
+
+def vertex_normals(vertices: NDArray, faces: NDArray) -> NDArray[np.float64]:
+    """Area-weighted unit vertex normals ``(N, 3)`` (zero where no face has area)."""
+    corners = vertices[faces]
+    face_normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals = np.zeros_like(vertices, dtype=float)
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], face_normal)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals / np.where(length > 0, length, 1.0)
+
+
+def point_spacing(points: NDArray) -> float:
+    """The median distance from a point to its nearest neighbour."""
+    from scipy.spatial import cKDTree
+
+    sample = points[:: max(1, len(points) // 20000)]
+    distance, _ = cKDTree(points).query(sample, k=2)
+    return float(np.median(distance[:, 1])) if len(points) > 1 else 1.0
 
 
 def colour_range(values: NDArray, percentiles: tuple[float, float]) -> tuple[float, float]:
@@ -37,35 +79,48 @@ def colour_range(values: NDArray, percentiles: tuple[float, float]) -> tuple[flo
 
 
 def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path: str | Path, *,
-           title: str = "", label: str = "", view: str = "front", colormap: str = "viridis",
+           title: str = "", label: str = "", view: str = "auto", colormap: str = "viridis",
            percentiles: tuple[float, float] = (1.0, 99.0), symmetric: bool = False,
-           range_of: ArrayLike | None = None, size: float = 6.0, dpi: int = 120) -> Path:
+           range_of: ArrayLike | None = None, normals: ArrayLike | None = None,
+           size: float = 6.0, dpi: int = 120) -> Path:
     """Render a mesh (or point cloud) coloured by ``values`` to a PNG with a colour bar.
 
-    Triangles are drawn back to front (painter's algorithm) and lit by a head light, so the
-    shape reads; a point cloud is drawn as depth-sorted dots.
+    Triangles are drawn back to front (painter's algorithm) with Gouraud shading: colours and
+    a head light interpolated from the vertices, so the signal reads more than the
+    triangulation. A point cloud is drawn as depth-sorted, lit discs one point spacing wide.
+    Values beyond the colour range take the end colours; the bar then shows an arrow and its
+    label says which percentiles it spans and the values' extreme.
 
     Parameters
     ----------
     vertices : (N, 3) float
     faces : (F, 3) int or None
-    values : (N,) float, per-vertex value (a face takes the mean of its corners)
+    values : (N,) float, per-vertex value
     path : output PNG
-    view : one of :data:`VIEWS`
+    view : one of :data:`VIEWS` (``"auto"``: chosen from the shape, see :func:`view_matrix`)
     percentiles : colour range, robust to outliers
     symmetric : colour range symmetric about zero (signed signals)
     range_of : (N,) bool, optional, the vertices whose values set the colour range (say, away
         from a scan's borders)
+    normals : (N, 3) float, optional, for the lighting (default: from the faces; a point
+        cloud without them is unlit)
     """
     import matplotlib
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
     from matplotlib import colormaps
-    from matplotlib.collections import PolyCollection
+    from matplotlib.collections import TriMesh
     from matplotlib.colors import Normalize
+    from matplotlib.tri import Triangulation
 
-    points = np.asarray(vertices, dtype=float) @ view_matrix(view).T
+    vertices = np.asarray(vertices, dtype=float)
+    tris = np.asarray(faces) if faces is not None and len(faces) else None
+    if normals is None and tris is not None:
+        normals = vertex_normals(vertices, tris)
+    normals = None if normals is None else np.asarray(normals, dtype=float)
+    rotation = view_matrix(view, vertices, normals)
+    points = vertices @ rotation.T
     values = np.asarray(values, dtype=float)
     ranged = values if range_of is None else values[np.asarray(range_of, dtype=bool)]
     low, high = colour_range(ranged if ranged.size else values, percentiles)
@@ -74,34 +129,42 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
         low, high = -bound, bound
     norm = Normalize(low, high)
     cmap = colormaps[colormap]
+    shade = np.ones(len(points))
+    if normals is not None:
+        shade = 0.3 + 0.7 * np.abs((normals @ rotation.T)[:, 2])
+    colours = cmap(norm(values))
+    colours[:, :3] *= shade[:, None]
     figure, axes = plt.subplots(figsize=(size, size), dpi=dpi)
-    if faces is not None and len(faces):
-        tris = np.asarray(faces)
-        corners = points[tris]
-        normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        length = np.linalg.norm(normal, axis=1)
-        normal = normal / np.where(length > 0, length, 1.0)[:, None]
-        shade = 0.3 + 0.7 * np.abs(normal[:, 2])
-        order = np.argsort(corners[:, :, 2].mean(axis=1))
-        colours = cmap(norm(values[tris].mean(axis=1)))
-        colours[:, :3] *= shade[:, None]
-        polygons = PolyCollection(corners[order, :, :2], facecolors=colours[order],
-                                  edgecolors="none", antialiased=False)
-        axes.add_collection(polygons)
-    else:
-        order = np.argsort(points[:, 2])
-        axes.scatter(points[order, 0], points[order, 1], c=values[order], cmap=cmap, norm=norm,
-                     s=max(0.5, 4000.0 / len(points)), linewidths=0)
     span = np.ptp(points[:, :2], axis=0).max() * 0.53
     centre = (points[:, :2].min(axis=0) + points[:, :2].max(axis=0)) / 2
+    if tris is not None:
+        order = np.argsort(points[tris][:, :, 2].mean(axis=1))
+        surface = TriMesh(Triangulation(points[:, 0], points[:, 1], tris[order]))
+        surface.set_facecolor(colours)
+        surface.set_antialiased(False)
+        axes.add_collection(surface)
+    else:
+        order = np.argsort(points[:, 2])
+        # a disc one spacing wide: the axes span about 0.8 of the figure's width
+        pixels = point_spacing(vertices) / (2 * span) * 0.8 * size * dpi
+        diameter = max(pixels * 72.0 / dpi, 0.5)
+        axes.scatter(points[order, 0], points[order, 1], c=colours[order], s=diameter**2,
+                     linewidths=0, marker="o")
     axes.set_xlim(centre[0] - span, centre[0] + span)
     axes.set_ylim(centre[1] - span, centre[1] + span)
     axes.set_aspect("equal")
     axes.axis("off")
     if title:
         axes.set_title(title, fontsize=10)
+    above, below = bool((values > high).any()), bool((values < low).any())
+    extend = {(True, True): "both", (True, False): "max", (False, True): "min"}.get(
+        (above, below), "neither")
+    if above or below:
+        span_text = f"{percentiles[0]:g}–{percentiles[1]:g}th percentiles"
+        extreme = f"max {values.max():.3g}" if above else f"min {values.min():.3g}"
+        label = f"{label} (colours span the {span_text}; {extreme})".strip()
     mappable = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
-    bar = figure.colorbar(mappable, ax=axes, fraction=0.04, pad=0.02)
+    bar = figure.colorbar(mappable, ax=axes, fraction=0.04, pad=0.02, extend=extend)
     bar.set_label(label, fontsize=9)
     bar.ax.tick_params(labelsize=8)
     path = Path(path)

@@ -34,10 +34,11 @@ def texture_pixels(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
     if not textures:
         raise ValueError("the mesh has no texture")
     name, image = next(iter(textures.items()))
-    # pymeshlab puts a placeholder named dummy.png where a texture file is missing
+    # pymeshlab puts a placeholder named dummy.png where it could not read a texture file
     if name == "dummy.png" or image.width() <= 0 or image.height() <= 0:
-        raise ValueError("the texture file of the mesh was not found or could not be read "
-                         "(upload it next to the mesh, with the name its MTL/PLY gives)")
+        raise ValueError("the mesh's texture is pymeshlab's placeholder: its file is missing "
+                         "or in a format pymeshlab does not decode (JPEG, TIFF, WebP); "
+                         "pymeshlab_filters.load_mesh reads those and names a missing file")
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "texture.png"
         image.save(str(path))
@@ -124,7 +125,7 @@ def luminance(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
         if np.ptp(colours, axis=0).max() > 0:
             return np.clip(colours, 0.0, 1.0) @ REC709
     raise ValueError("signal 'luminance' needs a texture or vertex colours that vary; the "
-                     "mesh has neither (was the texture file uploaded next to the mesh?)")
+                     "mesh has neither")
 
 
 def custom_attribute(mesh: pymeshlab.Mesh, name: str) -> NDArray[np.float64]:

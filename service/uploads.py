@@ -27,10 +27,12 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO
 
+from mahf.formats import INPUT_SUFFIXES, TEXTURE_FORMATS, TEXTURE_NAMES, map_file, mtllib_names
+
 from .config import Settings
 
-MESHES = {".ply", ".obj"}
-IMAGES = {".png", ".jpg", ".jpeg"}
+MESHES = set(INPUT_SUFFIXES)
+IMAGES = set(TEXTURE_FORMATS)
 ALLOWED = MESHES | IMAGES | {".mtl"}
 CHUNK = 1 << 20
 MAX_LINE = 8192          # bytes of one OBJ or MTL line
@@ -44,15 +46,10 @@ _CONTROL = re.compile(rb"[\x00-\x08\x0a-\x1f\x7f]")
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 _INDEX = re.compile(r"^-?\d{1,10}$")
 _PLY_WORD = re.compile(r"^[!-~]{1,64}$")
-_MAGIC = {".png": (b"\x89PNG\r\n\x1a\n",), ".jpg": (b"\xff\xd8\xff",),
-          ".jpeg": (b"\xff\xd8\xff",)}
 # MTL statements pymeshlab uses, in canonical spelling, with how many numbers they take
 _MTL_NUMBERS = {"ka": ("Ka", 3), "kd": ("Kd", 3), "ks": ("Ks", 3), "ke": ("Ke", 3),
                 "ns": ("Ns", 1), "ni": ("Ni", 1), "d": ("d", 1), "tr": ("Tr", 1),
                 "illum": ("illum", 1)}
-# texture-map options (MTL spec) and how many arguments each takes at most
-_MAP_OPTIONS = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1,
-                "-imfchan": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3, "-texres": 1, "-type": 1}
 PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
              "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4,
              "float32": 4, "double": 8, "float64": 8}
@@ -99,8 +96,9 @@ def _suffix(name: str) -> str:
 def check_suffix(name: str) -> None:
     """UploadError(415) unless ``name`` is a mesh, material library or texture."""
     if _suffix(name) not in ALLOWED:
-        raise UploadError(415, f"{name!r}: unsupported file type; send .ply or .obj meshes "
-                               "with .mtl and .png/.jpg textures, or one .zip of them")
+        raise UploadError(415, f"{name!r}: unsupported file type; send a mesh or point "
+                               f"cloud ({', '.join(INPUT_SUFFIXES)}), with .mtl and "
+                               f"{TEXTURE_NAMES} textures, or one .zip of them")
 
 
 def copy_limited(source: BinaryIO, target: Path, budget: int, what: str) -> int:
@@ -208,7 +206,8 @@ def check_folder(folder: Path, settings: Settings, total: int) -> Upload:
     present = set(names.values())
     meshes = sorted(n for n in present if _suffix(n) in MESHES)
     if not meshes:
-        raise UploadError(415, "the upload holds no .ply or .obj mesh")
+        raise UploadError(415, "the upload holds no mesh or point cloud ("
+                               + ", ".join(INPUT_SUFFIXES) + ")")
     if len(meshes) > 1:
         raise UploadError(400, f"the upload holds {len(meshes)} meshes ({', '.join(meshes)}); "
                                "send one")
@@ -218,29 +217,26 @@ def check_folder(folder: Path, settings: Settings, total: int) -> Upload:
         elif _suffix(name) == ".mtl":
             rewrite_mtl(folder / name, names)
     mesh = folder / meshes[0]
-    if _suffix(mesh.name) == ".obj":
-        vertices, faces = rewrite_obj(mesh, names, settings)
-    else:
-        vertices, faces = check_ply(mesh, names, settings)
+    check = {".obj": rewrite_obj, ".ply": check_ply, ".stl": check_stl, ".off": rewrite_off,
+             ".xyz": rewrite_points, ".pts": rewrite_points}[_suffix(mesh.name)]
+    vertices, faces = check(mesh, names, settings)
     return Upload(folder, mesh, sorted(present), total, vertices, faces)
 
 
 def check_image(path: Path, settings: Settings) -> None:
-    """Magic bytes and pixel count from the header, without decoding the image."""
+    """Pixel count from the header, without decoding: opened by the one Pillow decoder its
+    suffix names (a PNG named .jpg, or any other file, is refused)."""
     from PIL import Image
 
-    with open(path, "rb") as handle:
-        head = handle.read(16)
-    if not head.startswith(_MAGIC[_suffix(path.name)]):
-        raise UploadError(400, f"{path.name!r} is not a {_suffix(path.name)[1:].upper()} image")
+    kind = TEXTURE_FORMATS[_suffix(path.name)]
     try:
-        with Image.open(path) as image:  # reads the header chunks only
+        with Image.open(path, formats=[kind]) as image:  # reads the header only
             width, height = image.size
     except Image.DecompressionBombError:  # Pillow's own cap, far above ours
         raise UploadError(413, f"texture {path.name!r} has more pixels than the limit "
                                f"({settings.max_texture_pixels} pixels)") from None
-    except Exception:  # truncated, corrupt, or text/ICC chunks that inflate past Pillow's cap
-        raise UploadError(400, f"{path.name!r} is not a readable image") from None
+    except Exception:  # not this format, truncated, or chunks that inflate past Pillow's cap
+        raise UploadError(400, f"{path.name!r} is not a readable {kind} image") from None
     if width * height > settings.max_texture_pixels:
         raise UploadError(413, f"texture {path.name!r} is {width}x{height} pixels (limit "
                                f"{settings.max_texture_pixels} pixels)")
@@ -323,29 +319,13 @@ def reference(raw: str, names: dict[str, str], who: str, what: str) -> str:
 def _texture(raw: str, names: dict[str, str], who: str) -> str:
     name = reference(raw, names, who, "texture")
     if _suffix(name) not in IMAGES:
-        raise UploadError(400, f"{who} uses {name!r} as a texture; textures are .png or .jpg")
+        raise UploadError(400, f"{who} uses {name!r} as a texture; textures are "
+                               f"{TEXTURE_NAMES} images")
     return name
 
 
 def _numbers(words: list[str], low: int, high: int) -> bool:
     return low <= len(words) <= high and all(_NUMBER.match(w) for w in words)
-
-
-def map_file(line: str) -> str:
-    """The file name of an MTL ``map_*`` statement: what follows the keyword and its options
-    (``-o 0 0 0``, ``-clamp on``, …); it may contain spaces."""
-    tokens = list(re.finditer(r"\S+", line))[1:]
-    at = 0
-    while at < len(tokens) and tokens[at].group().lower() in _MAP_OPTIONS:
-        most = _MAP_OPTIONS[tokens[at].group().lower()]
-        at += 1
-        taken = 0
-        while at < len(tokens) - 1 and taken < most and (
-                _NUMBER.match(tokens[at].group()) or tokens[at].group().lower() in
-                ("on", "off", "r", "g", "b", "m", "l", "z")):
-            at += 1
-            taken += 1
-    return line[tokens[at].start():].strip() if at < len(tokens) else ""
 
 
 def rewrite_mtl(path: Path, names: dict[str, str]) -> None:
@@ -420,11 +400,8 @@ def rewrite_obj(path: Path, names: dict[str, str], settings: Settings) -> tuple[
                     raise UploadError(400, f"OBJ line {number}: more than {MAX_MTLLIB} "
                                            "'mtllib' statements")
                 rest = line.split(None, 1)[1] if len(words) > 1 else ""
-                if rest.strip() in names:   # one name with spaces
-                    listed = [reference(rest, names, path.name, "material library")]
-                else:
-                    listed = [reference(w, names, path.name, "material library")
-                              for w in words[1:]]
+                listed = [reference(name, names, path.name, "material library")
+                          for name in mtllib_names(rest, set(names))]
                 line = "mtllib " + " ".join(listed)
             elif key in ("call", "csh"):
                 raise UploadError(400, f"OBJ line {number}: '{key}' statements are refused")
@@ -531,3 +508,145 @@ def check_ply(path: Path, names: dict[str, str], settings: Settings) -> tuple[in
         shutil.copyfileobj(source, target, CHUNK)
     tmp.replace(path)
     return vertices, faces
+
+
+# -- STL, OFF and text point clouds ----------------------------------------------------------
+
+def check_stl(path: Path, names: dict[str, str], settings: Settings) -> tuple[int, int]:
+    """A binary STL (its size is exactly ``84 + 50 n``) with at most ``max_faces`` triangles,
+    or an ASCII STL rewritten from an allow-list (``solid``, ``facet normal``, ``outer loop``,
+    ``vertex``, ``endloop``, ``endfacet``, ``endsolid``). Returns (corners, faces)."""
+    size = path.stat().st_size
+    with open(path, "rb") as handle:
+        head = handle.read(84)
+    if len(head) == 84:
+        count = int.from_bytes(head[80:84], "little")
+        if size == 84 + 50 * count:
+            if count > settings.max_faces:
+                raise UploadError(413, f"the STL has {count} triangles (limit "
+                                       f"{settings.max_faces})")
+            if count == 0:
+                raise UploadError(400, "the STL has no triangles")
+            return min(3 * count, settings.max_vertices), count
+    if not head.lstrip().lower().startswith(b"solid"):
+        raise UploadError(400, "the STL is neither binary (84 + 50 bytes per triangle) nor "
+                               "ASCII ('solid …')")
+    faces = corners = 0
+    with _Writer(path) as out:
+        for number, line in text_lines(path, "STL"):
+            words = line.split()
+            key = words[0].lower()
+            if key == "solid" or key == "endsolid":
+                out.write(key)
+            elif key == "facet" and len(words) == 5 and words[1].lower() == "normal" and \
+                    _numbers(words[2:], 3, 3):
+                faces += 1
+                if faces > settings.max_faces:
+                    raise UploadError(413, f"the STL has more than {settings.max_faces} "
+                                           "triangles")
+                out.write("facet normal " + " ".join(words[2:]))
+            elif key == "vertex" and _numbers(words[1:], 3, 3):
+                corners += 1
+                if corners > 3 * faces:
+                    raise UploadError(400, f"STL line {number}: a vertex outside a facet")
+                out.write("vertex " + " ".join(words[1:]))
+            elif [w.lower() for w in words] in (["outer", "loop"], ["endloop"], ["endfacet"]):
+                out.write(" ".join(w.lower() for w in words))
+            else:
+                raise UploadError(400, f"STL line {number} is not understood")
+    if faces == 0:
+        raise UploadError(400, "the STL has no triangles")
+    return min(corners, settings.max_vertices), faces
+
+
+def _data_lines(path: Path, what: str) -> Iterator[tuple[int, list[str]]]:
+    """The words of each line but comments (``#``, and ``//`` for point clouds) and blank
+    lines, numbered."""
+    for number, line in text_lines(path, what):
+        stripped = line.lstrip()
+        if stripped.startswith(("#", "//")):
+            continue
+        words = stripped.split("#", 1)[0].split() if what == "OFF" else \
+            re.sub(r"[,;]", " ", stripped).split()
+        if words:
+            yield number, words
+
+
+def rewrite_off(path: Path, names: dict[str, str], settings: Settings) -> tuple[int, int]:
+    """Rewrite an OFF (``OFF``, ``COFF``, ``NOFF``, ``CNOFF``) with its counts checked
+    against the caps and the file, its vertices numbers and its faces' indices in range;
+    comments dropped. Returns (vertices, faces)."""
+    lines = _data_lines(path, "OFF")
+    first = next(lines, None)
+    if first is None or first[1][0].upper() not in ("OFF", "COFF", "NOFF", "CNOFF"):
+        raise UploadError(400, "the OFF does not start with 'OFF'")
+    keyword, counts = first[1][0].upper(), first[1][1:]
+    if not counts:
+        counts = next(lines, (0, []))[1]
+    if len(counts) < 2 or not all(_INDEX.match(c) and not c.startswith("-") for c in counts[:3]):
+        raise UploadError(400, "the OFF has no 'vertices faces edges' counts line")
+    vertices, faces = int(counts[0]), int(counts[1])
+    if vertices == 0:
+        raise UploadError(400, "the OFF has no vertices")
+    if vertices > settings.max_vertices or faces > settings.max_faces:
+        raise UploadError(413, f"the OFF declares {vertices} vertices and {faces} faces "
+                               f"(limits {settings.max_vertices} and {settings.max_faces})")
+    if path.stat().st_size < 6 * vertices + 8 * faces:  # 3 numbers a vertex, 4 a face
+        raise UploadError(400, f"the OFF declares {vertices} vertices and {faces} faces but "
+                               "the file is too short to hold them")
+    with _Writer(path) as out:
+        out.write(keyword)
+        out.write(f"{vertices} {faces} 0")
+        seen_v = seen_f = 0
+        for number, words in lines:
+            if seen_v < vertices:
+                if not _numbers(words, 3, 10):
+                    raise UploadError(400, f"OFF line {number}: a vertex needs 3 to 10 numbers")
+                seen_v += 1
+            elif seen_f < faces:
+                if not _INDEX.match(words[0]) or not 3 <= int(words[0]) <= 64 or \
+                        len(words) < 1 + int(words[0]):
+                    raise UploadError(400, f"OFF line {number}: a face is 'n i1 … in' with "
+                                           "3 to 64 corners")
+                corners = int(words[0])
+                for token in words[1:1 + corners]:
+                    if not _INDEX.match(token) or not 0 <= int(token) < vertices:
+                        raise UploadError(400, f"OFF line {number}: face index {token[:20]!r} "
+                                               f"is out of range (0..{vertices - 1})")
+                if not _numbers(words[1 + corners:], 0, 4):
+                    raise UploadError(400, f"OFF line {number}: a face's colour is numbers")
+                seen_f += 1
+            else:
+                raise UploadError(400, f"OFF line {number}: more lines than the counts declare")
+            out.write(" ".join(words))
+        if seen_v < vertices or seen_f < faces:
+            raise UploadError(400, f"the OFF declares {vertices} vertices and {faces} faces "
+                                   f"but holds {seen_v} and {seen_f}")
+    return vertices, faces
+
+
+def rewrite_points(path: Path, names: dict[str, str], settings: Settings) -> tuple[int, int]:
+    """Rewrite an XYZ or PTS point cloud: numbers only, 3 to 10 a line and the same count on
+    every line (a PTS may start with its point count), comments dropped. Returns
+    (points, 0)."""
+    points = 0
+    columns = None
+    with _Writer(path) as out:
+        for number, words in _data_lines(path, "point cloud"):
+            if points == 0 and columns is None and len(words) == 1 and words[0].isdigit():
+                continue  # a Leica PTS count line
+            if not _numbers(words, 3, 10):
+                raise UploadError(400, f"point cloud line {number}: 3 to 10 numbers expected")
+            if columns is None:
+                columns = len(words)
+            elif len(words) != columns:
+                raise UploadError(400, f"point cloud line {number} has {len(words)} numbers, "
+                                       f"the first line {columns}")
+            points += 1
+            if points > settings.max_vertices:
+                raise UploadError(413, f"the point cloud has more than {settings.max_vertices}"
+                                       " points")
+            out.write(" ".join(words))
+    if points == 0:
+        raise UploadError(400, "the point cloud has no points")
+    return points, 0

@@ -107,7 +107,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
                 for item in sorted(folder_obj.iterdir()):
                     archive.write(item, item.name)
         else:
-            result = work / "result.ply"
+            result = work / f"result.{output_format}"
             _, figures = run(source, result, options, stage=progress, budget=budget,
                              workers=workers)
         status = {"ok": True, "figures": figures, "result": result.name}

@@ -70,7 +70,8 @@ def test_a_parameter_out_of_its_limits_is_a_usage_error(sphere_obj, capsys, args
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["missing.ply"], "mahf: error: no such mesh file: missing.ply"),
+    (["missing.ply"], "mahf: error: no such file: missing.ply"),
+    (["{empty}"], "mahf: error: {empty} is a folder with no mesh or point cloud in it"),
     (["{mesh}", "--signal", "nope"], "mahf: error: unknown signal 'nope'"),
     (["{mesh}", "-o", "out.stl"], "mahf: error: unsupported output format '.stl'"),
     (["{bad}"], "mahf: error: could not read broken.ply"),
@@ -83,17 +84,27 @@ def test_bad_input_gives_one_line_and_status_1(tmp_path, sphere_obj, capsys, mon
     broken = tmp_path / "broken.ply"
     broken.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 99999999\nproperty float x\n"
                        b"end_header\n1 2\n")
-    args = [a.format(mesh=sphere_obj, bad=broken) for a in args]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    args = [a.format(mesh=sphere_obj, bad=broken, empty=empty) for a in args]
     assert main(args) == 1
     err = capsys.readouterr().err
-    assert err.startswith(message)
+    assert err.startswith(message.format(empty=empty))
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("args", [["--laplacian", "bogus"], ["--t", "abc"], ["--t-unit", "px"]])
-def test_usage_errors_give_status_2(sphere_obj, capsys, args):
+@pytest.mark.parametrize(("args", "message"), [
+    (["--laplacian", "bogus"], "mahf: error: argument --laplacian: invalid choice: 'bogus'"),
+    (["--t", "abc"], "mahf: error: argument --t: invalid float value: 'abc'"),
+    (["--sigal", "normals"],
+     "mahf: error: unrecognized arguments: --sigal normals (did you mean --signal?)"),
+    (["--k", "9"], "mahf: error: --k: Input should be less than or equal to 8"),
+    (["--workers", "0"], "mahf: error: --workers must be at least 1, got 0"),
+])
+def test_usage_errors_are_one_line_with_status_2(sphere_obj, capsys, args, message):
     assert main([str(sphere_obj), *args]) == 2
-    assert "usage: mahf" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith(message) and len(err.strip().splitlines()) == 1, err
 
 
 def test_help_lists_the_options(capsys):

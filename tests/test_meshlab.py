@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from plyfile import PlyData, PlyElement
 import pymeshlab_filters
 from mahf.params import RunParams as Params
 from pymeshlab_filters import engine
-from pymeshlab_filters.io import load_mesh, save_result
+from pymeshlab_filters.io import TextureWarning, load_mesh, save_result
 from pymeshlab_filters.pipeline import run
 from pymeshlab_filters.signals import luminance
 
@@ -124,12 +125,28 @@ def test_bundled_bunny_luminance_is_bright_in_the_bright_quadrant():
     assert np.median(lum[~in_bright]) < 0.5
 
 
-def test_missing_texture_is_an_error_for_luminance(tmp_path):
+def test_missing_texture_is_warned_at_load_and_named_by_the_run(tmp_path):
     path = write_textured_grid(tmp_path, write_texture=False)
-    ms = load_mesh(path)
+    warned = "texture 'tex.png' (named by grid.mtl) is not beside grid.obj; the mesh is read " \
+             "without it"
+    with pytest.warns(TextureWarning, match=re.escape(warned)):
+        ms = load_mesh(path)
     pymeshlab_filters.preprocess(ms)
-    with pytest.raises(ValueError, match="texture file of the mesh was not found"):
+    with pytest.raises(ValueError, match="the mesh's texture is pymeshlab's placeholder"):
         ms.compute_scalar_by_mahf_per_vertex(signal="luminance")
+    with pytest.warns(TextureWarning), pytest.raises(ValueError, match=re.escape(
+            "signal 'luminance' needs the mesh's texture: texture 'tex.png' (named by "
+            "grid.mtl) is not beside grid.obj")):
+        run(path, tmp_path / "out.ply", Params(signal="luminance"))
+    # without a signal named, the run filters the normals (the texture is not there)
+    with pytest.warns(TextureWarning):
+        _ms, figures = run(path, tmp_path / "out.ply", Params())
+    assert figures["signal"] == "normals" and figures["warnings"][0] == warned
+    # the 1 x 1 grid at t = 10 h² (h = 0.0569: sides 0.05 and diagonals): 8π t = 0.81
+    h = figures["mean_edge_length"]
+    assert 8 * np.pi * 10 * h**2 == pytest.approx(0.81, abs=0.01)
+    assert figures["warnings"][1].startswith("t = 10 h²: the kernel's 2σ disc covers about 81% "
+                                             "of the surface")
     ms2 = meshset(*sphere_mesh(2))
     message = "signal 'luminance' needs a texture or vertex colours that vary"
     with pytest.raises(ValueError, match=message):

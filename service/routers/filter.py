@@ -28,6 +28,8 @@ def figure_headers(figures: dict) -> dict[str, str]:
         "X-MAHF-Cleaning": json.dumps(
             [[c["step"], c["removed_vertices"], c["removed_faces"]]
              for c in figures["cleaning"]], separators=(",", ":")),
+        # what a user should know (a kernel as wide as the mesh), JSON in ASCII
+        "X-MAHF-Warnings": json.dumps(figures.get("warnings", []), separators=(",", ":")),
     }
 
 
@@ -35,18 +37,21 @@ def result_file(folder, result: str, mesh_name: str, output_format: str, figures
                 background: BackgroundTask | None = None) -> FileResponse:
     """A result as a download named after the uploaded mesh."""
     stem = mesh_name.rsplit(".", 1)[0]
-    zipped = output_format == "obj"
-    return FileResponse(folder / result, filename=f"{stem}_mahf.{'zip' if zipped else 'ply'}",
-                        media_type="application/zip" if zipped else "application/octet-stream",
+    suffix, media = {"obj": ("zip", "application/zip"),
+                     "glb": ("glb", "model/gltf-binary")}.get(
+        output_format, ("ply", "application/octet-stream"))
+    return FileResponse(folder / result, filename=f"{stem}_mahf.{suffix}", media_type=media,
                         headers=figure_headers(figures), background=background)
 
 
 @router.post(
     "/filter", summary="Filter a small mesh and return the result",
     response_class=FileResponse, openapi_extra=upload_body(), responses={
-        200: {"content": {"application/octet-stream": {}, "application/zip": {}},
+        200: {"content": {"application/octet-stream": {}, "application/zip": {},
+                          "model/gltf-binary": {}},
               "description": "binary PLY with vertex quality = R² (or a zip of OBJ + MTL + "
-                             "texture for format=obj); the run's figures in X-MAHF-* headers"},
+                             "texture for format=obj, glTF binary for format=glb); the "
+                             "run's figures in X-MAHF-* headers"},
         **problems(400, 408, 413, 415, 422, 503, 507),
         504: {**problems(504)[504], "description": "the computation took longer than a "
               "synchronous request may (MAHF_SYNC_TIME_LIMIT_S): POST it to /v1/jobs"}})

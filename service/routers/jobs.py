@@ -83,8 +83,10 @@ def job_status(settings: SettingsDep, store: StoreDep, job_id: str) -> JobStatus
 
 @router.get("/{job_id}/result", summary="Download a finished job's result",
             response_class=FileResponse,
-            responses={200: {"content": {"application/octet-stream": {}, "application/zip": {}},
-                             "description": "the PLY (or zip for format=obj)"},
+            responses={200: {"content": {"application/octet-stream": {}, "application/zip": {},
+                                         "model/gltf-binary": {}},
+                             "description": "the PLY (zip for format=obj, glTF binary for "
+                                            "format=glb)"},
                        **problems(404, 409)})
 def job_result(store: StoreDep, job_id: str):
     row = _row(store, job_id)
