@@ -20,6 +20,10 @@ VIEWS = {
 }
 
 
+# a point's disc, in point spacings: over √2, so that a square grid of points is covered
+DISC_SPACINGS = 1.5
+
+
 def view_matrix(view: str, vertices: ArrayLike | None = None,
                 normals: ArrayLike | None = None) -> NDArray[np.float64]:
     """Rows: screen right, screen up, towards the camera.
@@ -78,6 +82,18 @@ def colour_range(values: NDArray, percentiles: tuple[float, float]) -> tuple[flo
     return float(low), float(high) if high > low else float(low) + 1.0
 
 
+def bar_label(label: str, values: NDArray, low: float, high: float,
+              percentiles: tuple[float, float]) -> str:
+    """The colour bar's label; where values lie beyond the colour range, it says which
+    percentiles the colours span and the extreme beyond (the top one for heavy-tailed R²)."""
+    above, below = bool((values > high).any()), bool((values < low).any())
+    if not (above or below):
+        return label
+    extreme = f"max {values.max():.3g}" if above else f"min {values.min():.3g}"
+    return (f"{label} (colours span the {percentiles[0]:g}–{percentiles[1]:g}th percentiles; "
+            f"{extreme})").strip()
+
+
 def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path: str | Path, *,
            title: str = "", label: str = "", view: str = "auto", colormap: str = "viridis",
            percentiles: tuple[float, float] = (1.0, 99.0), symmetric: bool = False,
@@ -87,7 +103,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
 
     Triangles are drawn back to front (painter's algorithm) with Gouraud shading: colours and
     a head light interpolated from the vertices, so the signal reads more than the
-    triangulation. A point cloud is drawn as depth-sorted, lit discs one point spacing wide.
+    triangulation. A point cloud is drawn as depth-sorted, lit discs :data:`DISC_SPACINGS`
+    point spacings wide.
     Values beyond the colour range take the end colours; the bar then shows an arrow and its
     label says which percentiles it spans and the values' extreme.
 
@@ -145,8 +162,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
         axes.add_collection(surface)
     else:
         order = np.argsort(points[:, 2])
-        # a disc one spacing wide: the axes span about 0.8 of the figure's width
-        pixels = point_spacing(vertices) / (2 * span) * 0.8 * size * dpi
+        # discs DISC_SPACINGS spacings wide; the axes span about 0.8 of the figure's width
+        pixels = DISC_SPACINGS * point_spacing(vertices) / (2 * span) * 0.8 * size * dpi
         diameter = max(pixels * 72.0 / dpi, 0.5)
         axes.scatter(points[order, 0], points[order, 1], c=colours[order], s=diameter**2,
                      linewidths=0, marker="o")
@@ -159,10 +176,7 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
     above, below = bool((values > high).any()), bool((values < low).any())
     extend = {(True, True): "both", (True, False): "max", (False, True): "min"}.get(
         (above, below), "neither")
-    if above or below:
-        span_text = f"{percentiles[0]:g}–{percentiles[1]:g}th percentiles"
-        extreme = f"max {values.max():.3g}" if above else f"min {values.min():.3g}"
-        label = f"{label} (colours span the {span_text}; {extreme})".strip()
+    label = bar_label(label, values, low, high, percentiles)
     mappable = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     bar = figure.colorbar(mappable, ax=axes, fraction=0.04, pad=0.02, extend=extend)
     bar.set_label(label, fontsize=9)

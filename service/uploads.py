@@ -573,13 +573,14 @@ def _data_lines(path: Path, what: str) -> Iterator[tuple[int, list[str]]]:
 
 
 def rewrite_off(path: Path, names: dict[str, str], settings: Settings) -> tuple[int, int]:
-    """Rewrite an OFF (``OFF``, ``COFF``, ``NOFF``, ``CNOFF``) with its counts checked
+    """Rewrite an OFF (``OFF``, ``COFF``, ``NOFF``, ``NCOFF``, ``STOFF``…) with its counts checked
     against the caps and the file, its vertices numbers and its faces' indices in range;
     comments dropped. Returns (vertices, faces)."""
     lines = _data_lines(path, "OFF")
     first = next(lines, None)
-    if first is None or first[1][0].upper() not in ("OFF", "COFF", "NOFF", "CNOFF"):
-        raise UploadError(400, "the OFF does not start with 'OFF'")
+    # OFF with optional texture (ST), colour (C) and normal (N) prefixes, 3D vertices only
+    if first is None or not re.fullmatch(r"(ST)?[CN]{0,2}OFF", first[1][0].upper()):
+        raise UploadError(400, "the OFF does not start with 'OFF' (or 'COFF', 'NOFF', …)")
     keyword, counts = first[1][0].upper(), first[1][1:]
     if not counts:
         counts = next(lines, (0, []))[1]
