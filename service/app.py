@@ -24,10 +24,11 @@ from .store import JobStore
 from .uploads import UploadError
 
 DESCRIPTION = """
-Multiscale Anisotropic Harmonic Filters over HTTP. Upload a PLY or OBJ mesh (with its MTL and
-textures, or one zip of them) and get back a binary PLY whose vertex `quality` is
-`R² = |r|²`, the strength of the signal's variation at each vertex, plus the real and
-imaginary parts and the direction as extra vertex properties. `/v1/filter` answers at once
+Multiscale Anisotropic Harmonic Filters over HTTP. Upload a mesh (PLY, OBJ with its MTL and
+textures in PNG, JPEG, TGA, BMP, TIFF or WebP, STL, OFF) or a point cloud (XYZ, PTS), or one
+zip of them, and get back a binary PLY whose vertex `quality` is `R² = |r|²`, the strength of
+the signal's variation at each vertex, plus the real and imaginary parts and the direction as
+extra vertex properties (or an OBJ zip, or glTF binary). `/v1/filter` answers at once
 for small meshes; `/v1/jobs` takes any size and keeps the result. Errors are
 `application/problem+json` (RFC 9457).
 """
