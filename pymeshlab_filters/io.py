@@ -79,7 +79,7 @@ def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
         raise ValueError(f"unsupported input format {path.suffix or path.name!r}: use "
                          + ", ".join(INPUT_SUFFIXES))
     ms = pymeshlab.MeshSet()
-    if suffix in CLOUD_SUFFIXES:
+    if suffix in CLOUD_SUFFIXES and not _binary_points(path):
         points = read_points(path)
         ms.add_mesh(points.mesh(), path.stem)
         if points.intensity is not None:
@@ -98,6 +98,13 @@ def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
             if len(values) == ms.current_mesh().vertex_number():
                 ms.current_mesh().add_vertex_custom_scalar_attribute(values, name)
     return ms
+
+
+def _binary_points(path: Path) -> bool:
+    """Whether a .pts is the binary Expe point set (``[Expe/PointSet/Binary…]``, as
+    pymeshlab's bundled chameleon.pts), which pymeshlab reads itself."""
+    with open(path, "rb") as handle:
+        return handle.read(16).startswith(b"[Expe/PointSet")
 
 
 def _find(folder: Path, name: str) -> Path | None:

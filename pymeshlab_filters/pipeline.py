@@ -81,7 +81,7 @@ class Estimate:
         text = (f"about {self.support:.0f} kernel entries per vertex over {self.vertices} "
                 f"vertices ({self.method}): roughly {self.seconds:.0f} s")
         if self.seconds > 60:
-            text += "; the Laguerre variant (--variant laguerre) or a smaller t is faster"
+            text += "; the Laguerre variant or a smaller t is faster"
         return text
 
 

@@ -12,13 +12,15 @@ from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from . import problems
 from .config import Settings
 from .dispatcher import Dispatcher
 from .routers import filter as filter_router
-from .routers import health, jobs
+from .routers import health, jobs, page
 from .runner import Runner
 from .store import JobStore
 from .uploads import UploadError
@@ -95,8 +97,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.state.checkers.shutdown(wait=False, cancel_futures=True)
             dispatcher.stop()
 
-    app = FastAPI(title="MAHF service", version=package_version(), description=DESCRIPTION,
-                  lifespan=lifespan)
+    # /docs and /redoc from assets in the fastapi-offline package: no CDN
+    app = FastAPIOffline(title="MAHF service", version=package_version(),
+                         description=DESCRIPTION, lifespan=lifespan,
+                         static_url="/static/docs", favicon_url="/static/page/favicon.svg")
     app.state.settings = settings
     app.state.store = store
     app.state.runner = runner
@@ -105,6 +109,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(filter_router.router)
     app.include_router(jobs.router)
+    app.include_router(page.router)
+    app.mount("/static/page", StaticFiles(directory=page.STATIC), name="page")
     # multipart overhead on top of the files themselves
     app.add_middleware(RequestLimits, limit=settings.max_upload_bytes + (1 << 20),
                        idle=settings.body_timeout_s)

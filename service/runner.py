@@ -65,6 +65,7 @@ class Finished:
     result: str | None = None
     status: int = 500
     detail: str = ""
+    estimate: dict[str, Any] | None = None  # what /v1/estimate asked for
 
 
 def engine_workers(settings: Settings) -> int:
@@ -149,5 +150,6 @@ def outcome(folder: Path, exitcode: int | None, settings: Settings) -> Finished:
                                f"this mesh: it may be malformed, or need more than the memory "
                                f"limit ({settings.memory_limit_mb} MiB)")
     if status["ok"]:
-        return Finished(True, figures=status["figures"], result=status["result"])
+        return Finished(True, figures=status.get("figures"), result=status.get("result"),
+                        estimate=status.get("estimate"))
     return Finished(False, status=int(status["status"]), detail=status["detail"])

@@ -29,6 +29,8 @@ class JobStatus(BaseModel):
     error: str | None = None
     result: str | None = Field(None, description="URL of the result once done (relative to "
                                                  "the service unless MAHF_PUBLIC_URL is set)")
+    format: str | None = Field(None, description="the result's format (ply, obj or glb); the "
+                                                 "PLY is kept too (result?format=ply)")
 
 
 class Health(BaseModel):
@@ -49,3 +51,21 @@ class Problem(BaseModel):
     title: str
     status: int
     detail: str
+
+
+class Estimate(BaseModel):
+    """What a run would cost (``POST /v1/estimate``)."""
+
+    vertices: int
+    faces: int
+    support: float = Field(description="kernel entries per vertex (0: whole-signal diffusion)")
+    seconds: float = Field(description="expected seconds of computing on this service")
+    method: str = Field(description="how the kernel rows are computed: chebyshev, rational, "
+                                    "exact, or diffusion")
+    degree: int = Field(description="Chebyshev degree (steps) the spectrum needs")
+    coverage: float = Field(description="fraction of the surface in the 2σ disc of the "
+                                        "largest t; over 0.5 the run warns")
+    summary: str = Field(description="the estimate in words, with a suggestion when long")
+    warnings: list[str] = Field(default_factory=list)
+    refusal: str | None = Field(None, description="why /v1/jobs would refuse this run, if it "
+                                                  "would")

@@ -12,9 +12,11 @@ from __future__ import annotations
 import json
 import os
 import resource
+import shutil
 import signal
 import time
 import traceback
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -24,8 +26,27 @@ from .store import write_progress
 STATUS_FILE = "status.json"
 
 
+# the output format that asks for the cost estimate only (``/v1/estimate``)
+ESTIMATE = "estimate"
+
+
 class TooLongError(ValueError):
     """The estimate is over a synchronous request's time limit (413: use /v1/jobs)."""
+
+
+class _StopAtEstimateError(Exception):
+    """Stops a run at its estimate (``/v1/estimate``)."""
+
+    def __init__(self, cost: Any) -> None:
+        super().__init__("estimated")
+        self.cost = cost
+
+
+def estimate_of(cost: Any, notes: list[str]) -> dict[str, Any]:
+    """An :class:`~pymeshlab_filters.pipeline.Estimate` as the JSON ``/v1/estimate`` answers."""
+    return {"vertices": cost.vertices, "support": cost.support, "seconds": cost.seconds,
+            "method": cost.method, "degree": cost.degree, "coverage": cost.coverage,
+            "summary": cost.describe(), "warnings": notes}
 
 
 def _limit_memory(megabytes: int) -> None:
@@ -78,39 +99,67 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
 
         threadpool_limits(1)
         from mahf.params import RunParams
+        from pymeshlab_filters.io import save_result
         from pymeshlab_filters.pipeline import Estimate, run
 
         progress = _Progress(database, job_id)
         options = RunParams.model_validate(params)
         source = work / "input" / mesh
 
-        def budget(cost: Estimate) -> None:
+        def check_support(cost: Estimate) -> None:
             if cost.support > max_support:
                 raise ValueError(
                     f"t = {max(options.t):g} would give about {cost.support:.0f} kernel entries "
                     f"per vertex (limit {max_support}): use a smaller t, or variant 'laguerre' "
                     "(linear time)")
+
+        def budget(cost: Estimate) -> None:
+            check_support(cost)
             if max_seconds is not None and cost.seconds > max_seconds:
                 raise TooLongError(
                     f"this would take {cost.describe().split(': ')[1]} (limit {max_seconds:g} s "
                     "for /v1/filter): POST it to /v1/jobs, use a smaller t, or variant "
                     "'laguerre'")
 
-        if output_format == "obj":
-            # the OBJ with its MTL and texture is written once, into a folder to zip
-            folder_obj = work / "obj"
-            folder_obj.mkdir(exist_ok=True)
-            _, figures = run(source, folder_obj / f"{source.stem}_mahf.obj", options,
-                             stage=progress, budget=budget, workers=workers)
-            result = work / "result.zip"
-            with zipfile.ZipFile(result, "w", zipfile.ZIP_DEFLATED) as archive:
-                for item in sorted(folder_obj.iterdir()):
-                    archive.write(item, item.name)
+        if output_format == ESTIMATE:
+            def stop_at_estimate(cost: Estimate) -> None:
+                raise _StopAtEstimateError(cost)
+
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                try:
+                    run(source, work / "unused.ply", options, stage=progress,
+                        budget=stop_at_estimate, workers=workers)
+                except _StopAtEstimateError as done:
+                    notes = [str(w.message) for w in caught]
+                    answer = estimate_of(done.cost, notes)
+                    try:  # what a job would be told
+                        check_support(done.cost)
+                        answer["refusal"] = None
+                    except ValueError as refusal:
+                        answer["refusal"] = str(refusal)
+                    status = {"ok": True, "estimate": answer}
+                else:  # run always shows its estimate before it filters
+                    raise RuntimeError("the run did not stop at its estimate")
         else:
-            result = work / f"result.{output_format}"
-            _, figures = run(source, result, options, stage=progress, budget=budget,
-                             workers=workers)
-        status = {"ok": True, "figures": figures, "result": result.name}
+            # the PLY is the result of record (the page views it); another format beside it
+            ply = work / "result.ply"
+            ms, figures = run(source, ply, options, stage=progress, budget=budget,
+                              workers=workers)
+            result = ply
+            if output_format == "obj":
+                # the OBJ with its MTL and texture is written into a folder to zip
+                folder_obj = work / "obj"
+                folder_obj.mkdir(exist_ok=True)
+                save_result(ms, folder_obj / f"{source.stem}_mahf.obj", figures)
+                result = work / "result.zip"
+                with zipfile.ZipFile(result, "w", zipfile.ZIP_DEFLATED) as archive:
+                    for item in sorted(folder_obj.iterdir()):
+                        archive.write(item, item.name)
+                shutil.rmtree(folder_obj)
+            elif output_format == "glb":
+                result = save_result(ms, work / "result.glb", figures)
+            status = {"ok": True, "figures": figures, "result": result.name}
     except MemoryError:
         status = {"ok": False, "status": 422,
                   "detail": f"the computation needs more memory than the limit "

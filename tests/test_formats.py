@@ -289,6 +289,12 @@ def test_six_columns_are_colours_when_they_are_not_unit_normals(tmp_path, rng):
         plain.current_mesh().vertex_color_matrix()) == 0
 
 
+def test_the_bundled_binary_pts_is_read_by_pymeshlab():
+    ms = load_mesh(SAMPLES / "chameleon.pts")  # an Expe point set, not a text table
+    mesh = ms.current_mesh()
+    assert (mesh.vertex_number(), mesh.face_number()) == (4594, 0)
+
+
 @pytest.mark.parametrize(("text", "message"), [
     ("1 2\n3 4\n", "c.xyz has 2 columns; expected x y z, optionally with nx ny nz and r g b"),
     ("1 2 3\n4 5 x\n", "c.xyz is not a table of numbers"),

@@ -81,6 +81,42 @@ def test_filter_obj_format_answers_a_zip(client):
     assert "ball_mahf.obj" in names
 
 
+def test_an_obj_job_keeps_its_ply_too(client):
+    job = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))],
+                      data={"params": json.dumps({"format": "obj", "t": [3]})}).json()
+    done = wait_done(client, job["job_id"])
+    assert done["format"] == "obj"
+    zipped = client.get(f"/v1/jobs/{job['job_id']}/result")
+    assert zipped.headers["content-type"] == "application/zip"
+    ply = client.get(f"/v1/jobs/{job['job_id']}/result?format=ply")
+    assert ply.headers["content-disposition"] == 'attachment; filename="ball_mahf.ply"'
+    vertex = PlyData.read(io.BytesIO(ply.content))["vertex"]
+    np.testing.assert_array_equal(vertex["quality"], vertex["mahf_r2_t3"])
+    problem_of(client.get(f"/v1/jobs/{job['job_id']}/result?format=stl"), 422)
+
+
+def test_estimate_answers_the_cost_without_computing(client):
+    bunny = [("files", (p.name, p.read_bytes())) for p in
+             (SAMPLES / "bunny10k_textured.obj", SAMPLES / "bunny10k_textured.mtl",
+              SAMPLES / "TextureDouble_A.png")]
+    answer = client.post("/v1/estimate", files=bunny, data={"params": '{"t": [10]}'})
+    assert answer.status_code == 200, answer.text
+    cost = answer.json()
+    assert (cost["vertices"], cost["faces"], cost["refusal"]) == (5051, 9999, None)
+    assert cost["method"] in ("chebyshev", "rational") and cost["degree"] > 0
+    # the kernel's rows at t = 10 h²: entries in a disc of the support radius, sqrt(4 t
+    # log(1/tol)), at about sqrt(3)/2 h² of area per vertex
+    assert 800 < cost["support"] < 2500 and cost["summary"].startswith("about ")
+    assert list((client.data_dir / "tmp").iterdir()) == []   # the upload is not kept
+    laguerre = client.post("/v1/estimate", files=bunny,
+                           data={"params": '{"t": [10], "variant": "laguerre"}'}).json()
+    assert (laguerre["method"], laguerre["support"]) == ("diffusion", 0.0)
+    wide = client.post("/v1/estimate", files=bunny, data={"params": '{"t": [400]}'}).json()
+    assert wide["coverage"] == 1.0 and wide["warnings"][0].startswith(
+        "t = 400 h²: the kernel's 2σ disc covers about 100% of the surface")
+    problem_of(client.post("/v1/estimate", files=bunny, data={"params": '{"k": 9}'}), 422)
+
+
 def test_job_life_cycle(client):
     response = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))],
                            data={"params": json.dumps({"t": [3], "k": 2})})

@@ -14,6 +14,7 @@ from typing import Annotated, Any
 from fastapi import Depends, HTTPException, Request
 from pydantic import ValidationError
 
+from mahf.formats import INPUT_SUFFIXES, TEXTURE_NAMES
 from mahf.params import ServiceParams
 
 from ..config import Settings
@@ -60,8 +61,9 @@ def upload_body() -> dict[str, Any]:
     return {"requestBody": {"required": True, "content": {"multipart/form-data": {
         "schema": {"type": "object", "required": ["files"], "properties": {
             "files": {"type": "array", "items": {"type": "string", "format": "binary"},
-                      "description": "the mesh (.ply or .obj) with its .mtl and .png/.jpg "
-                                     "textures, or one .zip of them"},
+                      "description": "the mesh or point cloud ("
+                                     + ", ".join(INPUT_SUFFIXES) + ") with its .mtl and "
+                                     f"{TEXTURE_NAMES} textures, or one .zip of them"},
             "params": {**schema, "description": "the run's parameters, as a JSON object"}}},
         "encoding": {"params": {"contentType": "application/json"}}}}}}
 

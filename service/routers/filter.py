@@ -10,7 +10,9 @@ from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
 from ..problems import problem
+from ..schemas import Estimate
 from ..uploads import UploadError
+from ..worker import ESTIMATE
 from .deps import RunnerDep, SettingsDep, StoreDep, problems, receive, upload_body
 
 router = APIRouter(prefix="/v1", tags=["filter"])
@@ -81,3 +83,26 @@ async def filter_mesh(request: Request, settings: SettingsDep, store: StoreDep,
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise
+
+
+@router.post(
+    "/estimate", summary="What a run would cost, without running it",
+    response_model=Estimate, openapi_extra=upload_body(),
+    responses={**problems(400, 408, 413, 415, 422, 503, 504, 507)})
+async def estimate_mesh(request: Request, settings: SettingsDep, store: StoreDep,
+                        runner: RunnerDep) -> Estimate:
+    """The upload and ``params`` of ``/v1/jobs``, read and cleaned, and the kernel set up (its
+    Laplacian and spectral bound), then stopped: the vertices, the kernel entries per row, the
+    method and its degree, the expected seconds and what ``/v1/jobs`` would refuse. Takes
+    about as long as loading the mesh; the upload is not kept."""
+    folder = store.scratch()
+    try:
+        received = await receive(request, folder, settings)
+        outcome = await runner.run(folder, received.upload.mesh.name,
+                                   received.params.run_params().model_dump(), ESTIMATE,
+                                   settings.sync_time_limit_s)
+        if not outcome.ok or outcome.estimate is None:
+            return problem(outcome.status, outcome.detail)
+        return Estimate(**outcome.estimate, faces=received.upload.faces)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)

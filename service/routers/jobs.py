@@ -6,6 +6,7 @@ import asyncio
 import json
 import re
 from datetime import datetime, timezone
+from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse, JSONResponse
@@ -35,7 +36,8 @@ def status_of(settings, row) -> JobStatus:
         job_id=row["id"], state=row["state"], stage=row["stage"], progress=row["progress"],
         created=_when(row["created"]), updated=_when(row["updated"]), attempts=row["attempts"],
         figures=json.loads(row["figures"]) if row["figures"] else None, error=row["error"],
-        result=link(settings, f"/v1/jobs/{row['id']}/result") if done else None)
+        result=link(settings, f"/v1/jobs/{row['id']}/result") if done else None,
+        format=row["format"])
 
 
 def _row(store, job_id: str):
@@ -86,9 +88,12 @@ def job_status(settings: SettingsDep, store: StoreDep, job_id: str) -> JobStatus
             responses={200: {"content": {"application/octet-stream": {}, "application/zip": {},
                                          "model/gltf-binary": {}},
                              "description": "the PLY (zip for format=obj, glTF binary for "
-                                            "format=glb)"},
+                                            "format=glb; ?format=ply: the PLY always)"},
                        **problems(404, 409)})
-def job_result(store: StoreDep, job_id: str):
+def job_result(store: StoreDep, job_id: str,
+               format: Literal["ply"] | None = Query(
+                   None, description="ply: the binary PLY, which every job keeps beside the "
+                                     "format it asked for (the page views it)")):
     row = _row(store, job_id)
     if row["state"] != "done":
         detail = f"job {job_id} is {row['state']}"
@@ -96,10 +101,10 @@ def job_result(store: StoreDep, job_id: str):
             detail += f": {row['error']}"
         raise HTTPException(409, detail)
     folder = store.folder(job_id)
-    if not (folder / row["result"]).is_file():
+    name, kind = ("result.ply", "ply") if format == "ply" else (row["result"], row["format"])
+    if not (folder / name).is_file():
         raise HTTPException(404, f"the result of job {job_id} has expired")
-    return result_file(folder, row["result"], row["mesh"], row["format"],
-                       json.loads(row["figures"]))
+    return result_file(folder, name, row["mesh"], kind, json.loads(row["figures"]))
 
 
 @router.delete("/{job_id}", summary="Cancel a queued or running job, or remove a finished one",

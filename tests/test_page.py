@@ -1,0 +1,247 @@
+"""The page at ``/``, in a real browser: Debian's Chromium driven by Playwright, against a real
+service on loopback. Chromium is installed by ``.ci/run`` (``apt-get install chromium``)."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import SAMPLES
+from PIL import Image
+from test_service import free_port, start_service, stop_service
+
+from pymeshlab_filters.io import load_result
+from service.routers.page import STATIC
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+# what a headless Chromium needs on this closed network, and WebGL in software
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+BUNNY = [SAMPLES / name for name in ("bunny10k_textured.obj", "bunny10k_textured.mtl",
+                                     "TextureDouble_A.png")]
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    port = free_port()
+    process = start_service(tmp_path_factory.mktemp("page") / "data", port, workers="2")
+    yield f"http://127.0.0.1:{port}"
+    stop_service(process)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).is_file(), "the page's tests need Chromium: apt-get install chromium"
+    with sync_playwright() as playwright:
+        chromium = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture
+def page(browser, service):
+    context = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+    outside: list[str] = []
+
+    def only_loopback(route):  # the page must need nothing from elsewhere
+        if route.request.url.startswith(service):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+
+    context.route("**/*", only_loopback)
+    tab = context.new_page()
+    errors: list[str] = []
+    tab.on("pageerror", lambda error: errors.append(str(error)))
+    tab.goto(service + "/")
+    tab.wait_for_selector("#param-t")
+    yield tab
+    context.close()
+    assert errors == [] and outside == [], (errors, outside)
+
+
+def canvas_pixels(page) -> np.ndarray:
+    page.wait_for_timeout(300)  # a few frames
+    return np.asarray(Image.open(io.BytesIO(page.locator("#canvas").screenshot())).convert("RGB"),
+                      dtype=int)
+
+
+def coloured(pixels: np.ndarray) -> tuple[float, int]:
+    """The share of the canvas that is not background, and how many colours it holds."""
+    shown = pixels.reshape(-1, 3)
+    foreground = shown[np.abs(shown - 255).sum(axis=1) > 30]
+    return len(foreground) / len(shown), len(np.unique(foreground // 8, axis=0))
+
+
+def run_bunny(page, t: str = "10") -> None:
+    page.set_input_files("#files", [str(p) for p in BUNNY])
+    page.fill("#param-t", t)
+    page.click("#run")
+
+
+def test_a_job_runs_from_upload_to_a_coloured_view_and_a_download(page, tmp_path):
+    run_bunny(page, "5 10")
+    item = page.locator("#job-list li").first
+    seen = set()
+    while item.get_attribute("data-state") not in ("done", "failed"):
+        seen.add(int(float(item.locator("progress").get_attribute("value") or 0)))
+        page.wait_for_timeout(150)
+    assert item.get_attribute("data-state") == "done", item.inner_text()
+    assert len(seen) >= 2 and max(seen) < 100  # the bar moved before the end
+    page.wait_for_function("window.mahf.result !== null")
+    share, colours = coloured(canvas_pixels(page))
+    assert share > 0.15 and colours > 50, (share, colours)   # a shaded, coloured mesh
+    assert page.locator("#view-status").inner_text().startswith("5051 vertices, 9999 triangles")
+    legend = page.locator("#legend-text").inner_text()
+    assert "at percentile 99" in legend and "clipped: values up to" in legend
+
+    # the scales and the signals switch what is shown
+    assert page.locator("#scale option").all_inner_texts() == ["t = 5", "t = 10"]
+    page.select_option("#scale", "t10")
+    at10 = canvas_pixels(page)
+    page.select_option("#scale", "t5")
+    at5 = canvas_pixels(page)
+    assert np.abs(at10 - at5).sum(axis=2).mean() > 2
+    signals = page.locator("#signal option").all_inner_texts()
+    assert signals == ["R² of fusion (as run)", "R²_L of the luminance", "R²_N of the normals",
+                       "the original texture"]
+    page.select_option("#signal", label="R²_N of the normals")
+    normals = canvas_pixels(page)
+    assert np.abs(normals - at5).sum(axis=2).mean() > 2
+    page.select_option("#signal", "texture")
+    texture = canvas_pixels(page)
+    assert page.locator("#legend").is_hidden()
+    # TextureDouble_A.png is grey, black and white: the texture view has little colour
+    rgb = texture.reshape(-1, 3)
+    fore = rgb[np.abs(rgb - 255).sum(axis=1) > 30]
+    assert np.median(fore.max(axis=1) - fore.min(axis=1)) < 20
+
+    # the PLY downloads and opens with its attributes
+    with page.expect_download() as download:
+        page.locator("#job-list li").first.get_by_text("Download PLY").click()
+    path = tmp_path / "result.ply"
+    download.value.save_as(path)
+    ms = load_result(path)
+    mesh = ms.current_mesh()
+    assert mesh.vertex_number() == 5051
+    assert mesh.vertex_custom_scalar_attribute_array("mahf_r2_t10").max() > 0
+
+    # the job is still listed after a reload (its id kept in the browser)
+    page.reload()
+    page.wait_for_selector("#job-list li[data-state=done]")
+    assert "bunny10k_textured.obj" in page.locator("#job-list").inner_text()
+
+
+def estimate_text(page) -> str:
+    page.click("#estimate")
+    page.wait_for_function("document.getElementById('estimate-out').textContent.length > 20")
+    return page.locator("#estimate-out").inner_text()
+
+
+def test_a_point_cloud_is_drawn_as_points_that_cover_it(page, tmp_path):
+    # evenly spread, as a scanner's points are (a Fibonacci sphere)
+    i = np.arange(4000) + 0.5
+    z, angle = 1 - 2 * i / 4000, np.pi * (1 + 5**0.5) * i
+    points = np.stack([np.sqrt(1 - z**2) * np.cos(angle), np.sqrt(1 - z**2) * np.sin(angle), z],
+                      axis=1)
+    cloud = tmp_path / "ball.xyz"
+    np.savetxt(cloud, points, fmt="%.6f")
+    page.set_input_files("#files", str(cloud))
+    page.fill("#param-t", "3")
+    page.click("#run")
+    page.wait_for_function("window.mahf.result !== null", timeout=120_000)
+    assert page.locator("#view-status").inner_text().startswith("4000 vertices (point cloud)")
+    pixels = canvas_pixels(page)
+    share, colours = coloured(pixels)
+    assert share > 0.15 and colours > 20, (share, colours)
+    # inside the ball's disc the points leave (almost) no background showing through
+    height, width = pixels.shape[:2]
+    middle = pixels[height // 2 - 40: height // 2 + 40, width // 2 - 40: width // 2 + 40]
+    assert (np.abs(middle - 255).sum(axis=2) <= 30).mean() < 0.02
+
+
+def test_the_estimate_is_shown_before_running(page):
+    page.set_input_files("#files", str(SAMPLES / "rangemaps" / "face000.ply"))
+    page.fill("#param-t", "30")
+    text = estimate_text(page)
+    assert text.startswith("85188 vertices: about ") and text.endswith(
+        "s; the Laguerre variant or a smaller t is faster.")
+    page.set_input_files("#files", [])
+    page.evaluate("window.mahf.files = []")
+    page.set_input_files("#files", [str(p) for p in BUNNY])
+    page.fill("#param-t", "400")
+    text = estimate_text(page)
+    assert text.startswith("5051 vertices: about ") and \
+        "Note: t = 400 h²: the kernel's 2σ disc covers about 100% of the surface" in text
+
+
+def test_a_missing_texture_is_named_before_anything_is_sent(page):
+    page.set_input_files("#files", [str(p) for p in BUNNY[:2]])
+    page.wait_for_function("document.getElementById('files-error').textContent.length > 0")
+    assert page.locator("#files-error").inner_text() == (
+        "bunny10k_textured.mtl names 'TextureDouble_A.png', which is not among the files: "
+        "add it.")
+    assert page.locator("#run").is_disabled() and page.locator("#estimate").is_disabled()
+
+
+def test_the_service_errors_are_shown_next_to_their_cause(page, tmp_path):
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    page.set_input_files("#files", str(bad))
+    page.click("#run")
+    page.wait_for_function("document.getElementById('files-error').textContent.length > 0")
+    assert page.locator("#files-error").inner_text() == \
+        "OBJ line 4: face index 9 is out of range (1..3)"
+    page.set_input_files("#files", [str(p) for p in BUNNY])
+    page.fill("#param-k", "9")
+    page.click("#run")
+    page.wait_for_function("document.getElementById('param-k-error').textContent.length > 0")
+    assert page.locator("#param-k-error").inner_text() == \
+        "params.k: Input should be less than or equal to 8"
+    assert page.locator("#param-k").get_attribute("aria-invalid") == "true"
+
+
+def test_every_parameter_of_the_schema_is_a_labelled_control(page, service):
+    import httpx
+
+    openapi = httpx.get(service + "/openapi.json").json()
+    schema = openapi["paths"]["/v1/jobs"]["post"]["requestBody"]["content"][
+        "multipart/form-data"]["schema"]["properties"]["params"]
+    for name, spec in schema["properties"].items():
+        control = page.locator(f"#param-{name}")
+        assert control.count() == 1, name
+        assert page.locator(f"label[for=param-{name}]").count() == 1, name
+        if "maximum" in spec:
+            assert float(control.get_attribute("max")) == spec["maximum"], name
+    assert page.locator("#param-k").input_value() == str(schema["properties"]["k"]["default"])
+    # keyboard: the file picker, the fields and the buttons are reached by Tab
+    page.keyboard.press("Tab")
+    reached = set()
+    for _ in range(40):
+        reached.add(page.evaluate("document.activeElement.id"))
+        page.keyboard.press("Tab")
+    assert {"files", "param-t", "param-k"} <= reached
+
+
+def test_the_api_documentation_works_offline(page, service):
+    page.goto(service + "/docs")
+    page.wait_for_selector(".swagger-ui .info .title")
+    assert "MAHF service" in page.locator(".swagger-ui .info .title").inner_text()
+
+
+def test_the_shipped_assets_are_the_pinned_ones():
+    pinned = json.loads((STATIC / "vendor" / "PINNED.json").read_text())
+    for name, digest in pinned["files"].items():
+        data = (STATIC / "vendor" / name).read_bytes()
+        assert hashlib.sha256(data).hexdigest() == digest, name
+    assert "MIT License" in (STATIC / "vendor" / "three" / "LICENSE").read_text()
