@@ -263,7 +263,7 @@ def text_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
                                        f"{MAX_LINE} bytes")
             for raw in pieces:
                 number += 1
-                if not raw or raw == b"\r":
+                if not raw.strip(b" \t\r"):  # blank, or white space only
                     continue
                 if raw.endswith(b"\r"):
                     raw = raw[:-1]

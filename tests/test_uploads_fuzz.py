@@ -217,7 +217,8 @@ obj_lines = st.one_of(
     st.sampled_from(["v 0 0 0", "v 1 0 0", "v 0 1 0", "v nan 0 0", "v 1e400 0 0", "vt 0 0",
                      "vn 0 0 1", "f 1 2 3", "f 1/1 2/2 3/3", "f 1//1 2//1 3//1", "f -1 -2 -3",
                      "f 0 1 2", "f 1 2", "f 1/9 2 3", "f a b c", "mtllib m.mtl", "mtllib",
-                     "usemtl a", "call x", "# c", "l 1 2", "g", "s off", "f 1/1/1/1 2 3"]),
+                     "usemtl a", "call x", "# c", "l 1 2", "g", "s off", "f 1/1/1/1 2 3",
+                     "   ", "\t"]),
     st.text(alphabet=st.characters(codec="latin-1"), max_size=30))
 
 
@@ -237,7 +238,7 @@ def test_generated_ply_headers_are_refused_or_accepted_never_an_error(lines, bod
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(obj=st.lists(obj_lines, max_size=14), mtl=st.lists(st.one_of(st.sampled_from(
     ["newmtl a", "Kd 1 1 1", "Kd x", "map_Kd t.png", "map_Kd", "map_Kd -o", "map_Kd -o 1 t.png",
-     "map_Kd ../t.png", "map_Kd m.obj", "illum 2"]), st.text(max_size=30)), max_size=8))
+     "map_Kd ../t.png", "map_Kd m.obj", "illum 2", "  "]), st.text(max_size=30)), max_size=8))
 def test_generated_obj_and_mtl_are_refused_or_accepted_never_an_error(obj, mtl):
     root = Path(tempfile.mkdtemp())
     try:
@@ -247,3 +248,48 @@ def test_generated_obj_and_mtl_are_refused_or_accepted_never_an_error(obj, mtl):
         assert 400 <= error.status < 500
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+text_mesh_lines = {
+    ".off": ["  ", "OFF", "NCOFF", "COFF 3 1 0", "3 1 0", "0 0 0", "1 0 0", "0 1 0", "3 0 1 2",
+             "3 0 1 9", "4 0 1 2", "3 0 1 2 255 0 0", "# c", "-1 1 0", "1e400 0 0", "OFF x"],
+    ".stl": ["\t ", "solid s", "facet normal 0 0 1", "outer loop", "vertex 0 0 0", "vertex 1 0 0",
+             "vertex 0 1 0", "endloop", "endfacet", "endsolid s", "facet normal x", "vertex 1",
+             "include /etc/passwd"],
+    ".xyz": [" ", "0 0 0", "1 0 0 0 0 1", "1,2,3", "1;2;3", "1 2 3 255 0 0", "// x y z", "# c",
+             "3", "1 2", "1 2 x", "1e400 0 0", "1 2 3 4 5 6 7 8 9 10 11"],
+}
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(suffix=st.sampled_from([".off", ".stl", ".xyz", ".pts"]), data=st.data())
+def test_generated_stl_off_and_point_clouds_are_refused_or_accepted_never_an_error(suffix,
+                                                                                   data):
+    pool = text_mesh_lines[".xyz" if suffix == ".pts" else suffix]
+    lines = data.draw(st.lists(st.one_of(st.sampled_from(pool), st.text(
+        alphabet=st.characters(codec="latin-1"), max_size=30)), max_size=14))
+    body = "\n".join(lines).encode("latin-1")
+    if suffix == ".stl" and data.draw(st.booleans()):  # a binary STL, maybe with a lying count
+        count = data.draw(st.integers(0, 4))
+        body = b"\0" * 80 + data.draw(st.integers(0, 2**32 - 1) | st.just(count)).to_bytes(
+            4, "little") + data.draw(st.binary(max_size=260))
+    root = Path(tempfile.mkdtemp())
+    try:
+        write(root, {f"m{suffix}": body})
+    except UploadError as error:
+        assert 400 <= error.status < 500
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.mark.parametrize(("name", "body"), [
+    ("m.obj", b"v 0 0 0\n   \nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+    ("m.stl", b"solid s\n \t \nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
+              b"vertex 0 1 0\nendloop\nendfacet\nendsolid\n"),
+    ("m.off", b"OFF\n  \n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
+    ("m.xyz", b"1 2 3\n  \n4 5 6\n"),
+])
+def test_lines_of_white_space_are_dropped_not_a_500(tmp_path, name, body):
+    """A line of spaces once reached ``words[0]`` of an empty split: an IndexError, a 500."""
+    write(tmp_path, {name: body})
+    assert b"\n  \n" not in (tmp_path / name).read_bytes()
