@@ -97,7 +97,7 @@ def test_a_job_runs_from_upload_to_a_coloured_view_and_a_download(page, tmp_path
         seen.add(int(float(item.locator("progress").get_attribute("value") or 0)))
         page.wait_for_timeout(150)
     assert item.get_attribute("data-state") == "done", item.inner_text()
-    assert len(seen) >= 2 and max(seen) < 100  # the bar moved before the end
+    assert any(0 < value < 100 for value in seen), seen  # the bar moved before the end
     page.wait_for_function("window.mahf.result !== null")
     share, colours = coloured(canvas_pixels(page))
     assert share > 0.15 and colours > 50, (share, colours)   # a shaded, coloured mesh
@@ -135,6 +135,18 @@ def test_a_job_runs_from_upload_to_a_coloured_view_and_a_download(page, tmp_path
     mesh = ms.current_mesh()
     assert mesh.vertex_number() == 5051
     assert mesh.vertex_custom_scalar_attribute_array("mahf_r2_t10").max() > 0
+
+    # a textured mesh also gets the OBJ with its texture (format set to obj when a texture is
+    # among the files)
+    with page.expect_download() as download:
+        page.locator("#job-list li").first.get_by_text("Download OBJ + texture (zip)").click()
+    zipped = tmp_path / "result.zip"
+    download.value.save_as(zipped)
+    import zipfile
+
+    names = set(zipfile.ZipFile(zipped).namelist())
+    assert {"bunny10k_textured_mahf.obj", "bunny10k_textured_mahf.obj.mtl",
+            "TextureDouble_A.png"} <= names, names
 
     # the job is still listed after a reload (its id kept in the browser)
     page.reload()

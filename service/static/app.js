@@ -33,6 +33,9 @@ function setFiles(list) {
   const byName = new Map(state.files.map((f) => [f.name, f]));
   for (const file of list) byName.set(file.name, file);
   state.files = [...byName.values()];
+  // a textured mesh: also an OBJ with its texture to download, unless the user chose a format
+  const format = $('param-format');
+  if (format && !format.dataset.touched && textureFile()) format.value = 'obj';
   renderFiles();
   checkTextures().then(renderFiles);
 }
@@ -172,6 +175,7 @@ function buildForm(schema) {
       }
     }
     input.id = `param-${name}`;
+    input.addEventListener('change', () => { input.dataset.touched = 'yes'; });
     input.name = name;
     input.dataset.kind = kind.kind;
     const help = document.createElement('p');
