@@ -154,10 +154,32 @@ def test_a_job_runs_from_upload_to_a_coloured_view_and_a_download(page, tmp_path
     assert "bunny10k_textured.obj" in page.locator("#job-list").inner_text()
 
 
-def estimate_text(page) -> str:
-    page.click("#estimate")
-    page.wait_for_function("document.getElementById('estimate-out').textContent.length > 20")
+def estimate_text(page, click: bool = True) -> str:
+    if click:
+        page.evaluate("document.getElementById('estimate-out').textContent = ''")
+        page.click("#estimate")
+    page.wait_for_function("document.getElementById('estimate-out').textContent"
+                           ".includes('vertices:')", timeout=60_000)
     return page.locator("#estimate-out").inner_text()
+
+
+def test_the_estimate_is_shown_before_running(page):
+    # a small upload is estimated as soon as it is chosen
+    page.set_input_files("#files", [str(p) for p in BUNNY])
+    assert estimate_text(page, click=False).startswith("5051 vertices: about ")
+    # and again when a parameter changes
+    page.evaluate("document.getElementById('estimate-out').textContent = ''")
+    page.fill("#param-t", "400")
+    page.locator("#param-t").dispatch_event("change")
+    text = estimate_text(page, click=False)
+    assert "Note: t = 400 h²: the kernel's 2σ disc covers about 100% of the surface" in text
+    # a long run gets the suggestion
+    page.evaluate("window.mahf.files = []")
+    page.set_input_files("#files", str(SAMPLES / "rangemaps" / "face000.ply"))
+    page.fill("#param-t", "30")
+    text = estimate_text(page)
+    assert text.startswith("85188 vertices: about ") and text.endswith(
+        "s; the Laguerre variant or a smaller t is faster."), text
 
 
 def test_a_point_cloud_is_drawn_as_points_that_cover_it(page, tmp_path):
@@ -180,21 +202,6 @@ def test_a_point_cloud_is_drawn_as_points_that_cover_it(page, tmp_path):
     height, width = pixels.shape[:2]
     middle = pixels[height // 2 - 40: height // 2 + 40, width // 2 - 40: width // 2 + 40]
     assert (np.abs(middle - 255).sum(axis=2) <= 30).mean() < 0.02
-
-
-def test_the_estimate_is_shown_before_running(page):
-    page.set_input_files("#files", str(SAMPLES / "rangemaps" / "face000.ply"))
-    page.fill("#param-t", "30")
-    text = estimate_text(page)
-    assert text.startswith("85188 vertices: about ") and text.endswith(
-        "s; the Laguerre variant or a smaller t is faster.")
-    page.set_input_files("#files", [])
-    page.evaluate("window.mahf.files = []")
-    page.set_input_files("#files", [str(p) for p in BUNNY])
-    page.fill("#param-t", "400")
-    text = estimate_text(page)
-    assert text.startswith("5051 vertices: about ") and \
-        "Note: t = 400 h²: the kernel's 2σ disc covers about 100% of the surface" in text
 
 
 def test_a_missing_texture_is_named_before_anything_is_sent(page):

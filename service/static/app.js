@@ -37,7 +37,7 @@ function setFiles(list) {
   const format = $('param-format');
   if (format && !format.dataset.touched && textureFile()) format.value = 'obj';
   renderFiles();
-  checkTextures().then(renderFiles);
+  checkTextures().then(() => { renderFiles(); scheduleEstimate(); });
 }
 
 function renderFiles() {
@@ -238,17 +238,37 @@ function formData() {
   return data;
 }
 
+// small uploads are estimated as they change (debounced); large ones on request
+const AUTO_ESTIMATE_BYTES = 20 << 20;
+let estimateTimer = null;
+
+function scheduleEstimate() {
+  clearTimeout(estimateTimer);
+  const bytes = state.files.reduce((sum, f) => sum + f.size, 0);
+  if ($('estimate').disabled || !bytes) return;
+  if (bytes > AUTO_ESTIMATE_BYTES) {
+    $('estimate-out').textContent = 'Estimate the cost before running: this upload is large.';
+    return;
+  }
+  estimateTimer = setTimeout(estimate, 800);
+}
+
+let estimateTicket = 0;
+
 async function estimate() {
   clearErrors();
   const out = $('estimate-out');
   out.textContent = 'Estimating…';
+  const ticket = ++estimateTicket; // a later estimate wins over an earlier one still running
   try {
     const answer = await (await api('/v1/estimate', { method: 'POST', body: formData() })).json();
+    if (ticket !== estimateTicket) return;
     const parts = [`${answer.vertices} vertices: ${answer.summary}.`];
     if (answer.refusal) parts.push(`The service would refuse it: ${answer.refusal}.`);
     for (const warning of answer.warnings) parts.push(`Note: ${warning}.`);
     out.textContent = parts.join(' ');
   } catch (error) {
+    if (ticket !== estimateTicket) return;
     out.textContent = '';
     showProblem(error);
   }
@@ -527,6 +547,7 @@ function start() {
   drop.addEventListener('drop', (e) => { e.preventDefault(); drop.classList.remove('over'); setFiles(e.dataTransfer.files); });
   $('files').addEventListener('change', (e) => { setFiles(e.target.files); e.target.value = ''; });
   $('params-form').addEventListener('submit', submit);
+  $('fields').addEventListener('change', scheduleEstimate);
   $('estimate').addEventListener('click', estimate);
   $('scale').addEventListener('change', () => { fillControls(); paint(); });
   for (const id of ['signal', 'low', 'high', 'glyphs']) $(id).addEventListener('change', paint);
