@@ -72,6 +72,10 @@ class RunParams(BaseModel):
                                                         "vertices before filtering")
     colors: bool = Field(False, description="also store vertex colors from the quality in "
                                             "a PLY output")
+    features: bool = Field(False, description="also label the sharp features (attribute "
+                                              "mahf_feature, the vertex selection; t = 1 h²) "
+                                              "and write their lines beside the result "
+                                              "(<name>_lines.ply)")
 
     @field_validator("t", mode="before")
     @classmethod

@@ -1,7 +1,8 @@
 """Multiscale Anisotropic Harmonic Filters for pymeshlab.
 
-``import pymeshlab_filters`` adds ``compute_scalar_by_mahf_per_vertex`` and
-``compute_scalar_by_mhw_per_vertex`` to ``pymeshlab.MeshSet``. :func:`load_mesh` reads meshes,
+``import pymeshlab_filters`` adds ``compute_scalar_by_mahf_per_vertex``,
+``compute_scalar_by_mhw_per_vertex`` and ``compute_selection_by_mahf_features_per_vertex``
+(sharp features) to ``pymeshlab.MeshSet``. :func:`load_mesh` reads meshes,
 point clouds and textures pymeshlab alone cannot (JPEG, names with spaces, XYZ/PTS);
 :func:`save_result` writes the results with their attributes (PLY, OBJ, glTF binary) and
 :func:`load_result` reads them back. The numerical engine (numpy/scipy only, no pymeshlab) is
@@ -9,7 +10,12 @@ point clouds and textures pymeshlab alone cannot (JPEG, names with spaces, XYZ/P
 """
 
 from . import engine
-from .filters import compute_scalar_by_mahf_per_vertex, compute_scalar_by_mhw_per_vertex, register
+from .filters import (
+    compute_scalar_by_mahf_per_vertex,
+    compute_scalar_by_mhw_per_vertex,
+    compute_selection_by_mahf_features_per_vertex,
+    register,
+)
 from .io import TextureWarning, load_mesh, load_result, read_points, save_result
 from .pipeline import MahfWarning
 from .preprocess import preprocess
@@ -17,6 +23,7 @@ from .preprocess import preprocess
 register()
 
 __all__ = ["MahfWarning", "TextureWarning", "compute_scalar_by_mahf_per_vertex",
-           "compute_scalar_by_mhw_per_vertex", "engine", "load_mesh", "load_result",
+           "compute_scalar_by_mhw_per_vertex", "compute_selection_by_mahf_features_per_vertex",
+           "engine", "load_mesh", "load_result",
            "preprocess", "read_points", "save_result"]
 __version__ = "0.1.0"

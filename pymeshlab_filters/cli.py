@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 from typing import Literal, NoReturn, get_args, get_origin
 
+import numpy as np
 from pydantic import ValidationError
 
 from mahf.formats import CLOUD_SUFFIXES, INPUT_SUFFIXES, MESH_SUFFIXES, OUTPUT_SUFFIXES
@@ -72,7 +73,8 @@ def parser() -> argparse.ArgumentParser:
         description="Multiscale Anisotropic Harmonic Filters: colour a mesh by R² = |r|², "
                     "the strength of the variation of a signal (normals: shape edges; "
                     "luminance: texture edges). With no INPUT, pymeshlab's textured bunny. "
-                    "'mahf figures OUTDIR' reproduces the paper's figures.")
+                    "'mahf figures OUTDIR' reproduces the paper's figures; 'mahf features "
+                    "INPUT' labels sharp features and traces their lines.")
     p.add_argument("input", nargs="*",
                    help=f"meshes ({', '.join(MESH_SUFFIXES)}) or point clouds "
                         f"({', '.join(CLOUD_SUFFIXES)}), folders of them or glob patterns; "
@@ -345,6 +347,77 @@ def show_warning(message, category, filename, lineno, file=None, line=None) -> N
     print(f"mahf: warning: {message}", file=sys.stderr)
 
 
+def features_command(argv: list[str]) -> int:
+    """``mahf features INPUT``: label the vertices on sharp features and trace the lines."""
+    from .filters import compute_selection_by_mahf_features_per_vertex
+    from .io import load_mesh, save_lines, save_result
+    from .preprocess import preprocess
+
+    p = Parser(prog="mahf features",
+               description="Sharp features: the vertices on creases (a PLY property "
+                           "mahf_feature, 1 or 0) and the crease lines (a PLY with edges), from "
+                           "R² of the normal field with non-maximum suppression across the "
+                           "direction of change and automatic hysteresis thresholds.")
+    p.add_argument("input", help="mesh or point cloud")
+    p.add_argument("-o", "--output", help="labelled result .ply/.obj/.glb (default "
+                                          "<name>_features.ply in the working directory)")
+    p.add_argument("--lines", help="feature lines .ply (edges) or .obj (l lines); default "
+                                   "the output's name with _lines.ply")
+    p.add_argument("--t", type=float, nargs="+", default=[1.0], metavar="T",
+                   help="scales in mean edge lengths squared (default 1)")
+    p.add_argument("--min-length", type=float, default=None, metavar="SPACINGS",
+                   help="drop lines shorter than this many point spacings (default 4)")
+    p.add_argument("--colors", action="store_true", help="colour the features red in the "
+                                                           "output")
+    p.add_argument("--no-png", action="store_true", help="do not render a picture")
+    p.add_argument("--view", choices=tuple(VIEWS), default="auto", help="picture view")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary line")
+    args = p.parse_args(argv)
+    if any(not t > 0 for t in args.t):
+        print("mahf features: error: --t: every t must be positive", file=sys.stderr)
+        return 2
+    source = Path(args.input)
+    output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_features.ply"
+    lines_path = Path(args.lines) if args.lines else output.with_name(
+        f"{output.stem}_lines.ply")
+    started = time.perf_counter()
+    ms = load_mesh(source)
+    preprocess(ms)
+    options = {} if args.min_length is None else {"min_length": args.min_length}
+    figures = compute_selection_by_mahf_features_per_vertex(ms, t=args.t, colors=args.colors,
+                                                            **options)
+    mesh = ms.current_mesh()
+    save_result(ms, output, figures, colors=False)
+    lines = [np.asarray(line) for line in figures["lines"]]
+    save_lines(lines_path, mesh.vertex_matrix(), lines)
+    picture = None
+    if not args.no_png:
+        picture = output.with_suffix(".png")
+        label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
+        faces = mesh.face_matrix() if mesh.face_number() else None
+        render(mesh.vertex_matrix(), faces, 0.12 + 0.88 * label, picture, colormap="Reds",
+               percentiles=(0.0, 100.0), label="sharp feature (red), lines (black)",
+               title=f"{source.name}: {figures['features']} feature vertices, {len(lines)} "
+                     f"lines, t = {', '.join(f'{t:g}' for t in args.t)} h²",
+               view=args.view, normals=mesh.vertex_normal_matrix(), lines=lines)
+    figures["total_seconds"] = time.perf_counter() - started
+    if args.json:
+        print(json.dumps({**{k: v for k, v in figures.items() if k != "lines"},
+                          "line_count": len(lines), "output": str(output),
+                          "lines_file": str(lines_path),
+                          "png": str(picture) if picture else None}, indent=2))
+        return 0
+    if not args.quiet:
+        print(f"features of {source.name}: {figures['features']} of {figures['vertices']} "
+              f"vertices, {len(lines)} lines, {figures['total_seconds']:.1f} s")
+    print(output)
+    print(lines_path)
+    if picture:
+        print(picture)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``mahf``; returns the exit status (0 ok, 1 error, 2 usage)."""
     argv = sys.argv[1:] if argv is None else argv
@@ -353,6 +426,8 @@ def main(argv: list[str] | None = None) -> int:
             from .figures import figures_command
 
             return figures_command(argv[1:])
+        if argv[:1] == ["features"]:
+            return features_command(argv[1:])
         args = parser().parse_args(argv)
         with warnings.catch_warnings():
             warnings.simplefilter("always", UserWarning)

@@ -18,7 +18,8 @@ import pymeshlab
 from numpy.typing import NDArray
 
 from . import engine
-from .attributes import set_vertex_attribute
+from .attributes import set_vertex_attribute, set_vertex_colors
+from .engine.features import MIN_LENGTH, sharp_features
 from .signals import SIGNALS, vertex_signal
 
 T_UNITS = ("edge", "absolute")
@@ -263,7 +264,77 @@ def compute_scalar_by_mhw_per_vertex(
     }
 
 
+def compute_selection_by_mahf_features_per_vertex(
+    ms: pymeshlab.MeshSet, *, t: float | Sequence[float] = 1.0, t_unit: str = "edge",
+    laplacian: str = "auto", method: str = "auto", tol: float = 1e-4, prefix: str = "mahf",
+    colors: bool = False, min_length: float = MIN_LENGTH, progress: Progress | None = None,
+    workers: int | None = None, kernel: engine.HeatKernel | None = None,
+) -> dict[str, Any]:
+    """Select the vertices on sharp features (creases) and trace the feature lines.
+
+    ``R²`` of the normal field (k = 1, centered) at each ``t``, non-maximum suppression across
+    the direction of change, automatic hysteresis thresholds (see
+    :mod:`pymeshlab_filters.engine.features`). For meshes and point clouds.
+
+    Parameters
+    ----------
+    ms : pymeshlab.MeshSet, acts on its current mesh (vertex normals needed)
+    t : float or sequence of float, the scales (default 1 h²: creases are thin)
+    t_unit, laplacian, method, tol, progress, workers, kernel : as
+        :func:`compute_scalar_by_mahf_per_vertex`
+    prefix : str, start of the attributes written
+    colors : bool, also colour the vertices: red on features, light grey elsewhere
+    min_length : float, feature lines shorter than this many point spacings are dropped
+
+    Returns
+    -------
+    figures : dict with ``features`` (vertices labelled), ``ridge`` (ridge vertices),
+        ``lines`` (list of lists of vertex indices, in order along each line),
+        ``spacing``, ``t``, ``vertices``, ``seconds`` and ``attributes``
+
+    Writes
+    ------
+    The vertex selection: the feature vertices (replacing any selection). Attributes
+    ``<prefix>_feature`` (1 on a feature, else 0), ``<prefix>_ridge`` (1 on the thin
+    ridge) and ``<prefix>_feature_strength`` (``R²`` over the high threshold); quality is
+    the strength.
+    """
+    started = time.perf_counter()
+    prefix = _check_common(0.0, prefix, None)
+    mesh = ms.current_mesh()
+    vertices, faces, normals = mesh_arrays(mesh)
+    times, h = absolute_times(t, t_unit, vertices, faces)
+    _check_kernel(kernel, len(vertices), tol=tol, method=method)
+    solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method,
+                               workers=workers, kernel=kernel)
+    signal = vertex_signal(mesh, "normals")
+    responses = solver.responses({"normals": signal}, times, 1, centered=True,
+                                 progress=progress)
+    r2 = np.array([engine.squared_modulus(responses["normals", float(t_abs), 1])
+                   for t_abs in times])
+    directions = np.array([engine.direction(responses["normals", float(t_abs), 1], solver.e1,
+                                            solver.e2, 1) for t_abs in times])
+    found = sharp_features(vertices, r2, directions, min_length=min_length)
+    attributes = {f"{prefix}_feature": found.label.astype(float),
+                  f"{prefix}_ridge": found.ridge.astype(float),
+                  f"{prefix}_feature_strength": found.strength}
+    _write_attributes(ms, attributes, f"{prefix}_feature_strength")
+    ms.compute_selection_by_condition_per_vertex(condselect=f"{prefix}_feature > 0.5")
+    if colors:
+        rgb = np.where(found.label[:, None], [[0.85, 0.1, 0.1]], [[0.8, 0.8, 0.8]])
+        set_vertex_colors(ms, rgb)
+    return {
+        "filter": "features", "t": times.tolist(), "t_edge": (times / h**2).tolist(),
+        "mean_edge_length": h, "laplacian": solver.kernel.kind, "vertices": len(vertices),
+        "features": int(found.label.sum()), "ridge": int(found.ridge.sum()),
+        "lines": [line.tolist() for line in found.lines], "spacing": found.spacing,
+        "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
+    }
+
+
 def register() -> None:
     """Bind the filters onto ``pymeshlab.MeshSet`` as pymeshlab binds its own."""
     pymeshlab.MeshSet.compute_scalar_by_mahf_per_vertex = compute_scalar_by_mahf_per_vertex
     pymeshlab.MeshSet.compute_scalar_by_mhw_per_vertex = compute_scalar_by_mhw_per_vertex
+    pymeshlab.MeshSet.compute_selection_by_mahf_features_per_vertex = \
+        compute_selection_by_mahf_features_per_vertex

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pymeshlab
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from mahf.formats import (
     CLOUD_SUFFIXES,
@@ -522,3 +522,38 @@ def _load_glb(path: Path) -> pymeshlab.MeshSet:
     for name, values in custom.items():
         ms.current_mesh().add_vertex_custom_scalar_attribute(values, name[1:])
     return ms
+
+
+def save_lines(path: str | Path, vertices: ArrayLike, lines: Sequence[Sequence[int]]) -> Path:
+    """Write polylines (each a sequence of vertex indices) beside a result.
+
+    ``.ply``: the vertices the lines use and an ``edge`` element (``vertex1 vertex2``), which
+    MeshLab shows as edges; ``.obj``: ``v`` and ``l`` lines. Raises ValueError for another
+    suffix.
+    """
+    from plyfile import PlyData, PlyElement
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".ply", ".obj"):
+        raise ValueError(f"unsupported lines format {path.suffix or path.name!r}: use .ply or "
+                         ".obj")
+    vertices = np.asarray(vertices, dtype=np.float64)
+    used = np.unique(np.concatenate([np.asarray(line, dtype=np.int64) for line in lines])) \
+        if lines else np.zeros(0, np.int64)
+    position = np.full(len(vertices), -1, np.int64)
+    position[used] = np.arange(len(used))
+    if suffix == ".obj":
+        with open(path, "w", encoding="ascii") as out:
+            out.writelines(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in vertices[used])
+            for line in lines:
+                out.write("l " + " ".join(str(position[i] + 1) for i in line) + "\n")
+        return path
+    points = np.zeros(len(used), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
+    for c, axis in enumerate("xyz"):
+        points[axis] = vertices[used, c]
+    pairs = [(position[a], position[b]) for line in lines for a, b in itertools.pairwise(line)]
+    edges = np.array(pairs, dtype=[("vertex1", "i4"), ("vertex2", "i4")])
+    PlyData([PlyElement.describe(points, "vertex"), PlyElement.describe(edges, "edge")],
+            byte_order="<").write(str(path))
+    return path

@@ -16,8 +16,12 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
-from .filters import compute_scalar_by_mahf_per_vertex, compute_scalar_by_mhw_per_vertex
-from .io import PLACEHOLDER, TextureWarning, has_colors, load_mesh, save_result
+from .filters import (
+    compute_scalar_by_mahf_per_vertex,
+    compute_scalar_by_mhw_per_vertex,
+    compute_selection_by_mahf_features_per_vertex,
+)
+from .io import PLACEHOLDER, TextureWarning, has_colors, load_mesh, save_lines, save_result
 from .preprocess import preprocess
 
 
@@ -27,6 +31,12 @@ class MahfWarning(UserWarning):
 
 
 STAGES = ("load", "clean", "filter", "save")
+
+
+def lines_path(output: str | Path) -> Path:
+    """Where a run with ``features`` writes the feature lines: ``<output>_lines.ply``."""
+    output = Path(output)
+    return output.with_name(f"{output.stem}_lines.ply")
 
 
 def default_signal(mesh: pymeshlab.Mesh) -> str:
@@ -168,6 +178,11 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         warnings.warn(note, TextureWarning if note in textures else MahfWarning, stacklevel=2)
     if budget is not None:
         budget(cost)
+    found = None
+    if params.features:  # first: the filter after it sets the quality to its R²
+        found = compute_selection_by_mahf_features_per_vertex(
+            ms, laplacian=params.laplacian, method=params.method, tol=params.tol,
+            workers=workers, kernel=cost.kernel)
     report("filter", 0.0)
     function = compute_scalar_by_mhw_per_vertex if params.filter == "mhw" else \
         compute_scalar_by_mahf_per_vertex
@@ -186,6 +201,12 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
                              f"{textures[0].split('; the mesh')[0]}") from None
         raise
     report("save", 0.0)
+    if found is not None:
+        figures["attributes"] = sorted([*figures["attributes"], *found["attributes"]])
+        lines = lines_path(output_path)
+        save_lines(lines, ms.current_mesh().vertex_matrix(), found["lines"])
+        figures.update(features=found["features"], feature_lines=len(found["lines"]),
+                       lines_file=lines.name)
     save_result(ms, output_path, figures["attributes"], colors=params.colors)
     report("save", 1.0)
     figures["cleaning"] = cleaning

@@ -94,11 +94,39 @@ def bar_label(label: str, values: NDArray, low: float, high: float,
             f"{extreme})").strip()
 
 
+def _with_line_quads(points: NDArray, tris: NDArray, colours: NDArray, lines: list[NDArray],
+                     width: float) -> tuple[NDArray, NDArray, NDArray]:
+    """The triangles plus two dark triangles along each line segment, ``width`` wide on the
+    screen and nudged towards the camera by a mean edge length, for the painter's sort."""
+    a = np.concatenate([line[:-1] for line in lines])
+    b = np.concatenate([line[1:] for line in lines])
+    if a.size == 0:
+        return points, tris, colours
+    along = points[b, :2] - points[a, :2]
+    across = np.stack([-along[:, 1], along[:, 0]], axis=1)
+    across *= (width / 2) / np.maximum(np.linalg.norm(across, axis=1, keepdims=True), 1e-300)
+    edge = np.linalg.norm(points[tris[:, 0]] - points[tris[:, 1]], axis=1).mean()
+    corners = []
+    for end in (a, b):
+        for sign in (1.0, -1.0):
+            corner = points[end].copy()
+            corner[:, :2] += sign * across
+            corner[:, 2] += edge
+            corners.append(corner)
+    n, m = len(points), len(a)
+    quads = np.arange(m)
+    first = np.stack([n + quads, n + m + quads, n + 2 * m + quads], axis=1)
+    second = np.stack([n + m + quads, n + 3 * m + quads, n + 2 * m + quads], axis=1)
+    dark = np.tile([0.05, 0.05, 0.05, 1.0], (4 * m, 1))
+    return (np.concatenate([points, *corners]), np.concatenate([tris, first, second]),
+            np.concatenate([colours, dark]))
+
+
 def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path: str | Path, *,
            title: str = "", label: str = "", view: str = "auto", colormap: str = "viridis",
            percentiles: tuple[float, float] = (1.0, 99.0), symmetric: bool = False,
            range_of: ArrayLike | None = None, normals: ArrayLike | None = None,
-           size: float = 6.0, dpi: int = 120) -> Path:
+           lines: list[NDArray] | None = None, size: float = 6.0, dpi: int = 120) -> Path:
     """Render a mesh (or point cloud) coloured by ``values`` to a PNG with a colour bar.
 
     Triangles are drawn back to front (painter's algorithm) with Gouraud shading: colours and
@@ -121,6 +149,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
         from a scan's borders)
     normals : (N, 3) float, optional, for the lighting (default: from the faces; a point
         cloud without them is unlit)
+    lines : list of (L,) int arrays, optional, polylines through vertices drawn on top (where
+        their vertices' normals face the camera)
     """
     import matplotlib
 
@@ -155,9 +185,14 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
     span = np.ptp(points[:, :2], axis=0).max() * 0.53
     centre = (points[:, :2].min(axis=0) + points[:, :2].max(axis=0)) / 2
     if tris is not None:
-        order = np.argsort(points[tris][:, :, 2].mean(axis=1))
-        surface = TriMesh(Triangulation(points[:, 0], points[:, 1], tris[order]))
-        surface.set_facecolor(colours)
+        drawn, drawn_colours = points, colours
+        if lines:  # as thin dark quads sorted with the triangles: hidden where they are behind
+            drawn, tris, drawn_colours = _with_line_quads(points, tris, colours, lines,
+                                                          width=1.4 * 2 * span / (0.8 * size * dpi))
+            lines = None
+        order = np.argsort(drawn[tris][:, :, 2].mean(axis=1))
+        surface = TriMesh(Triangulation(drawn[:, 0], drawn[:, 1], tris[order]))
+        surface.set_facecolor(drawn_colours)
         surface.set_antialiased(False)
         axes.add_collection(surface)
     else:
@@ -167,6 +202,17 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
         diameter = max(pixels * 72.0 / dpi, 0.5)
         axes.scatter(points[order, 0], points[order, 1], c=colours[order], s=diameter**2,
                      linewidths=0, marker="o")
+    # a point cloud's lines on top, but not where they run on the far side (normals away)
+    facing = np.ones(len(points), bool) if normals is None else \
+        (normals @ rotation.T)[:, 2] > -0.2
+    for line in lines or []:
+        shown = np.where(facing[line[:-1]] & facing[line[1:]], 0.0, np.nan)
+        if np.isnan(shown).all():
+            continue
+        segments = np.stack([points[line[:-1], :2], points[line[1:], :2],
+                             np.full((len(line) - 1, 2), np.nan)], axis=1).reshape(-1, 2)
+        keep = np.repeat(~np.isnan(shown), 3)
+        axes.plot(segments[keep, 0], segments[keep, 1], color="black", linewidth=1.2)
     axes.set_xlim(centre[0] - span, centre[0] + span)
     axes.set_ylim(centre[1] - span, centre[1] + span)
     axes.set_aspect("equal")

@@ -156,6 +156,9 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
                 with zipfile.ZipFile(result, "w", zipfile.ZIP_DEFLATED) as archive:
                     for item in sorted(folder_obj.iterdir()):
                         archive.write(item, item.name)
+                    if figures.get("lines_file"):  # the feature lines, with the OBJ's name
+                        archive.write(work / figures["lines_file"],
+                                      f"{source.stem}_mahf_lines.ply")
                 shutil.rmtree(folder_obj)
             elif output_format == "glb":
                 result = save_result(ms, work / "result.glb", figures)

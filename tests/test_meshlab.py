@@ -288,7 +288,8 @@ def test_every_run_parameter_reaches_the_run():
 
     taken = set(inspect.signature(compute_scalar_by_mahf_per_vertex).parameters) | set(
         inspect.signature(compute_scalar_by_mhw_per_vertex).parameters)
-    used_by_the_pipeline = {"filter", "min_component_faces", "repair_non_manifold", "colors"}
+    used_by_the_pipeline = {"filter", "min_component_faces", "repair_non_manifold", "colors",
+                            "features"}
     assert set(RunParams.model_fields) - taken == used_by_the_pipeline
 
 

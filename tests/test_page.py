@@ -204,6 +204,32 @@ def test_a_point_cloud_is_drawn_as_points_that_cover_it(page, tmp_path):
     assert (np.abs(middle - 255).sum(axis=2) <= 30).mean() < 0.02
 
 
+def test_sharp_features_and_their_lines_are_shown(page, tmp_path):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.create_cube(size=1.0)
+    for _ in range(4):
+        ms.meshing_surface_subdivision_midpoint(iterations=1,
+                                                threshold=pymeshlab.PercentageValue(0))
+    box = tmp_path / "box.ply"
+    ms.save_current_mesh(str(box))
+    page.set_input_files("#files", str(box))
+    page.locator("details").first.evaluate("(d) => { d.open = true; }")
+    page.check("#param-features")
+    page.click("#run")
+    page.wait_for_function("window.mahf.result !== null", timeout=120_000)
+    page.select_option("#signal", label="sharp features (labels)")
+    assert page.locator("#lines").is_enabled() and page.locator("#lines").is_checked()
+    with_lines = canvas_pixels(page)
+    page.uncheck("#lines")
+    without = canvas_pixels(page)
+    # the lines are dark over the surface
+    dark = lambda p: (p.sum(axis=2) < 120).mean()  # noqa: E731
+    assert dark(with_lines) > dark(without) + 0.002, (dark(with_lines), dark(without))
+    assert page.locator("#job-list li").first.get_by_text("Download feature lines").count() == 1
+
+
 def test_a_missing_texture_is_named_before_anything_is_sent(page):
     page.set_input_files("#files", [str(p) for p in BUNNY[:2]])
     page.wait_for_function("document.getElementById('files-error').textContent.length > 0")

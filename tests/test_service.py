@@ -95,6 +95,27 @@ def test_an_obj_job_keeps_its_ply_too(client):
     problem_of(client.get(f"/v1/jobs/{job['job_id']}/result?format=stl"), 422)
 
 
+def test_a_features_job_carries_labels_and_lines(client):
+    job = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))],
+                      data={"params": json.dumps({"features": True, "t": [3],
+                                                  "format": "obj"})}).json()
+    done = wait_done(client, job["job_id"])
+    assert done["figures"]["lines_file"] == "result_lines.ply"
+    ply = client.get(f"/v1/jobs/{job['job_id']}/result?format=ply")
+    assert "mahf_feature" in {p.name for p in PlyData.read(io.BytesIO(ply.content))["vertex"]
+                              .properties}
+    lines = client.get(f"/v1/jobs/{job['job_id']}/result?format=lines")
+    assert lines.headers["content-disposition"] == 'attachment; filename="ball_mahf_lines.ply"'
+    PlyData.read(io.BytesIO(lines.content))   # a sphere has no crease: maybe no edge at all
+    zipped = zipfile.ZipFile(io.BytesIO(client.get(f"/v1/jobs/{job['job_id']}/result").content))
+    assert "ball_mahf_lines.ply" in zipped.namelist()
+    plain = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))],
+                        data={"params": '{"t": [3]}'}).json()
+    wait_done(client, plain["job_id"])
+    assert problem_of(client.get(f"/v1/jobs/{plain['job_id']}/result?format=lines"), 404) == \
+        f"job {plain['job_id']} was not run with features: it has no feature lines"
+
+
 def test_estimate_answers_the_cost_without_computing(client):
     bunny = [("files", (p.name, p.read_bytes())) for p in
              (SAMPLES / "bunny10k_textured.obj", SAMPLES / "bunny10k_textured.mtl",

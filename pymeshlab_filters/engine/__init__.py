@@ -1,6 +1,7 @@
 """The MAHF engine: numpy/scipy only, arrays in, arrays out, ``t`` in the mesh's units."""
 
 from .expm import chebyshev_degree
+from .features import Features, sharp_features
 from .frames import azimuths, tangent_frames, unit_normals
 from .geometry import mean_edge_length
 from .harmonic import (
@@ -19,9 +20,9 @@ from .laplacian import KINDS, face_areas, laplacian
 from .parallel import default_workers
 
 __all__ = [
-    "KINDS", "LAPLACIANS", "MAX_ORDER", "METHODS", "VARIANTS", "HeatKernel", "MahfSolver",
-    "Responses",
+    "KINDS", "LAPLACIANS", "MAX_ORDER", "METHODS", "VARIANTS", "Features", "HeatKernel",
+    "MahfSolver", "Responses",
     "as_times", "azimuths", "chebyshev_degree", "check_order", "default_workers", "direction",
     "face_areas", "heat_operator", "laplacian", "mahf", "mean_edge_length", "mhw",
-    "squared_modulus", "tangent_frames", "unit_normals",
+    "sharp_features", "squared_modulus", "tangent_frames", "unit_normals",
 ]

@@ -40,9 +40,11 @@ def result_file(folder, result: str, mesh_name: str, output_format: str, figures
     """A result as a download named after the uploaded mesh."""
     stem = mesh_name.rsplit(".", 1)[0]
     suffix, media = {"obj": ("zip", "application/zip"),
-                     "glb": ("glb", "model/gltf-binary")}.get(
+                     "glb": ("glb", "model/gltf-binary"),
+                     "lines": ("ply", "application/octet-stream")}.get(
         output_format, ("ply", "application/octet-stream"))
-    return FileResponse(folder / result, filename=f"{stem}_mahf.{suffix}", media_type=media,
+    name = f"{stem}_mahf_lines.ply" if output_format == "lines" else f"{stem}_mahf.{suffix}"
+    return FileResponse(folder / result, filename=name, media_type=media,
                         headers=figure_headers(figures), background=background)
 
 

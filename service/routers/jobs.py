@@ -91,9 +91,11 @@ def job_status(settings: SettingsDep, store: StoreDep, job_id: str) -> JobStatus
                                             "format=glb; ?format=ply: the PLY always)"},
                        **problems(404, 409)})
 def job_result(store: StoreDep, job_id: str,
-               format: Literal["ply"] | None = Query(
+               format: Literal["ply", "lines"] | None = Query(
                    None, description="ply: the binary PLY, which every job keeps beside the "
-                                     "format it asked for (the page views it)")):
+                                     "format it asked for (the page views it); lines: the "
+                                     "feature lines of a job run with features (a PLY with "
+                                     "edges)")):
     row = _row(store, job_id)
     if row["state"] != "done":
         detail = f"job {job_id} is {row['state']}"
@@ -101,10 +103,17 @@ def job_result(store: StoreDep, job_id: str,
             detail += f": {row['error']}"
         raise HTTPException(409, detail)
     folder = store.folder(job_id)
-    name, kind = ("result.ply", "ply") if format == "ply" else (row["result"], row["format"])
+    figures = json.loads(row["figures"])
+    if format == "lines":
+        if not figures.get("lines_file"):
+            raise HTTPException(404, f"job {job_id} was not run with features: it has no "
+                                     "feature lines")
+        name, kind = figures["lines_file"], "lines"
+    else:
+        name, kind = ("result.ply", "ply") if format == "ply" else (row["result"], row["format"])
     if not (folder / name).is_file():
         raise HTTPException(404, f"the result of job {job_id} has expired")
-    return result_file(folder, name, row["mesh"], kind, json.loads(row["figures"]))
+    return result_file(folder, name, row["mesh"], kind, figures)
 
 
 @router.delete("/{job_id}", summary="Cancel a queued or running job, or remove a finished one",

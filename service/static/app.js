@@ -360,6 +360,7 @@ function renderJob(job) {
     view.setAttribute('aria-label', `view ${item.entry.name}`);
     view.onclick = () => showResult(job, item.entry);
     buttons.push(view, link(`/v1/jobs/${job.job_id}/result?format=ply`, 'Download PLY'));
+    if (job.figures && job.figures.lines_file) buttons.push(link(`/v1/jobs/${job.job_id}/result?format=lines`, 'Download feature lines'));
     const format = job.format;
     if (job.result && format && format !== 'ply') {
       buttons.push(link(job.result, format === 'obj' ? 'Download OBJ + texture (zip)' : `Download ${format.toUpperCase()}`));
@@ -412,7 +413,14 @@ async function showResult(job, entry) {
     state.viewer = state.viewer || new Viewer($('canvas'));
     state.viewer.show({ positions, normals, faces: ply.faces && ply.faces.length ? ply.faces : null,
                         spacing: job.figures.mean_edge_length });
-    state.result = { job, entry, ply, layers: layers(ply, job.figures) };
+    state.result = { job, entry, ply, layers: layers(ply, job.figures), lines: null };
+    if (job.figures.lines_file) {
+      const lines = parsePly(await (await api(`/v1/jobs/${job.job_id}/result?format=lines`)).arrayBuffer());
+      const lp = lines.properties;
+      const xyz = new Float32Array(3 * lines.vertexCount);
+      for (let i = 0; i < lines.vertexCount; i++) { xyz[3 * i] = lp.x[i]; xyz[3 * i + 1] = lp.y[i]; xyz[3 * i + 2] = lp.z[i]; }
+      state.result.lines = { positions: xyz, edges: lines.edges };
+    }
     fillControls();
     $('view-name').textContent = `— ${entry.name}`;
     const triangles = ply.faces ? ply.faces.length / 3 : 0;
@@ -445,6 +453,9 @@ function layers(ply, figures) {
       entries.push({ key: `${scale}-lum`, label: 'R²_L of the luminance', values: lum });
       entries.push({ key: `${scale}-nrm`, label: 'R²_N of the normals', values: nrm });
     }
+    if (p[`${prefix}_feature`]) {
+      entries.push({ key: `${scale}-features`, label: 'sharp features (labels)', values: p[`${prefix}_feature`] });
+    }
     const d = ['x', 'y', 'z'].map((c) => p[`${prefix}_dir_${c}_${scale}`]);
     entries.directions = d.every(Boolean) ? d : null;
     out.set(scale, entries);
@@ -466,6 +477,8 @@ function fillControls() {
   if (ply.texcoords && texture) options.push(new Option('the original texture', 'texture'));
   signal.replaceChildren(...options);
   $('glyphs').disabled = !all.get(scale.value).directions;
+  $('lines').disabled = !state.result.lines;
+  $('lines').checked = Boolean(state.result.lines);
 }
 
 function percentile(sorted, q) {
@@ -512,6 +525,8 @@ async function paint() {
     for (let i = 0; i < values.length; i++) { d[3 * i] = dx[i]; d[3 * i + 1] = dy[i]; d[3 * i + 2] = dz[i]; }
     state.viewer.setGlyphs(d, 1.5 * state.result.job.figures.mean_edge_length);
   } else state.viewer.setGlyphs(null, 0);
+  const lines = $('lines').checked && state.result.lines;
+  state.viewer.setLines(lines ? lines.positions : null, lines ? lines.edges : null);
   legend(layer.label, sorted, low, high, lowP, highP);
 }
 
@@ -550,7 +565,7 @@ function start() {
   $('fields').addEventListener('change', scheduleEstimate);
   $('estimate').addEventListener('click', estimate);
   $('scale').addEventListener('change', () => { fillControls(); paint(); });
-  for (const id of ['signal', 'low', 'high', 'glyphs']) $(id).addEventListener('change', paint);
+  for (const id of ['signal', 'low', 'high', 'glyphs', 'lines']) $(id).addEventListener('change', paint);
   renderFiles();
   loadSchema().catch((error) => { $('fields').textContent = `The parameters could not be read: ${error.message}`; });
   loadJobs().catch(() => { /* ids the service no longer has */ });

@@ -39,13 +39,15 @@ function parseHeader(bytes) {
  * Parse a PLY file.
  * @param {ArrayBuffer} buffer
  * @returns {{vertexCount:number, properties:Object<string, Float32Array>,
- *            faces:Uint32Array|null, texcoords:Float32Array|null, comments:string[]}}
- *   `faces` holds 3 indices a triangle; `texcoords` 6 numbers a triangle (u, v per corner).
+ *            faces:Uint32Array|null, texcoords:Float32Array|null, edges:Uint32Array|null,
+ *            comments:string[]}}
+ *   `faces` holds 3 indices a triangle; `texcoords` 6 numbers a triangle (u, v per corner);
+ *   `edges` 2 indices an edge (an `edge` element: vertex1, vertex2).
  */
 export function parsePly(buffer) {
   const bytes = new Uint8Array(buffer);
   const { format, elements, comments, bodyStart } = parseHeader(bytes);
-  const out = { vertexCount: 0, properties: {}, faces: null, texcoords: null, comments };
+  const out = { vertexCount: 0, properties: {}, faces: null, texcoords: null, edges: null, comments };
   if (format === 'ascii') {
     const lines = new TextDecoder().decode(bytes.subarray(bodyStart)).split(/\r?\n/)
       .filter((line) => line.trim());
@@ -98,6 +100,12 @@ function store(out, element, columns) {
     element.properties.forEach((property, p) => {
       if (!property.count) out.properties[property.name] = Float32Array.from(column(p));
     });
+  } else if (element.name === 'edge') {
+    const a = element.properties.findIndex((q) => q.name === 'vertex1');
+    const b = element.properties.findIndex((q) => q.name === 'vertex2');
+    const edges = new Uint32Array(2 * element.count);
+    for (let i = 0; i < element.count; i++) { edges[2 * i] = column(a)[i]; edges[2 * i + 1] = column(b)[i]; }
+    out.edges = edges;
   } else if (element.name === 'face') {
     const indices = element.properties.findIndex((q) => q.name === 'vertex_indices' || q.name === 'vertex_index');
     const uv = element.properties.findIndex((q) => q.name === 'texcoord');

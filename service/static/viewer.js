@@ -151,7 +151,24 @@ export class Viewer {
     this.scene.add(this.glyphs);
   }
 
+  /**
+   * Polylines drawn over the surface (the sharp features' lines).
+   * @param {Float32Array|null} positions 3 numbers a line vertex, or null to hide them
+   * @param {Uint32Array|null} edges 2 indices an edge
+   */
+  setLines(positions, edges) {
+    if (this.lines) { this.scene.remove(this.lines); this.lines.geometry.dispose(); this.lines = null; }
+    if (!positions || !edges || !edges.length) return;
+    const geometry = new THREE.BufferGeometry();
+    geometry.setAttribute('position', new THREE.BufferAttribute(positions, 3));
+    geometry.setIndex(new THREE.BufferAttribute(edges, 1));
+    this.lines = new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ color: 0x111111, depthTest: false }));
+    this.lines.renderOrder = 1; // over the surface, as a drawing's lines
+    this.scene.add(this.lines);
+  }
+
   clear() {
+    this.setLines(null, null);
     this.useTexture(null);
     this.setGlyphs(null, 0);
     if (this.object) {

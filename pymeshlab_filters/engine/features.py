@@ -1,0 +1,192 @@
+"""Sharp features from the filter's response: which vertices lie on a crease, and the crease
+lines, as Canny's detector finds edges in images.
+
+1. Strength: ``R²`` of the normal field (centered: no answer to constant normals, at borders
+   either), per scale ``t``; several scales are made comparable by dividing each by its own
+   high threshold, and a vertex takes the scale where it is strongest, with that scale's
+   direction of change.
+2. Non-maximum suppression across the crease: a vertex survives if no neighbour lying along
+   the direction of change (the cosine of the angle to it over :data:`CONE`) is stronger.
+3. Hysteresis: the high threshold is Otsu's on ``log R²`` (scale-free: it splits the two
+   populations, flat and crease, whatever the units), but at least the ``R²`` of a crease of
+   ``min_angle`` degrees (:func:`crease_r2`); survivors above ``high / RATIO`` that
+   connect, through neighbours within :data:`CONNECT` spacings, to one above ``high`` form
+   ridges; ridges of fewer than :data:`MIN_POINTS` points are dropped.
+4. Labels: the vertices within :data:`WIDTH` spacings of a ridge point. Lines: each ridge's
+   minimum spanning tree (neighbours within :data:`CONNECT` spacings) cut into chains at its
+   ends and forks; chains shorter than ``min_length`` spacings are dropped.
+
+The constants were fitted on the 7 point clouds of the PCEDNet benchmark sample
+(``benchmarks/features.py``), and on nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.spatial import cKDTree
+
+NEIGHBOURS = 40   # the neighbourhood of the suppression and of the ridges' links
+CONE = 0.9        # cosine: a neighbour within ~26° of the direction of change is "across"
+RATIO = 1.5       # low threshold = high / RATIO
+CONNECT = 3.0     # ridge points link within this many spacings
+MIN_POINTS = 5    # fewer ridge points is noise, not a crease
+WIDTH = 0.8       # labels: within this many spacings of a ridge point
+MIN_LENGTH = 4.0  # lines shorter than this many spacings are fragments
+FLOOR = 1e-12     # R² below this fraction of the largest is no response at all
+MIN_ANGLE = 20.0  # degrees: a shallower crease is not a sharp feature
+# R² of a straight 90° crease at its vertices (k = 1, centered, any t): the median over the
+# crease of a scanned cube (0.101) and of a subdivided box mesh (0.128)
+CREASE_90 = 0.115
+
+
+@dataclass
+class Features:
+    """What :func:`sharp_features` found, for ``N`` vertices.
+
+    ``label (N,) bool``: on a sharp feature; ``ridge (N,) bool``: the thin ridge itself;
+    ``strength (N,)``: the scale-normalised ``R²`` (1 at the high threshold); ``scale (N,)
+    int``: the index of the scale each vertex took; ``lines``: polylines, each an array of
+    vertex indices in order; ``spacing``: the median distance to the nearest neighbour.
+    """
+
+    label: NDArray[np.bool_]
+    ridge: NDArray[np.bool_]
+    strength: NDArray[np.float64]
+    scale: NDArray[np.int64]
+    spacing: float
+    lines: list[NDArray[np.int64]] = field(default_factory=list)
+
+
+def otsu(values: NDArray[np.float64]) -> float:
+    """Otsu's threshold of a sample: the split that maximises the between-class variance,
+    sought above the median (sharp features are the minority of a surface)."""
+    x = np.sort(values[np.isfinite(values)])
+    n = x.size
+    if n < 8 or x[-1] == x[0]:
+        return float(x[-1]) if n else 0.0
+    total = np.cumsum(x)
+    split = np.arange(n // 2, n - 4)
+    w0 = (split + 1) / n
+    m0 = total[split] / (split + 1)
+    m1 = (total[-1] - total[split]) / (n - split - 1)
+    return float(x[split[np.argmax(w0 * (1 - w0) * (m0 - m1) ** 2)]])
+
+
+def crease_r2(angle: float) -> float:
+    """``R²`` of the normal field (k = 1, centered) on a straight crease of dihedral ``angle``
+    degrees: :data:`CREASE_90` scaled by the squared change of the normal,
+    ``(2 sin(angle / 2))²``."""
+    return CREASE_90 * (np.sin(np.radians(angle) / 2) / np.sin(np.radians(45.0))) ** 2
+
+
+def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
+                   min_length: float = MIN_LENGTH, min_angle: float = MIN_ANGLE,
+                   neighbours: int = NEIGHBOURS) -> Features:
+    """Label the vertices on sharp features and trace the crease lines.
+
+    Parameters
+    ----------
+    points : (N, 3) float, vertices or points
+    r2 : (T, N) or (N,) float, ``R²`` of the normal field at each scale (k = 1)
+    directions : (T, N, 3) or (N, 3) float, the direction of change at each scale (see
+        :func:`pymeshlab_filters.engine.direction`)
+    min_length : float, lines shorter than this many spacings are dropped
+    min_angle : float, degrees: creases shallower than this are not features (the high
+        threshold is at least their ``R²``; a faceted cylinder's 6° creases stay out)
+    neighbours : int, the neighbourhood of the suppression and of the links
+
+    Returns
+    -------
+    Features
+    """
+    points = np.asarray(points, dtype=np.float64)
+    r2 = np.atleast_2d(np.asarray(r2, dtype=np.float64))
+    directions = np.asarray(directions, dtype=np.float64)
+    if directions.ndim == 2:
+        directions = directions[None]
+    n = len(points)
+    if r2.shape[1] != n or directions.shape[:2] != r2.shape or directions.shape[2] != 3:
+        raise ValueError(f"r2 must be (T, {n}) and directions (T, {n}, 3); got {r2.shape} and "
+                         f"{directions.shape}")
+    if n < 3:
+        raise ValueError(f"sharp features need at least 3 points, got {n}")
+    # below FLOOR of the strongest answer is no answer (exact normals on a plane give 1e-30)
+    logs = np.log(np.maximum(r2, FLOOR * r2.max(axis=1, keepdims=True) + 1e-300))
+    # Otsu's split, but never below the answer of a crease of MIN_ANGLE (R² of unit normals is
+    # dimensionless: this floor is free of the mesh's scale and of t for a straight crease)
+    floor = np.log(crease_r2(min_angle))
+    highs = np.array([max(otsu(row), floor) for row in logs])
+    normalised = logs - highs[:, None]
+    scale = np.argmax(normalised, axis=0)
+    strength = normalised[scale, np.arange(n)]
+    direction = directions[scale, np.arange(n)]
+
+    k = min(neighbours, n - 1)
+    distance, index = cKDTree(points).query(points, k=k + 1)
+    distance, index = distance[:, 1:], index[:, 1:]
+    spacing = float(np.median(distance[:, 0])) or 1.0
+    offset = points[index] - points[:, None]
+    offset /= np.maximum(np.linalg.norm(offset, axis=2, keepdims=True), 1e-300)
+    across = np.abs(np.einsum("ikj,ij->ik", offset, direction)) > CONE
+    strongest_across = np.where(across, strength[index], -np.inf).max(axis=1)
+    survivor = strength >= strongest_across
+
+    candidate = survivor & (strength >= -np.log(RATIO))
+    rows = np.repeat(np.arange(n), k)
+    cols = index.ravel()
+    linked = candidate[rows] & candidate[cols] & (distance.ravel() <= CONNECT * spacing)
+    graph = coo_matrix((distance.ravel()[linked], (rows[linked], cols[linked])), shape=(n, n))
+    count, component = connected_components(graph, directed=False)
+    strong = np.zeros(count, bool)
+    np.logical_or.at(strong, component[candidate & (strength >= 0)], True)
+    size = np.bincount(component[candidate], minlength=count)
+    ridge = candidate & strong[component] & (size[component] >= MIN_POINTS)
+
+    if ridge.any():
+        gap, _ = cKDTree(points[ridge]).query(points)
+        label = gap <= WIDTH * spacing + 1e-12
+    else:
+        label = ridge.copy()
+    lines = _lines(points, graph.tocsr(), ridge, min_length * spacing)
+    return Features(label, ridge, np.exp(strength), scale, spacing, lines)
+
+
+def _lines(points: NDArray, graph, ridge: NDArray[np.bool_], min_length: float
+           ) -> list[NDArray[np.int64]]:
+    """Chains of ridge points: each ridge's minimum spanning tree cut at ends and forks."""
+    keep = np.flatnonzero(ridge)
+    if keep.size < 2:
+        return []
+    sub = graph[keep][:, keep]
+    sub = sub.maximum(sub.T)
+    tree = minimum_spanning_tree(sub)
+    tree = (tree + tree.T).tocsr()
+    degree = np.diff(tree.indptr)
+    seen_edges: set[tuple[int, int]] = set()
+    lines = []
+    starts = [v for v in range(len(keep)) if degree[v] != 2 and degree[v] > 0]
+    for start in starts:
+        for first in tree.indices[tree.indptr[start]:tree.indptr[start + 1]]:
+            edge = (min(start, first), max(start, first))
+            if edge in seen_edges:
+                continue
+            chain = [start, first]
+            seen_edges.add(edge)
+            while degree[chain[-1]] == 2:
+                a, b = tree.indices[tree.indptr[chain[-1]]:tree.indptr[chain[-1] + 1]]
+                following = b if a == chain[-2] else a
+                edge = (min(chain[-1], following), max(chain[-1], following))
+                if edge in seen_edges:
+                    break
+                seen_edges.add(edge)
+                chain.append(following)
+            line = keep[np.array(chain)]
+            length = np.linalg.norm(np.diff(points[line], axis=0), axis=1).sum()
+            if length >= min_length:
+                lines.append(line)
+    return lines

@@ -1,0 +1,257 @@
+"""Sharp features: labels and lines on CAD-like shapes with known creases, clean and noisy, as
+a point cloud and as a mesh; the pymeshlab filter, the files and the command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pymeshlab
+import pytest
+from plyfile import PlyData
+
+import pymeshlab_filters
+from pymeshlab_filters.cli import main
+from pymeshlab_filters.engine.features import otsu, sharp_features
+from pymeshlab_filters.io import save_lines
+
+SIDE = 1.0
+
+
+def mcc(found: np.ndarray, truth: np.ndarray) -> float:
+    tp, tn = float((found & truth).sum()), float((~found & ~truth).sum())
+    fp, fn = float((found & ~truth).sum()), float((~found & truth).sum())
+    return (tp * tn - fp * fn) / np.sqrt((tp + fp) * (tp + fn) * (tn + fp) * (tn + fn))
+
+
+def cube_cloud(per_side: int = 40, jitter: float = 0.2, seed: int = 3):
+    """A scanned cube: a jittered grid on each face, exact normals, and the truth: points
+    within 0.75 spacings of a crease (the 12 edges, dihedral 90°)."""
+    rng = np.random.default_rng(seed)
+    spacing = SIDE / per_side
+    u, v = np.meshgrid((np.arange(per_side) + 0.5) * spacing, (np.arange(per_side) + 0.5) * spacing)
+    u, v = u.ravel(), v.ravel()
+    points, normals, border = [], [], []
+    for axis in range(3):
+        for side in (0.0, SIDE):
+            a = np.clip(u + rng.uniform(-jitter, jitter, u.size) * spacing, 0, SIDE)
+            b = np.clip(v + rng.uniform(-jitter, jitter, v.size) * spacing, 0, SIDE)
+            p = np.zeros((u.size, 3))
+            others = [c for c in range(3) if c != axis]
+            p[:, axis], p[:, others[0]], p[:, others[1]] = side, a, b
+            n = np.zeros((u.size, 3))
+            n[:, axis] = 1.0 if side else -1.0
+            points.append(p)
+            normals.append(n)
+            border.append(np.minimum.reduce([a, SIDE - a, b, SIDE - b]))
+    points, normals, border = map(np.concatenate, (points, normals, border))
+    return points, normals, border <= 0.75 * spacing, spacing
+
+
+def cloud_meshset(points: np.ndarray, normals: np.ndarray | None) -> pymeshlab.MeshSet:
+    ms = pymeshlab.MeshSet()
+    if normals is None:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points))
+        ms.compute_normal_for_point_clouds(k=10, smoothiter=0)
+    else:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points, v_normals_matrix=normals))
+    return ms
+
+
+@pytest.fixture(scope="module")
+def cube():
+    return cube_cloud()
+
+
+def test_the_creases_of_a_scanned_cube_are_found(cube):
+    points, normals, truth, _ = cube
+    ms = cloud_meshset(points, normals)
+    figures = ms.compute_selection_by_mahf_features_per_vertex()
+    mesh = ms.current_mesh()
+    label = mesh.vertex_custom_scalar_attribute_array("mahf_feature") > 0.5
+    assert mcc(label, truth) > 0.9, mcc(label, truth)   # 0.981 when written
+    # the selection is the label
+    assert mesh.selected_vertex_number() == label.sum() == figures["features"]
+    np.testing.assert_array_equal(mesh.vertex_selection_array(), label)
+    # the lines run along the 12 edges: their length adds up to about 12 sides
+    lines = [np.asarray(line) for line in figures["lines"]]
+    length = sum(np.linalg.norm(np.diff(points[line], axis=0), axis=1).sum() for line in lines)
+    assert 0.75 * 12 * SIDE < length < 1.6 * 12 * SIDE, length
+    # and every line point lies near an edge (no line crosses a face)
+    on_line = np.unique(np.concatenate(lines))
+    assert truth[on_line].mean() > 0.9
+
+
+def test_noise_of_four_percent_of_the_spacing_loses_little(cube):
+    points, _, truth, spacing = cube
+    scores = []
+    for sigma in (0.0, 0.04):
+        noisy = points + np.random.default_rng(5).normal(scale=sigma * spacing,
+                                                         size=points.shape)
+        ms = cloud_meshset(noisy, None)   # normals estimated from the noisy points
+        ms.compute_selection_by_mahf_features_per_vertex()
+        scores.append(mcc(ms.current_mesh().vertex_selection_array(), truth))
+    assert scores[1] > scores[0] - 0.05, scores
+
+
+def box_mesh(subdivisions: int = 4) -> pymeshlab.MeshSet:
+    ms = pymeshlab.MeshSet()
+    ms.create_cube(size=SIDE)
+    for _ in range(subdivisions):
+        ms.meshing_surface_subdivision_midpoint(iterations=1,
+                                                threshold=pymeshlab.PercentageValue(0))
+    ms.compute_normal_per_vertex(weightmode="By Angle")
+    return ms
+
+
+def crease_vertices(mesh: pymeshlab.Mesh, angle: float = 30.0) -> np.ndarray:
+    """The truth for a mesh: vertices of edges whose dihedral angle is over ``angle`` degrees."""
+    faces = mesh.face_matrix()
+    normals = mesh.face_normal_matrix()
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]),
+                    axis=1)
+    owner = np.tile(np.arange(len(faces)), 3)
+    order = np.lexsort((edges[:, 1], edges[:, 0]))
+    edges, owner = edges[order], owner[order]
+    same = np.all(edges[1:] == edges[:-1], axis=1)
+    first, second = owner[:-1][same], owner[1:][same]
+    cosine = np.einsum("ij,ij->i", normals[first], normals[second])
+    sharp = edges[:-1][same][cosine < np.cos(np.radians(angle))]
+    truth = np.zeros(mesh.vertex_number(), bool)
+    truth[sharp.ravel()] = True
+    return truth
+
+
+def test_a_box_mesh_gives_its_dihedral_creases():
+    ms = box_mesh()
+    mesh = ms.current_mesh()
+    truth = crease_vertices(mesh)
+    assert truth.sum() > 100
+    ms.compute_selection_by_mahf_features_per_vertex(colors=True)
+    label = ms.current_mesh().vertex_selection_array()
+    assert mcc(label, truth) > 0.9, mcc(label, truth)   # 1.0 when written
+    colours = ms.current_mesh().vertex_color_matrix()
+    assert (colours[label, 0] > 0.8).all() and (colours[~label, 0] < 0.81).all()
+
+
+def test_a_cylinder_side_is_smooth_not_sharp():
+    ms = pymeshlab.MeshSet()
+    ms.create_cone(r0=0.5, r1=0.5, h=1.0, subdiv=96)   # a cylinder with flat caps
+    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PercentageValue(1.5),
+                                            featuredeg=40)
+    ms.compute_normal_per_vertex(weightmode="By Angle")
+    mesh = ms.current_mesh()
+    truth = crease_vertices(mesh)   # the rims of the caps only
+    ms.compute_selection_by_mahf_features_per_vertex()
+    label = ms.current_mesh().vertex_selection_array()
+    from scipy.spatial import cKDTree
+
+    vertices = mesh.vertex_matrix()
+    away = cKDTree(vertices[truth]).query(vertices)[0] > 0.15  # the side and the caps' middles
+    assert away.sum() > 3000
+    assert label[away].mean() < 0.02, label[away].mean()
+    assert label[truth].mean() > 0.9, label[truth].mean()   # 1.0 when written
+
+
+def test_otsu_splits_two_populations():
+    rng = np.random.default_rng(0)
+    values = np.concatenate([rng.normal(0, 1, 9000), rng.normal(10, 1, 1000)])
+    assert 3 < otsu(values) < 7
+
+
+@pytest.mark.parametrize(("r2", "directions", "message"), [
+    (np.zeros(5), np.zeros((5, 3)), r"r2 must be \(T, 6\) and directions \(T, 6, 3\)"),
+    (np.zeros(6), np.zeros((6, 2)), r"r2 must be \(T, 6\) and directions \(T, 6, 3\)"),
+])
+def test_mismatched_inputs_are_refused(r2, directions, message):
+    with pytest.raises(ValueError, match=message):
+        sharp_features(np.zeros((6, 3)), r2, directions)
+
+
+def test_lines_are_written_as_ply_edges_and_obj_lines(tmp_path):
+    vertices = np.arange(30, dtype=float).reshape(10, 3)
+    lines = [np.array([0, 1, 2, 3]), np.array([5, 7])]
+    ply = PlyData.read(str(save_lines(tmp_path / "l.ply", vertices, lines)))
+    assert len(ply["vertex"]) == 6 and len(ply["edge"]) == 4
+    used = np.array([0, 1, 2, 3, 5, 7])
+    np.testing.assert_array_equal(ply["vertex"]["x"], vertices[used, 0])
+    pairs = {(int(a), int(b)) for a, b in zip(ply["edge"]["vertex1"], ply["edge"]["vertex2"],
+                                              strict=True)}
+    assert pairs == {(0, 1), (1, 2), (2, 3), (4, 5)}
+    obj = save_lines(tmp_path / "l.obj", vertices, lines).read_text().splitlines()
+    assert obj[-2:] == ["l 1 2 3 4", "l 5 6"] and sum(1 for x in obj if x[0] == "v") == 6
+    with pytest.raises(ValueError, match=r"unsupported lines format '\.stl'"):
+        save_lines(tmp_path / "l.stl", vertices, lines)
+
+
+def test_mahf_features_command_writes_labels_lines_and_a_picture(tmp_path, capsys):
+    points, normals, truth, _ = cube_cloud(per_side=24)
+    source = tmp_path / "cube.xyz"
+    np.savetxt(source, np.hstack([points, normals]), fmt="%.7f")
+    output = tmp_path / "cube_features.ply"
+    assert main(["features", str(source), "-o", str(output), "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    vertex = PlyData.read(str(output))["vertex"]
+    label = np.asarray(vertex["mahf_feature"]) > 0.5
+    assert label.sum() == figures["features"] and figures["line_count"] > 0
+    assert PlyData.read(figures["lines_file"])["edge"].count > 0
+    assert (tmp_path / "cube_features.png").is_file()
+    # the labels keep the input's order: the truth applies as is
+    assert mcc(label, truth) > 0.6
+    assert main(["features", str(source), "--t", "0"]) == 2
+    assert capsys.readouterr().err.strip() == \
+        "mahf features: error: --t: every t must be positive"
+
+
+def test_the_filter_is_a_meshset_method():
+    assert pymeshlab.MeshSet.compute_selection_by_mahf_features_per_vertex is \
+        pymeshlab_filters.compute_selection_by_mahf_features_per_vertex
+
+
+def test_a_run_with_features_keeps_r2_as_quality_and_writes_the_lines(tmp_path, monkeypatch):
+    import pymeshlab_filters.engine.heat as heat
+    from mahf.params import RunParams
+    from pymeshlab_filters.pipeline import run
+
+    source = tmp_path / "box.ply"
+    box_mesh().save_current_mesh(str(source))
+    built: list[str] = []
+    real = heat.laplacian
+    monkeypatch.setattr(heat, "laplacian",
+                        lambda v, f, *, kind: built.append(kind) or real(v, f, kind=kind))
+    _, figures = run(source, tmp_path / "box_mahf.ply", RunParams(features=True, t=[3]))
+    assert built == ["cotan"]   # the features use the run's kernel
+    vertex = PlyData.read(str(tmp_path / "box_mahf.ply"))["vertex"]
+    np.testing.assert_array_equal(vertex["quality"], vertex["mahf_r2_t3"])
+    assert int(np.asarray(vertex["mahf_feature"]).sum()) == figures["features"] > 100
+    assert figures["lines_file"] == "box_mahf_lines.ply"
+    edges = PlyData.read(str(tmp_path / "box_mahf_lines.ply"))["edge"]
+    assert edges.count > 12 and figures["feature_lines"] >= 1
+
+
+def test_lines_behind_the_surface_are_hidden_in_pictures(tmp_path):
+    from PIL import Image
+
+    from pymeshlab_filters.render import render
+
+    ms = box_mesh(3)
+    mesh = ms.current_mesh()
+    vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
+    # seen from (1, 0.6, 1): the edge y = z = 0.5 is in front, y = z = -0.5 behind the box
+    def edge_line(side: float) -> np.ndarray:
+        on = np.flatnonzero((np.abs(vertices[:, 1] - side) < 1e-9)
+                            & (np.abs(vertices[:, 2] - side) < 1e-9))
+        return on[np.argsort(vertices[on, 0])]
+
+    def darkness(line: np.ndarray) -> float:
+        path = render(vertices, faces, np.zeros(len(vertices)), tmp_path / "l.png",
+                      view="iso", lines=[line], colormap="Greys", percentiles=(0, 100))
+        image = np.asarray(Image.open(path).convert("L"), dtype=float)
+        return float((image < 40).mean())
+
+    empty = darkness(np.zeros(0, np.int64))
+    assert len(edge_line(0.5)) > 5
+    front = darkness(edge_line(0.5)) - empty
+    behind = darkness(edge_line(-0.5)) - empty
+    # in front: drawn; behind the box: hidden, but for its ends on the silhouette
+    assert front > 5e-4 and behind < 0.2 * front, (front, behind)
