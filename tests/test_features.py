@@ -255,3 +255,26 @@ def test_lines_behind_the_surface_are_hidden_in_pictures(tmp_path):
     behind = darkness(edge_line(-0.5)) - empty
     # in front: drawn; behind the box: hidden, but for its ends on the silhouette
     assert front > 5e-4 and behind < 0.2 * front, (front, behind)
+
+
+def test_a_crease_is_found_and_a_fillet_is_not():
+    """A plate folded sharply along x = 0 (a 53° crease: z = |x| / 2) and rounded along
+    y = 0 (a fillet of radius 0.15, 6 spacings: z = sqrt(y² + r²) / 2)."""
+    n = 81
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    z = 0.5 * np.abs(x) + 0.5 * np.sqrt(y**2 + 0.15**2)
+    vertices = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    quads = np.arange(n * n).reshape(n, n)[:-1, :-1].ravel()
+    faces = np.concatenate([np.stack([quads, quads + 1, quads + n + 1], 1),
+                            np.stack([quads, quads + n + 1, quads + n], 1)])
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertices, faces))
+    ms.compute_normal_per_vertex(weightmode="By Angle")
+    ms.compute_selection_by_mahf_features_per_vertex()
+    label = ms.current_mesh().vertex_selection_array()
+    spacing = 2 / (n - 1)
+    inner = (np.abs(vertices[:, 0]) < 0.9) & (np.abs(vertices[:, 1]) < 0.9)  # off the border
+    crease = inner & (np.abs(vertices[:, 0]) < 0.6 * spacing)
+    fillet = inner & (np.abs(vertices[:, 1]) < 0.15) & (np.abs(vertices[:, 0]) > 3 * spacing)
+    assert label[crease].mean() > 0.9, label[crease].mean()
+    assert label[fillet].mean() < 0.02, label[fillet].mean()
