@@ -38,6 +38,7 @@ MIN_POINTS = 5    # fewer ridge points is noise, not a crease
 WIDTH = 0.8       # labels: within this many spacings of a ridge point
 MIN_LENGTH = 4.0  # lines shorter than this many spacings are fragments
 FLOOR = 1e-12     # R² below this fraction of the largest is no response at all
+CHUNK = 65536     # points whose neighbourhoods are held at once
 MIN_ANGLE = 20.0  # degrees: a shallower crease is not a sharp feature
 # R² of a straight 90° crease at its vertices (k = 1, centered, any t): the median over the
 # crease of a scanned cube (0.101) and of a subdivided box mesh (0.128)
@@ -126,26 +127,36 @@ def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
     strength = normalised[scale, np.arange(n)]
     direction = directions[scale, np.arange(n)]
 
+    tree = cKDTree(points)
     k = min(neighbours, n - 1)
-    distance, index = cKDTree(points).query(points, k=k + 1)
-    distance, index = distance[:, 1:], index[:, 1:]
-    spacing = float(np.median(distance[:, 0])) or 1.0
-    offset = points[index] - points[:, None]
-    offset /= np.maximum(np.linalg.norm(offset, axis=2, keepdims=True), 1e-300)
-    across = np.abs(np.einsum("ikj,ij->ik", offset, direction)) > CONE
-    strongest_across = np.where(across, strength[index], -np.inf).max(axis=1)
-    survivor = strength >= strongest_across
+    survivor = np.empty(n, bool)
+    nearest = np.empty(n)
+    for start in range(0, n, CHUNK):  # memory: CHUNK x k neighbours at a time
+        block = slice(start, min(n, start + CHUNK))
+        distance, index = tree.query(points[block], k=k + 1)
+        distance, index = distance[:, 1:], index[:, 1:]
+        nearest[block] = distance[:, 0]
+        offset = points[index] - points[block, None]
+        offset /= np.maximum(np.linalg.norm(offset, axis=2, keepdims=True), 1e-300)
+        across = np.abs(np.einsum("ikj,ij->ik", offset, direction[block])) > CONE
+        strongest_across = np.where(across, strength[index], -np.inf).max(axis=1)
+        survivor[block] = strength[block] >= strongest_across
+    spacing = float(np.median(nearest)) or 1.0
 
-    candidate = survivor & (strength >= -np.log(RATIO))
-    rows = np.repeat(np.arange(n), k)
-    cols = index.ravel()
-    linked = candidate[rows] & candidate[cols] & (distance.ravel() <= CONNECT * spacing)
-    graph = coo_matrix((distance.ravel()[linked], (rows[linked], cols[linked])), shape=(n, n))
+    # ridges: the candidates linked within CONNECT spacings, among themselves only
+    candidate = np.flatnonzero(survivor & (strength >= -np.log(RATIO)))
+    pairs = cKDTree(points[candidate]).query_pairs(CONNECT * spacing, output_type="ndarray") \
+        if candidate.size > 1 else np.zeros((0, 2), np.int64)
+    rows, cols = candidate[pairs[:, 0]], candidate[pairs[:, 1]]
+    lengths = np.linalg.norm(points[rows] - points[cols], axis=1)
+    graph = coo_matrix((np.maximum(lengths, 1e-300), (rows, cols)), shape=(n, n))
     count, component = connected_components(graph, directed=False)
+    is_candidate = np.zeros(n, bool)
+    is_candidate[candidate] = True
     strong = np.zeros(count, bool)
-    np.logical_or.at(strong, component[candidate & (strength >= 0)], True)
-    size = np.bincount(component[candidate], minlength=count)
-    ridge = candidate & strong[component] & (size[component] >= MIN_POINTS)
+    np.logical_or.at(strong, component[is_candidate & (strength >= 0)], True)
+    size = np.bincount(component[is_candidate], minlength=count)
+    ridge = is_candidate & strong[component] & (size[component] >= MIN_POINTS)
 
     if ridge.any():
         gap, _ = cKDTree(points[ridge]).query(points)
