@@ -274,6 +274,8 @@ def filter_command(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(summary(source, figures))
     print(output)
+    if figures.get("lines_file"):
+        print(output.parent / figures["lines_file"])
     for texture in written_textures(output, figures):
         print(texture)
     if picture:
