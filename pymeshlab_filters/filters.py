@@ -289,6 +289,7 @@ def compute_selection_by_mahf_features_per_vertex(
     Returns
     -------
     figures : dict with ``features`` (vertices labelled), ``ridge`` (ridge vertices),
+        ``corners`` (corner vertices),
         ``lines`` (list of lists of vertex indices, in order along each line),
         ``spacing``, ``t``, ``vertices``, ``seconds`` and ``attributes``
 
@@ -296,8 +297,8 @@ def compute_selection_by_mahf_features_per_vertex(
     ------
     The vertex selection: the feature vertices (replacing any selection). Attributes
     ``<prefix>_feature`` (1 on a feature, else 0), ``<prefix>_ridge`` (1 on the thin
-    ridge) and ``<prefix>_feature_strength`` (``R²`` over the high threshold); quality is
-    the strength.
+    ridge), ``<prefix>_corner`` (1 where creases of two directions meet) and
+    ``<prefix>_feature_strength`` (``R²`` over the high threshold); quality is the strength.
     """
     started = time.perf_counter()
     prefix = _check_common(0.0, prefix, None)
@@ -314,9 +315,10 @@ def compute_selection_by_mahf_features_per_vertex(
                    for t_abs in times])
     directions = np.array([engine.direction(responses["normals", float(t_abs), 1], solver.e1,
                                             solver.e2, 1) for t_abs in times])
-    found = sharp_features(vertices, r2, directions, min_length=min_length)
+    found = sharp_features(vertices, r2, directions, normals=normals, min_length=min_length)
     attributes = {f"{prefix}_feature": found.label.astype(float),
                   f"{prefix}_ridge": found.ridge.astype(float),
+                  f"{prefix}_corner": found.corner.astype(float),
                   f"{prefix}_feature_strength": found.strength}
     _write_attributes(ms, attributes, f"{prefix}_feature_strength")
     ms.compute_selection_by_condition_per_vertex(condselect=f"{prefix}_feature > 0.5")
@@ -327,6 +329,7 @@ def compute_selection_by_mahf_features_per_vertex(
         "filter": "features", "t": times.tolist(), "t_edge": (times / h**2).tolist(),
         "mean_edge_length": h, "laplacian": solver.kernel.kind, "vertices": len(vertices),
         "features": int(found.label.sum()), "ridge": int(found.ridge.sum()),
+        "corners": int(found.corner.sum()),
         "lines": [line.tolist() for line in found.lines], "spacing": found.spacing,
         "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
     }

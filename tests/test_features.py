@@ -278,3 +278,37 @@ def test_a_crease_is_found_and_a_fillet_is_not():
     fillet = inner & (np.abs(vertices[:, 1]) < 0.15) & (np.abs(vertices[:, 0]) > 3 * spacing)
     assert label[crease].mean() > 0.9, label[crease].mean()
     assert label[fillet].mean() < 0.02, label[fillet].mean()
+    # one straight crease: no corner along it
+    corner = ms.current_mesh().vertex_custom_scalar_attribute_array("mahf_corner") > 0.5
+    assert not corner[inner].any()
+
+
+def corner_clusters(points: np.ndarray, radius: float) -> int:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                       shape=(len(points), len(points)))
+    return connected_components(graph, directed=False)[0]
+
+
+@pytest.mark.parametrize("shape", ["cloud", "cloud, estimated normals", "mesh"])
+def test_the_eight_corners_of_a_cube_are_labelled(cube, shape):
+    from scipy.spatial import cKDTree
+
+    points, normals, _, spacing = cube
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    if shape == "mesh":
+        ms, corners, spacing = box_mesh(), corners - 0.5, SIDE / 16
+    else:
+        ms = cloud_meshset(points, normals if shape == "cloud" else None)
+    figures = ms.compute_selection_by_mahf_features_per_vertex()
+    mesh = ms.current_mesh()
+    corner = mesh.vertex_custom_scalar_attribute_array("mahf_corner") > 0.5
+    at = mesh.vertex_matrix()[corner]
+    assert figures["corners"] == corner.sum() > 8
+    assert corner_clusters(at, 3 * spacing) == 8             # one group per corner
+    gap, nearest = cKDTree(corners).query(at)
+    assert len(set(nearest)) == 8 and gap.max() < 4 * spacing  # each at its corner

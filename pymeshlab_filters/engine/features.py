@@ -15,9 +15,13 @@ lines, as Canny's detector finds edges in images.
 4. Labels: the vertices within :data:`WIDTH` spacings of a ridge point. Lines: each ridge's
    minimum spanning tree (neighbours within :data:`CONNECT` spacings) cut into chains at its
    ends and forks; chains shorter than ``min_length`` spacings are dropped.
+5. Corners (given the normals): ridge points where the crease tangents around them span two
+   directions.
 
-The constants were fitted on the 7 point clouds of the PCEDNet benchmark sample
-(``benchmarks/features.py``), and on nothing else.
+The constants of steps 1–4 were fitted on the 7 point clouds of the PCEDNet benchmark sample
+(``benchmarks/features.py``), and on nothing else; the benchmark has no corner labels, so the
+corner constants come from a generated cube (corners 0.71, elsewhere under 0.04 at the 99th
+percentile).
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ CONNECT = 3.0     # ridge points link within this many spacings
 MIN_POINTS = 5    # fewer ridge points is noise, not a crease
 WIDTH = 0.8       # labels: within this many spacings of a ridge point
 MIN_LENGTH = 4.0  # lines shorter than this many spacings are fragments
+CORNER_RADIUS = 4.0  # spacings: the ridge neighbourhood whose crease directions are compared
+CORNER_RATIO = 0.25  # second over first eigenvalue of the crease tangents' tensor at a corner
 FLOOR = 1e-12     # R² below this fraction of the largest is no response at all
 CHUNK = 65536     # points whose neighbourhoods are held at once
 MIN_ANGLE = 20.0  # degrees: a shallower crease is not a sharp feature
@@ -50,6 +56,8 @@ class Features:
     """What :func:`sharp_features` found, for ``N`` vertices.
 
     ``label (N,) bool``: on a sharp feature; ``ridge (N,) bool``: the thin ridge itself;
+    ``corner (N,) bool``: ridge points where creases of different directions meet (all False
+    without normals);
     ``strength (N,)``: the scale-normalised ``R²`` (1 at the high threshold); ``scale (N,)
     int``: the index of the scale each vertex took; ``lines``: polylines, each an array of
     vertex indices in order; ``spacing``: the median distance to the nearest neighbour.
@@ -57,6 +65,7 @@ class Features:
 
     label: NDArray[np.bool_]
     ridge: NDArray[np.bool_]
+    corner: NDArray[np.bool_]
     strength: NDArray[np.float64]
     scale: NDArray[np.int64]
     spacing: float
@@ -86,8 +95,8 @@ def crease_r2(angle: float) -> float:
 
 
 def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
-                   min_length: float = MIN_LENGTH, min_angle: float = MIN_ANGLE,
-                   neighbours: int = NEIGHBOURS) -> Features:
+                   normals: ArrayLike | None = None, min_length: float = MIN_LENGTH,
+                   min_angle: float = MIN_ANGLE, neighbours: int = NEIGHBOURS) -> Features:
     """Label the vertices on sharp features and trace the crease lines.
 
     Parameters
@@ -96,6 +105,10 @@ def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
     r2 : (T, N) or (N,) float, ``R²`` of the normal field at each scale (k = 1)
     directions : (T, N, 3) or (N, 3) float, the direction of change at each scale (see
         :func:`pymeshlab_filters.engine.direction`)
+    normals : (N, 3) float, optional, unit normals: with them, corners are labelled where
+        the crease tangents ``normal × direction`` of the ridge points within
+        :data:`CORNER_RADIUS` spacings span two directions (the second eigenvalue of their
+        tensor over the first at least :data:`CORNER_RATIO`; 0 along a straight crease)
     min_length : float, lines shorter than this many spacings are dropped
     min_angle : float, degrees: creases shallower than this are not features (the high
         threshold is at least their ``R²``; a faceted cylinder's 6° creases stay out)
@@ -164,7 +177,29 @@ def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
     else:
         label = ridge.copy()
     lines = _lines(points, graph.tocsr(), ridge, min_length * spacing)
-    return Features(label, ridge, np.exp(strength), scale, spacing, lines)
+    corner = np.zeros(n, bool)
+    if normals is not None and ridge.any():
+        corner[_corners(points, np.asarray(normals, dtype=np.float64), direction, ridge,
+                        spacing)] = True
+    return Features(label, ridge, corner, np.exp(strength), scale, spacing, lines)
+
+
+def _corners(points: NDArray, normals: NDArray, direction: NDArray, ridge: NDArray[np.bool_],
+             spacing: float) -> NDArray[np.int64]:
+    """The ridge points whose neighbourhood of ridge points holds creases of two directions."""
+    keep = np.flatnonzero(ridge)
+    tangent = np.cross(normals[keep], direction[keep])
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    found = []
+    near = cKDTree(points[keep]).query_ball_point(points[keep], CORNER_RADIUS * spacing)
+    for i, members in enumerate(near):
+        if len(members) < 4:
+            continue
+        t = tangent[members]
+        values = np.linalg.eigvalsh(t.T @ t)
+        if values[1] >= CORNER_RATIO * max(values[2], 1e-300):
+            found.append(keep[i])
+    return np.asarray(found, dtype=np.int64)
 
 
 def _lines(points: NDArray, graph, ridge: NDArray[np.bool_], min_length: float
