@@ -12,7 +12,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Literal, NoReturn, get_args, get_origin
+from typing import Any, Literal, NoReturn, get_args, get_origin
 
 import numpy as np
 from pydantic import ValidationError
@@ -97,6 +97,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for the kernel (default: the cores this process may use)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the kernel's patches on the Dask cluster whose scheduler is at "
+                        "ADDRESS (tcp://host:8786; needs the 'dask' extra)")
     return p
 
 
@@ -179,6 +182,18 @@ def inputs(patterns: list[str]) -> list[Path]:
     return list(unique.values())
 
 
+def executor(args: argparse.Namespace) -> Any:
+    """``--workers N`` processes, or the client of the ``--scheduler`` cluster."""
+    if getattr(args, "scheduler", None):
+        if args.workers is not None:
+            raise ValueError("--workers and --scheduler exclude each other: a cluster has its "
+                             "own workers")
+        from .engine.parallel import cluster
+
+        return cluster(args.scheduler)
+    return args.workers
+
+
 def title_of(source: Path, figures: dict, params: RunParams) -> str:
     """A picture's title: the file, filter, signal, order, scales in the user's unit and
     their σ = sqrt(2 t) in the mesh's units, and the variant and centring when set."""
@@ -205,7 +220,7 @@ def filter_one(source: Path, output: Path, picture: Path | None, params: RunPara
             progress.write(f"mahf: {cost.describe()}")
 
     ms, figures = run(source, output, params, stage=progress, budget=show,
-                      workers=args.workers)
+                      workers=executor(args))
     if picture is not None:
         progress("save", 0.5)
         mesh = ms.current_mesh()

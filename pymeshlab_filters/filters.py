@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from . import engine
 from .attributes import set_vertex_attribute, set_vertex_colors
 from .engine.features import MIN_LENGTH, sharp_features
+from .engine.parallel import Workers, cluster
 from .signals import SIGNALS, vertex_signal
 
 T_UNITS = ("edge", "absolute")
@@ -99,6 +100,16 @@ def _check_common(beta: float, prefix: str, attribute: str | None) -> str:
     return prefix
 
 
+def _executor(workers: Workers, scheduler: str | None) -> Workers:
+    """``workers``, or the client of the Dask cluster at ``scheduler``."""
+    if scheduler is None:
+        return workers
+    if workers is not None:
+        raise ValueError("workers and scheduler exclude each other: a cluster has its own "
+                         "workers")
+    return cluster(scheduler)
+
+
 def _check_kernel(kernel: engine.HeatKernel | None, n: int, **settings: Any) -> None:
     """ValueError unless a given kernel is for ``n`` vertices with these settings."""
     if kernel is None:
@@ -115,8 +126,9 @@ def compute_scalar_by_mahf_per_vertex(
     ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
     t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "auto",
     method: str = "auto", variant: str = "paper", tol: float = 1e-4, centered: bool = False,
-    prefix: str = "mahf", progress: Progress | None = None, workers: int | None = None,
+    prefix: str = "mahf", progress: Progress | None = None, workers: Workers = None,
     kernel: engine.HeatKernel | None = None, attribute: str | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Multiscale anisotropic harmonic filter of a per-vertex signal; quality = ``R²``.
 
@@ -143,7 +155,10 @@ def compute_scalar_by_mahf_per_vertex(
         filter twice with different prefixes to keep both results (``attribute=``, its
         former name, still works with a DeprecationWarning)
     progress : callable(done, total), optional, called as kernel patches complete
-    workers : int, optional, processes for the kernel patches (default: the usable cores)
+    workers : int or distributed.Client, optional, processes for the kernel patches (default:
+        the usable cores), or a Dask cluster's client
+    scheduler : str, optional, the address of a Dask scheduler (``tcp://host:8786``): the
+        patches run on its cluster (instead of ``workers``)
     kernel : engine.HeatKernel, optional, already set up for this mesh with these
         ``laplacian``, ``method`` and ``tol`` (as :func:`pymeshlab_filters.pipeline.estimate`
         leaves it), so that its set-up is not done twice
@@ -167,6 +182,7 @@ def compute_scalar_by_mahf_per_vertex(
     """
     started = time.perf_counter()
     prefix = _check_common(beta, prefix, attribute)
+    workers = _executor(workers, scheduler)
     if signal not in SIGNALS and not signal.isidentifier():
         raise ValueError(f"unknown signal {signal!r}")
     mesh = ms.current_mesh()
@@ -268,7 +284,8 @@ def compute_selection_by_mahf_features_per_vertex(
     ms: pymeshlab.MeshSet, *, t: float | Sequence[float] = 1.0, t_unit: str = "edge",
     laplacian: str = "auto", method: str = "auto", tol: float = 1e-4, prefix: str = "mahf",
     colors: bool = False, min_length: float = MIN_LENGTH, progress: Progress | None = None,
-    workers: int | None = None, kernel: engine.HeatKernel | None = None,
+    workers: Workers = None, kernel: engine.HeatKernel | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Select the vertices on sharp features (creases) and trace the feature lines.
 
@@ -280,7 +297,7 @@ def compute_selection_by_mahf_features_per_vertex(
     ----------
     ms : pymeshlab.MeshSet, acts on its current mesh (vertex normals needed)
     t : float or sequence of float, the scales (default 1 h²: creases are thin)
-    t_unit, laplacian, method, tol, progress, workers, kernel : as
+    t_unit, laplacian, method, tol, progress, workers, kernel, scheduler : as
         :func:`compute_scalar_by_mahf_per_vertex`
     prefix : str, start of the attributes written
     colors : bool, also colour the vertices: red on features, light grey elsewhere
@@ -302,6 +319,7 @@ def compute_selection_by_mahf_features_per_vertex(
     """
     started = time.perf_counter()
     prefix = _check_common(0.0, prefix, None)
+    workers = _executor(workers, scheduler)
     mesh = ms.current_mesh()
     vertices, faces, normals = mesh_arrays(mesh)
     times, h = absolute_times(t, t_unit, vertices, faces)

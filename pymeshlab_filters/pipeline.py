@@ -16,6 +16,7 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
+from .engine.parallel import Workers, worker_count
 from .filters import (
     compute_scalar_by_mahf_per_vertex,
     compute_scalar_by_mhw_per_vertex,
@@ -100,7 +101,7 @@ def _channels(mesh: pymeshlab.Mesh, signal: str, centered: bool) -> int:
     return count + int(centered)
 
 
-def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = None
+def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = None
              ) -> Estimate:
     """What a run will cost, from the kernel's own set-up (Laplacian, merged nodes, spectral
     bound), which the returned estimate keeps for the filter to use.
@@ -114,6 +115,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
     mesh = ms.current_mesh()
     n = mesh.vertex_number()
     workers = workers or engine.default_workers()
+    processes = worker_count(workers)
     vertices = mesh.vertex_matrix()
     faces = mesh.face_matrix() if mesh.face_number() else None
     scale = engine.mean_edge_length(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
@@ -142,18 +144,19 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: int | None = 
     else:
         rows = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
     products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * channels * (1 + params.k)
-    seconds = (rows + products) / workers + SECONDS_PER_VERTEX * n + cloud
+    seconds = (rows + products) / processes + SECONDS_PER_VERTEX * n + cloud
     return Estimate(n, float(supports.max()), seconds, method, degree, coverage, kernel)
 
 
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         stage: Stage | None = None, budget: Callable[[Estimate], None] | None = None,
-        workers: int | None = None) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
+        workers: Workers = None) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
     """Load, clean, compute normals, filter and save; returns the MeshSet and the figures.
 
     ``stage(name, fraction)`` is told the progress: a stage name from :data:`STAGES` and the
     fraction of it done. ``budget(estimate)`` is shown the :class:`Estimate` before the
-    filter runs, and may refuse it by raising. ``workers``: processes for the kernel's
+    filter runs, and may refuse it by raising. ``workers``: processes, or a Dask cluster's
+    ``distributed.Client``, for the kernel's
     patches (default: the cores this process may use).
     """
     report = stage or (lambda name, fraction: None)

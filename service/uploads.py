@@ -272,7 +272,9 @@ def text_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
                                            "bytes")
                 if _CONTROL.search(raw):
                     raise UploadError(400, f"{what} line {number} has a control character")
-                yield number, raw.decode("utf-8", "surrogateescape")
+                text = raw.decode("utf-8", "surrogateescape")
+                if text.split():  # not only white space (U+0085 and U+00A0 are, to split)
+                    yield number, text
             if not chunk:
                 return
 

@@ -288,8 +288,12 @@ def test_generated_stl_off_and_point_clouds_are_refused_or_accepted_never_an_err
               b"vertex 0 1 0\nendloop\nendfacet\nendsolid\n"),
     ("m.off", b"OFF\n  \n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
     ("m.xyz", b"1 2 3\n  \n4 5 6\n"),
+    ("m.mtl", "newmtl a\n\u0085\nmap_Kd t.png\n".encode()),  # white space to str.split
 ])
 def test_lines_of_white_space_are_dropped_not_a_500(tmp_path, name, body):
     """A line of spaces once reached ``words[0]`` of an empty split: an IndexError, a 500."""
-    write(tmp_path, {name: body})
+    files = {name: body}
+    if name.endswith(".mtl"):
+        files.update({"m.obj": b"mtllib m.mtl\n" + TRIANGLE, "t.png": PNG})
+    write(tmp_path, files)
     assert b"\n  \n" not in (tmp_path / name).read_bytes()

@@ -55,7 +55,7 @@ from .expm import (
 )
 from .geometry import as_vertices, mean_edge_length
 from .laplacian import KINDS, laplacian
-from .parallel import default_workers, map_patches
+from .parallel import default_workers, is_client, map_patches
 from .patches import Patch, hop_levels, make_patch, spatial_clusters
 
 METHODS = ("auto", "exact", "chebyshev", "rational")
@@ -142,8 +142,9 @@ class HeatKernel:
     cluster_size : int, optional
         Rows computed together (one patch); by default 64 for ``"chebyshev"`` (sparse times
         dense blocks) and 128 for ``"rational"`` (whose cost is the factorizations).
-    workers : int, optional
-        Processes for the patches (default: the cores this process may use).
+    workers : int or distributed.Client, optional
+        Processes for the patches (default: the cores this process may use), or a Dask
+        cluster's client (see :mod:`.parallel`).
 
     Attributes
     ----------
@@ -195,12 +196,21 @@ class HeatKernel:
         self.accuracy = float(accuracy)
         self.method = method
         self.cluster_size = cluster_size
-        self.workers = default_workers() if workers is None else int(workers)
+        self.workers = workers if is_client(workers) else (
+            default_workers() if workers is None else int(workers))
         self._tree: cKDTree | None = None
         self._local_bounds: bool | None = None
         self._lookup: NDArray[np.int64] | None = None
         self._renumbered: tuple[sp.csr_matrix, NDArray[np.int64]] | None = None
         self._eig: tuple[NDArray, NDArray] | None = None
+
+
+    def __getstate__(self) -> dict:
+        """Pickled (sent to a cluster's workers) without the cluster's client."""
+        state = self.__dict__.copy()
+        if is_client(state.get("workers")):
+            state["workers"] = 1
+        return state
 
     def _set_operator(self, kind: str, L: sp.spmatrix, M: NDArray, stiffness_limit: float
                       ) -> None:

@@ -1,13 +1,16 @@
-"""The one seam through which patch work is spread over processes.
+"""The one seam through which patch work is spread over processes, or over a cluster.
 
-``map_patches(function, context, items)`` yields ``function(context, item)`` for each item, in
-order. Locally it forks worker processes that inherit ``context`` (no copy of the mesh is sent)
-and run single-threaded BLAS; a distributed executor can replace this function without touching
-the numerics, as long as ``function`` and the items can be shipped.
+``map_patches(function, context, items, workers)`` yields ``function(context, item)`` for each
+item, in order. ``workers`` is a number of local processes, forked so that they inherit
+``context`` (no copy of the mesh is sent) and run single-threaded BLAS; or a
+``distributed.Client`` of a Dask cluster, to which ``context`` is sent once (scattered to every
+worker) and the items as tasks, a bounded number in flight, so that the client holds only
+the results not yet yielded. A task lost with its worker is run again by Dask.
 """
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 import sys
@@ -19,6 +22,45 @@ Item = TypeVar("Item")
 Result = TypeVar("Result")
 
 _CONTEXT: dict[str, Any] = {}
+# a cluster's work is cut into about this many tasks per worker thread (patches per task
+# follow): fewer round trips to the scheduler, still a balanced load
+TASKS_PER_THREAD = 8
+
+
+Workers = Any  # an int, or a distributed.Client
+
+
+def is_client(workers: Any) -> bool:
+    """Whether ``workers`` is a Dask ``distributed.Client`` (anything that scatters and
+    submits)."""
+    return hasattr(workers, "scatter") and hasattr(workers, "submit")
+
+
+def worker_count(workers: Workers) -> int:
+    """Processes (or cluster threads) the work is spread over."""
+    if workers is None:
+        return default_workers()
+    if is_client(workers):
+        return max(1, sum(workers.nthreads().values()))
+    return int(workers)
+
+
+@functools.lru_cache(maxsize=4)
+def cluster(address: str) -> Any:
+    """A ``distributed.Client`` of the Dask scheduler at ``address`` (``tcp://host:8786``),
+    one per address for the process's life.
+
+    Raises ValueError naming the address when the scheduler does not answer within 10 s.
+    """
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ValueError("a Dask scheduler needs the distributed package: pip install "
+                         "'pymeshlab-mahf[dask]'") from None
+    try:
+        return Client(address, timeout=10, set_as_default=False)
+    except OSError as error:
+        raise ValueError(f"no Dask scheduler answers at {address}: {error}") from None
 
 
 def default_workers() -> int:
@@ -58,17 +100,72 @@ def _run(item: Any) -> Any:
     return _CONTEXT["function"](_CONTEXT["context"], item)
 
 
+def _apply(function: Callable, context: Any, items: Sequence[Any]) -> list[Any]:
+    """One task on a Dask worker: several patches, with single-threaded BLAS as in the local
+    pool (limited once per worker process: threadpoolctl takes milliseconds a call)."""
+    if not _CONTEXT.get("limited"):
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+        _CONTEXT["limited"] = True
+    return [function(context, item) for item in items]
+
+
+def _map_cluster(function: Callable, context: Any, items: Sequence[Any], client: Any,
+                 in_flight: int, per_task: int) -> Iterator[Any]:
+    from distributed import as_completed
+
+    # a list of one: scatter would split a tuple or list context into pieces
+    (shared,) = client.scatter([context], broadcast=True, hash=False)
+    pending = iter(enumerate(items[start:start + per_task]
+                             for start in range(0, len(items), per_task)))
+    index: dict[str, int] = {}
+    running = as_completed(loop=client.loop)
+
+    def submit_next() -> None:
+        for number, item in pending:
+            future = client.submit(_apply, function, shared, item, pure=False)
+            index[future.key] = number
+            running.add(future)
+            return
+
+    for _ in range(in_flight):
+        submit_next()
+    done: dict[int, Any] = {}
+    following = 0
+    try:
+        for future in running:
+            done[index.pop(future.key)] = future.result()
+            future.release()
+            submit_next()
+            while following in done:
+                yield from done.pop(following)
+                following += 1
+    finally:
+        for future in list(running.futures):
+            future.cancel()
+        shared.release()
+
+
 def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Sequence[Item],
-                workers: int | None = None) -> Iterator[Result]:
-    """``function(context, item)`` for every item, in order, over ``workers`` processes.
+                workers: Workers = None) -> Iterator[Result]:
+    """``function(context, item)`` for every item, in order, over ``workers``.
 
     Parameters
     ----------
     function : a module-level function (picklable by name)
-    context : anything; inherited by forked workers, never pickled
+    context : anything; inherited by forked workers, never pickled locally; scattered once
+        to a cluster's workers
     items : sequence of picklable work descriptions
-    workers : int, default :func:`default_workers`
+    workers : int (local processes, default :func:`default_workers`) or a
+        ``distributed.Client`` (tasks of several patches, :data:`TASKS_PER_THREAD` a
+        cluster thread, at most 4 a thread in flight)
     """
+    if is_client(workers):
+        threads = worker_count(workers)
+        yield from _map_cluster(function, context, items, workers, in_flight=4 * threads,
+                                per_task=max(1, len(items) // (TASKS_PER_THREAD * threads)))
+        return
     workers = default_workers() if workers is None else workers
     fork_ok = "fork" in multiprocessing.get_all_start_methods()
     if workers <= 1 or len(items) < 2 * workers or not fork_ok:

@@ -1,0 +1,115 @@
+"""The kernel's patches on a real Dask cluster on loopback: a scheduler and two worker
+processes (``dask scheduler`` / ``dask worker``), the same result as the local processes, and
+a worker killed in the middle of a run."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import load_sample, sphere_mesh
+from plyfile import PlyData
+from test_service import free_port
+
+from pymeshlab_filters import engine
+from pymeshlab_filters.cli import main
+from pymeshlab_filters.engine.parallel import cluster
+
+pytestmark = pytest.mark.slow
+DASK = str(Path(sys.executable).parent / "dask")
+
+
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory):
+    """A scheduler and two single-threaded workers, as separate processes."""
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    folder = tmp_path_factory.mktemp("dask")
+    processes = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port",
+                                   str(port), "--no-dashboard"], cwd=folder,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    for _ in range(2):
+        processes.append(subprocess.Popen(
+            [DASK, "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny",
+             "--local-directory", str(folder)], cwd=folder, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL))
+    client = cluster(address)
+    client.wait_for_workers(2, timeout=60)
+    yield address, client, processes
+    client.close()
+    for process in processes:
+        process.kill()
+        process.wait()
+
+
+@pytest.fixture(scope="module")
+def bunny():
+    vertices, faces, normals = load_sample("bunny.obj")
+    t = 10 * engine.mean_edge_length(vertices, faces) ** 2
+    local = engine.MahfSolver(vertices, faces, normals, workers=2).responses(
+        {"n": normals}, t, 1)["n", t, 1]
+    return vertices, faces, normals, t, local
+
+
+def test_the_cluster_gives_the_local_result(scheduler, bunny):
+    _, client, _ = scheduler
+    vertices, faces, normals, t, local = bunny
+    done = []
+    solver = engine.MahfSolver(vertices, faces, normals, workers=client)
+    remote = solver.responses({"n": normals}, t, 1,
+                              progress=lambda k, total: done.append((k, total)))["n", t, 1]
+    assert len(vertices) == 28088
+    np.testing.assert_allclose(remote, local, rtol=0, atol=1e-12)
+    assert done[-1][0] == done[-1][1] > 100   # progress as today, patch by patch
+
+
+def test_a_worker_killed_in_the_middle_leaves_the_result_whole(scheduler, bunny):
+    _, client, processes = scheduler
+    vertices, faces, normals, t, local = bunny
+    killed = threading.Event()
+
+    def progress(done: int, total: int) -> None:
+        if done >= total // 5 and not killed.is_set():
+            killed.set()
+            processes[1].send_signal(signal.SIGKILL)  # one of the two workers
+
+    solver = engine.MahfSolver(vertices, faces, normals, workers=client)
+    remote = solver.responses({"n": normals}, t, 1, progress=progress)["n", t, 1]
+    assert killed.is_set() and processes[1].wait(timeout=10) == -signal.SIGKILL
+    np.testing.assert_allclose(remote, local, rtol=0, atol=1e-12)
+    # the cluster goes on with the worker left
+    assert len(client.scheduler_info()["workers"]) == 1
+
+
+def test_the_command_runs_on_a_scheduler(scheduler, tmp_path, capsys):
+    address, _, _ = scheduler
+    vertices, faces = sphere_mesh(3)
+    source = tmp_path / "sphere.obj"
+    source.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
+                      + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    for name, extra in (("local.ply", []), ("cluster.ply", ["--scheduler", address])):
+        assert main([str(source), "-o", str(tmp_path / name), "--no-png", "--json", "--t", "3",
+                     *extra]) == 0
+        json.loads(capsys.readouterr().out)
+    a, b = (PlyData.read(str(tmp_path / name))["vertex"]["quality"]
+            for name in ("local.ply", "cluster.ply"))
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+    assert main([str(source), "--scheduler", address, "--workers", "2"]) == 1
+    assert capsys.readouterr().err.strip() == (
+        "mahf: error: --workers and --scheduler exclude each other: a cluster has its own "
+        "workers")
+
+
+def test_no_scheduler_at_the_address_is_one_clear_error():
+    port = free_port()
+    started = time.monotonic()
+    with pytest.raises(ValueError, match=rf"^no Dask scheduler answers at tcp://127.0.0.1:{port}"):
+        cluster(f"tcp://127.0.0.1:{port}")
+    assert time.monotonic() - started < 30
