@@ -213,14 +213,13 @@ def title_of(source: Path, figures: dict, params: RunParams) -> str:
 
 
 def filter_one(source: Path, output: Path, picture: Path | None, params: RunParams,
-               args: argparse.Namespace, progress: ProgressBar) -> dict:
+               args: argparse.Namespace, progress: ProgressBar, workers: Any) -> dict:
     """One input: run, save, render; returns the figures."""
     def show(cost) -> None:
         if not args.quiet and cost.seconds > 5:
             progress.write(f"mahf: {cost.describe()}")
 
-    ms, figures = run(source, output, params, stage=progress, budget=show,
-                      workers=executor(args))
+    ms, figures = run(source, output, params, stage=progress, budget=show, workers=workers)
     if picture is not None:
         progress("save", 0.5)
         mesh = ms.current_mesh()
@@ -252,6 +251,7 @@ def filter_command(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         print(f"mahf: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
         return 2
+    workers = executor(args)
     sources = inputs(args.input) if args.input else [bundled_mesh()]
     batch = len(sources) > 1 or any(Path(p).is_dir() or (glob.has_magic(p) and not
                                                           Path(p).exists())
@@ -268,7 +268,7 @@ def filter_command(args: argparse.Namespace) -> int:
                   "folder", file=sys.stderr)
             return 2
         folder.mkdir(parents=True, exist_ok=True)
-        return batch_command(sources, folder, suffix, params, args)
+        return batch_command(sources, folder, suffix, params, args, workers)
     source = sources[0]
     if args.output and (Path(args.output).is_dir() or args.output.endswith(("/", os.sep))):
         Path(args.output).mkdir(parents=True, exist_ok=True)
@@ -279,7 +279,7 @@ def filter_command(args: argparse.Namespace) -> int:
                                         output.with_suffix(".png"))
     progress = ProgressBar(not args.quiet, sys.stderr.isatty())
     try:
-        figures = filter_one(source, output, picture, params, args, progress)
+        figures = filter_one(source, output, picture, params, args, progress, workers)
     finally:
         progress.close()
     if args.json:
@@ -307,7 +307,7 @@ def written_textures(output: Path, figures: dict) -> list[Path]:
 
 
 def batch_command(sources: list[Path], folder: Path, suffix: str, params: RunParams,
-                  args: argparse.Namespace) -> int:
+                  args: argparse.Namespace, workers: Any) -> int:
     """Filter every input into ``folder``, going on past failures; print a table (file,
     vertices, seconds, status) and return 1 if any failed."""
     rows: list[tuple[str, str, str, str]] = []
@@ -328,7 +328,7 @@ def batch_command(sources: list[Path], folder: Path, suffix: str, params: RunPar
         progress = ProgressBar(not args.quiet, sys.stderr.isatty())
         started = time.perf_counter()
         try:
-            figures = filter_one(source, output, picture, params, args, progress)
+            figures = filter_one(source, output, picture, params, args, progress, workers)
         except KeyboardInterrupt:
             raise
         except Exception as error:  # one bad file does not stop the batch

@@ -29,6 +29,7 @@ from mahf.formats import (
 )
 
 from .attributes import set_vertex_colors
+from .render import colour_range
 
 if TYPE_CHECKING:
     from PIL import Image
@@ -43,7 +44,12 @@ PLACEHOLDER = "dummy.png"
 
 
 class TextureWarning(UserWarning):
-    """A texture the mesh names is missing or unreadable: the mesh is read without it."""
+    """A texture the mesh names is missing or unreadable (the mesh is read without it), or
+    one of several is read. ``reason`` says what, without the consequence."""
+
+    def __init__(self, reason: str, consequence: str = "the mesh is read without it") -> None:
+        super().__init__(f"{reason}; {consequence}")
+        self.reason = reason
 
 
 def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
@@ -127,6 +133,20 @@ def _lines(path: Path, keyword: bytes) -> list[str]:
         return [m.group(1).decode("utf-8", "surrogateescape") for m in pattern.finditer(data)]
 
 
+def _ply_header_words(path: Path, keyword: str, *, whole: bool = False) -> list[str]:
+    """Of each PLY header line starting with ``keyword``: its last word (a property's
+    name), or all that follows the keyword with ``whole``; read from the first 64 KiB."""
+    with open(path, "rb") as handle:
+        head = handle.read(65536)
+    header = head[: head.find(b"end_header")].decode("utf-8", "surrogateescape")
+    out = []
+    for line in header.splitlines():
+        words = line.split(None, 1)
+        if len(words) == 2 and words[0] == keyword:
+            out.append(words[1].strip() if whole else words[1].split()[-1])
+    return out
+
+
 def texture_references(path: str | Path) -> list[tuple[str, str, Path | None]]:
     """The textures an OBJ (through its ``mtllib`` and ``map_Kd``) or a PLY (``comment
     TextureFile``) names, in order: ``(name as written, the file naming it, the file found
@@ -135,13 +155,10 @@ def texture_references(path: str | Path) -> list[tuple[str, str, Path | None]]:
     folder = path.parent
     out: list[tuple[str, str, Path | None]] = []
     if path.suffix.lower() == ".ply":
-        with open(path, "rb") as handle:
-            head = handle.read(65536)
-        header = head[: head.find(b"end_header")].decode("utf-8", "surrogateescape")
-        for line in header.splitlines():
-            words = line.split(None, 2)
-            if len(words) == 3 and words[0] == "comment" and words[1].lower() == "texturefile":
-                name = bare(words[2])
+        for rest in _ply_header_words(path, "comment", whole=True):
+            words = rest.split(None, 1)
+            if len(words) == 2 and words[0].lower() == "texturefile":
+                name = bare(words[1])
                 out.append((name, path.name, _find(folder, name)))
         return out
     if path.stat().st_size == 0:
@@ -191,14 +208,13 @@ def read_textures(ms: pymeshlab.MeshSet, path: Path) -> None:
     references = texture_references(path)
     for name, named_by, found in references:
         if found is None:
-            warnings.warn(f"texture {name!r} (named by {named_by}) is not beside "
-                          f"{path.name}; the mesh is read without it", TextureWarning,
-                          stacklevel=3)
+            warnings.warn(TextureWarning(f"texture {name!r} (named by {named_by}) is not "
+                                         f"beside {path.name}"), stacklevel=3)
             continue
         try:
             image = read_texture(found)
         except ValueError as error:
-            warnings.warn(f"{error}; the mesh is read without it", TextureWarning, stacklevel=3)
+            warnings.warn(TextureWarning(str(error)), stacklevel=3)
             continue
         with tempfile.TemporaryDirectory() as scratch:
             # pymeshlab keeps the image and writes it on save, under this name
@@ -206,8 +222,8 @@ def read_textures(ms: pymeshlab.MeshSet, path: Path) -> None:
             image.save(png)
             ms.set_texture_per_mesh(textname=str(png))
         if len(references) > 1:
-            warnings.warn(f"{path.name} names {len(references)} textures: it is read with "
-                          f"{name!r} only", TextureWarning, stacklevel=3)
+            warnings.warn(TextureWarning(f"{path.name} names {len(references)} textures",
+                                         f"it is read with {name!r} only"), stacklevel=3)
         return
 
 
@@ -344,11 +360,9 @@ def quality_colors(quality: NDArray, *, colormap: str = "viridis",
     MeshLab's quality mapper; and the range used."""
     from matplotlib import colormaps
 
-    low, high = np.percentile(quality, percentiles)
-    if high <= low:
-        high = low + 1.0
+    low, high = colour_range(quality, percentiles)
     rgba = colormaps[colormap](np.clip((quality - low) / (high - low), 0.0, 1.0))
-    return rgba, float(low), float(high)
+    return rgba, low, high
 
 
 def colour_by_quality(ms: pymeshlab.MeshSet, *, colormap: str = "viridis",
@@ -486,13 +500,12 @@ def load_result(path: str | Path) -> pymeshlab.MeshSet:
     """
     path = Path(path)
     if path.suffix.lower() != ".glb":
-        ms = load_mesh(path)
-        if path.suffix.lower() == ".ply" and not any(
+        if path.suffix.lower() == ".ply" and path.is_file() and not any(
                 name.startswith(("mahf_", "mhw_")) or "_r2_" in name or "_w2_" in name
-                for name in extra_ply_properties(path)):
+                for name in _ply_header_words(path, "property")):
             raise ValueError(f"{path.name} holds no filter result (no per-vertex attribute "
                              "such as mahf_r2_t10)")
-        return ms
+        return load_mesh(path)
     return _load_glb(path)
 
 

@@ -148,6 +148,46 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
     return Estimate(n, float(supports.max()), seconds, method, degree, coverage, kernel)
 
 
+@dataclass
+class Prepared:
+    """A mesh loaded, cleaned and estimated, before the filter: what :func:`run` and the
+    service's ``/v1/estimate`` share."""
+
+    ms: pymeshlab.MeshSet
+    cleaning: list[dict[str, Any]]
+    signal: str
+    cost: Estimate
+    # what the user should know: the texture warnings, then a wide kernel
+    notes: list[str]
+    # the reasons of the texture warnings ("texture 'x.jpg' (named by m.mtl) is not beside …")
+    textures: list[str]
+
+
+def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = None,
+            workers: Workers = None) -> Prepared:
+    """Load (texture warnings collected, not shown), clean, choose the signal and estimate
+    the cost; see :func:`run`."""
+    report = stage or (lambda name, fraction: None)
+    report("load", 0.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TextureWarning)
+        ms = load_mesh(input_path)
+    found = [w.message for w in caught if issubclass(w.category, TextureWarning)]
+    report("clean", 0.0)
+    cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
+                          repair_non_manifold=params.repair_non_manifold)
+    signal = params.signal or default_signal(ms.current_mesh())
+    cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
+    notes = [str(message) for message in found]
+    if cost.coverage > WIDE_KERNEL:
+        notes.append(f"t = {max(params.t):g}{' h²' if params.t_unit == 'edge' else ''}: the "
+                     f"kernel's 2σ disc covers about {100 * cost.coverage:.0f}% of the "
+                     "surface, so R² describes the whole shape more than its local "
+                     "variation; a smaller t is local")
+    return Prepared(ms, cleaning, signal, cost, notes,
+                    [getattr(message, "reason", str(message)) for message in found])
+
+
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         stage: Stage | None = None, budget: Callable[[Estimate], None] | None = None,
         workers: Workers = None) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
@@ -156,29 +196,17 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     ``stage(name, fraction)`` is told the progress: a stage name from :data:`STAGES` and the
     fraction of it done. ``budget(estimate)`` is shown the :class:`Estimate` before the
     filter runs, and may refuse it by raising. ``workers``: processes, or a Dask cluster's
-    ``distributed.Client``, for the kernel's
-    patches (default: the cores this process may use).
+    ``distributed.Client``, for the kernel's patches (default: the cores this process may
+    use).
     """
     report = stage or (lambda name, fraction: None)
     started = time.perf_counter()
-    report("load", 0.0)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", TextureWarning)
-        ms = load_mesh(input_path)
-    textures = [str(w.message) for w in caught if issubclass(w.category, TextureWarning)]
-    notes = list(textures)
-    report("clean", 0.0)
-    cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
-                          repair_non_manifold=params.repair_non_manifold)
-    signal = params.signal or default_signal(ms.current_mesh())
-    cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
-    if cost.coverage > WIDE_KERNEL:
-        notes.append(f"t = {max(params.t):g}{' h²' if params.t_unit == 'edge' else ''}: the "
-                     f"kernel's 2σ disc covers about {100 * cost.coverage:.0f}% of the "
-                     "surface, so R² describes the whole shape more than its local "
-                     "variation; a smaller t is local")
-    for note in notes:
-        warnings.warn(note, TextureWarning if note in textures else MahfWarning, stacklevel=2)
+    ready = prepare(input_path, params, stage=report, workers=workers)
+    ms, cost, signal, notes, textures = (ready.ms, ready.cost, ready.signal, ready.notes,
+                                         ready.textures)
+    for number, note in enumerate(notes):
+        warnings.warn(note, TextureWarning if number < len(textures) else MahfWarning,
+                      stacklevel=2)
     if budget is not None:
         budget(cost)
     found = None
@@ -200,8 +228,8 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         figures = function(ms, **keywords)
     except ValueError:
         if textures and signal in ("luminance", "fusion"):  # say why there is no texture
-            raise ValueError(f"signal {signal!r} needs the mesh's texture: "
-                             f"{textures[0].split('; the mesh')[0]}") from None
+            raise ValueError(f"signal {signal!r} needs the mesh's texture: {textures[0]}"
+                             ) from None
         raise
     report("save", 0.0)
     if found is not None:
@@ -212,7 +240,7 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
                        lines_file=lines.name)
     save_result(ms, output_path, figures["attributes"], colors=params.colors)
     report("save", 1.0)
-    figures["cleaning"] = cleaning
+    figures["cleaning"] = ready.cleaning
     figures["estimate"] = {"support": cost.support, "seconds": cost.seconds}
     figures["faces"] = ms.current_mesh().face_number()
     figures["warnings"] = notes

@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .engine import mean_edge_length
+
 VIEWS = {
     # name: (direction towards the camera, up); "auto" is chosen from the shape
     "auto": None,
@@ -65,15 +67,6 @@ def vertex_normals(vertices: NDArray, faces: NDArray) -> NDArray[np.float64]:
         np.add.at(normals, faces[:, corner], face_normal)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     return normals / np.where(length > 0, length, 1.0)
-
-
-def point_spacing(points: NDArray) -> float:
-    """The median distance from a point to its nearest neighbour."""
-    from scipy.spatial import cKDTree
-
-    sample = points[:: max(1, len(points) // 20000)]
-    distance, _ = cKDTree(points).query(sample, k=2)
-    return float(np.median(distance[:, 1])) if len(points) > 1 else 1.0
 
 
 def colour_range(values: NDArray, percentiles: tuple[float, float]) -> tuple[float, float]:
@@ -198,7 +191,7 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
     else:
         order = np.argsort(points[:, 2])
         # discs DISC_SPACINGS spacings wide; the axes span about 0.8 of the figure's width
-        pixels = DISC_SPACINGS * point_spacing(vertices) / (2 * span) * 0.8 * size * dpi
+        pixels = DISC_SPACINGS * mean_edge_length(vertices) / (2 * span) * 0.8 * size * dpi
         diameter = max(pixels * 72.0 / dpi, 0.5)
         axes.scatter(points[order, 0], points[order, 1], c=colours[order], s=diameter**2,
                      linewidths=0, marker="o")

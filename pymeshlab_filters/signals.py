@@ -10,6 +10,7 @@ import pymeshlab
 from numpy.typing import NDArray
 
 from .engine import face_areas
+from .io import has_colors
 
 SIGNALS = ("normals", "luminance", "fusion", "quality")
 # Rec. 709 luma weights of gamma-encoded R, G, B.
@@ -119,11 +120,9 @@ def luminance(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
     """
     if mesh.textures() and mesh.face_number() > 0:
         return texture_luminance(mesh)
-    if mesh.has_vertex_color():
-        colours = mesh.vertex_color_matrix()[:, :3]
-        # pymeshlab gives every mesh built from arrays white colours: constant is no signal
-        if np.ptp(colours, axis=0).max() > 0:
-            return np.clip(colours, 0.0, 1.0) @ REC709
+    # pymeshlab gives every mesh built from arrays white colours: constant is no signal
+    if has_colors(mesh):
+        return np.clip(mesh.vertex_color_matrix()[:, :3], 0.0, 1.0) @ REC709
     raise ValueError("signal 'luminance' needs a texture or vertex colours that vary; the "
                      "mesh has neither")
 

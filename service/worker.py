@@ -16,7 +16,6 @@ import shutil
 import signal
 import time
 import traceback
-import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -32,14 +31,6 @@ ESTIMATE = "estimate"
 
 class TooLongError(ValueError):
     """The estimate is over a synchronous request's time limit (413: use /v1/jobs)."""
-
-
-class _StopAtEstimateError(Exception):
-    """Stops a run at its estimate (``/v1/estimate``)."""
-
-    def __init__(self, cost: Any) -> None:
-        super().__init__("estimated")
-        self.cost = cost
 
 
 def estimate_of(cost: Any, notes: list[str]) -> dict[str, Any]:
@@ -100,7 +91,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
         threadpool_limits(1)
         from mahf.params import RunParams
         from pymeshlab_filters.io import save_result
-        from pymeshlab_filters.pipeline import Estimate, run
+        from pymeshlab_filters.pipeline import Estimate, prepare, run
 
         progress = _Progress(database, job_id)
         options = RunParams.model_validate(params)
@@ -122,25 +113,14 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
                     "'laguerre'")
 
         if output_format == ESTIMATE:
-            def stop_at_estimate(cost: Estimate) -> None:
-                raise _StopAtEstimateError(cost)
-
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                try:
-                    run(source, work / "unused.ply", options, stage=progress,
-                        budget=stop_at_estimate, workers=workers)
-                except _StopAtEstimateError as done:
-                    notes = [str(w.message) for w in caught]
-                    answer = estimate_of(done.cost, notes)
-                    try:  # what a job would be told
-                        check_support(done.cost)
-                        answer["refusal"] = None
-                    except ValueError as refusal:
-                        answer["refusal"] = str(refusal)
-                    status = {"ok": True, "estimate": answer}
-                else:  # run always shows its estimate before it filters
-                    raise RuntimeError("the run did not stop at its estimate")
+            ready = prepare(source, options, stage=progress, workers=workers)
+            answer = estimate_of(ready.cost, ready.notes)
+            try:  # what a job would be told
+                check_support(ready.cost)
+                answer["refusal"] = None
+            except ValueError as refusal:
+                answer["refusal"] = str(refusal)
+            status = {"ok": True, "estimate": answer}
         else:
             # the PLY is the result of record (the page views it); another format beside it
             ply = work / "result.ply"

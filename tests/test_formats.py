@@ -20,9 +20,10 @@ import pymeshlab_filters
 from mahf.params import RunParams
 from pymeshlab_filters.attributes import has_vertex_attribute
 from pymeshlab_filters.cli import main, title_of
+from pymeshlab_filters.engine import mean_edge_length
 from pymeshlab_filters.io import load_mesh, load_result, read_points, save_result
 from pymeshlab_filters.pipeline import run
-from pymeshlab_filters.render import bar_label, point_spacing, render, view_matrix
+from pymeshlab_filters.render import bar_label, render, view_matrix
 from pymeshlab_filters.signals import luminance
 
 
@@ -394,7 +395,7 @@ def test_shading_is_smooth_across_triangles(tmp_path):
 def test_points_are_discs_that_cover_the_surface(tmp_path):
     x, y = np.meshgrid(np.arange(20) * 0.1, np.arange(20) * 0.1)
     grid = np.stack([x.ravel(), y.ravel(), np.zeros(400)], axis=1)
-    assert point_spacing(grid) == pytest.approx(0.1)
+    assert mean_edge_length(grid) == pytest.approx(0.1)  # the spacing the discs use
     path = render(grid, None, np.zeros(400), tmp_path / "p.png", view="front")
     image = np.asarray(Image.open(path).convert("L"), dtype=float)
     # discs 1.5 spacings wide leave no white between the points of a square grid (1 would

@@ -341,8 +341,14 @@ function renderJob(job) {
   item.status.textContent = job.state === 'running' ? `${job.stage || 'starting'} ${Math.round(100 * (job.progress || 0))}%`
     : job.state === 'failed' ? `failed: ${job.error}` : job.state;
   item.li.dataset.state = job.state;
+  // the buttons change with the kind of state only: rebuilt on every poll, a focused Cancel
+  // would lose the keyboard's focus
+  const active = ['queued', 'running'].includes(job.state);
+  const kind = active ? 'active' : job.state;
+  if (item.kind === kind) return;
+  item.kind = kind;
   const buttons = [];
-  if (['queued', 'running'].includes(job.state)) {
+  if (active) {
     const cancel = document.createElement('button');
     cancel.type = 'button';
     cancel.textContent = 'Cancel';
