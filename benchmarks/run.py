@@ -26,11 +26,12 @@ from pathlib import Path
 MESHES = ("bunny10k_textured.obj", "bunny.obj", "rangemaps/face000.ply")
 
 
-def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
+def load(mesh: str) -> tuple:
+    """``NAME`` or ``NAME@K`` (subdivided K times), cleaned, with normals:
+    ``(vertices (N, 3), faces (F, 3), normals (N, 3))``."""
     import pymeshlab
 
     import pymeshlab_filters
-    from pymeshlab_filters import engine
     from pymeshlab_filters.samples import bundled_mesh
 
     name, _, times = mesh.partition("@")
@@ -42,7 +43,13 @@ def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
                                                 threshold=pymeshlab.PercentageValue(0))
     pymeshlab_filters.preprocess(ms)
     m = ms.current_mesh()
-    vertices, faces, normals = m.vertex_matrix(), m.face_matrix(), m.vertex_normal_matrix()
+    return m.vertex_matrix(), m.face_matrix(), m.vertex_normal_matrix()
+
+
+def case(mesh: str, t_edge: float, variant: str, laplacian: str) -> dict:
+    from pymeshlab_filters import engine
+
+    vertices, faces, normals = load(mesh)
     h = engine.mean_edge_length(vertices, faces)
     t = t_edge * h * h
     started = time.perf_counter()

@@ -1,4 +1,5 @@
-# The MAHF service. Build from the repository root:
+# The MAHF service, and the Dask scheduler and workers it may run its jobs on (one image, three
+# commands: see compose.yaml). Build from the repository root:
 #   docker build -f docker/Dockerfile -t mahf-service .
 FROM python:3.11-slim
 
@@ -11,9 +12,10 @@ RUN apt-get update \
 RUN useradd --create-home --uid 10001 mahf
 WORKDIR /app
 COPY pyproject.toml README.md ./
+COPY mahf ./mahf
 COPY pymeshlab_filters ./pymeshlab_filters
 COPY service ./service
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir '.[dask]'
 
 ENV MAHF_DATA_DIR=/data
 RUN mkdir -p /data && chown mahf:mahf /data

@@ -1,7 +1,9 @@
 """The FastAPI application: ``create_app(settings)``.
 
 The API process imports neither pymeshlab nor numpy nor scipy: it streams uploads to disk,
-checks them, and hands the computing to child processes (:mod:`service.runner`).
+checks them, and hands the computing to child processes (:mod:`service.runner`), or, with
+``MAHF_SCHEDULER`` set, its jobs to a Dask cluster (:mod:`service.cluster`; the Dask client
+brings numpy into the API process, never pymeshlab or scipy).
 """
 
 from __future__ import annotations
@@ -83,7 +85,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     store = JobStore(settings)
     runner = Runner(settings)
-    dispatcher = Dispatcher(store, runner)
+    on_cluster = None
+    if settings.scheduler:
+        from .cluster import ClusterRunner
+
+        on_cluster = ClusterRunner(settings, store.database)
+    dispatcher = Dispatcher(store, runner, on_cluster)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -96,6 +103,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             app.state.checkers.shutdown(wait=False, cancel_futures=True)
             dispatcher.stop()
+            if on_cluster is not None:
+                on_cluster.close()
 
     # /docs and /redoc from assets in the fastapi-offline package: no CDN
     app = FastAPIOffline(title="MAHF service", version=package_version(),

@@ -46,5 +46,8 @@ class Settings(BaseSettings):
                                     "headers before the connection is closed")
     body_timeout_s: float = Field(20.0, gt=0, description="longest pause while a request "
                                   "body arrives before 408")
+    scheduler: str | None = Field(None, description="address of a Dask scheduler "
+                                  "(tcp://host:8786): jobs run on its workers (at most as "
+                                  "many at once as it has worker threads)")
     public_url: str | None = Field(None, description="absolute base URL for result links "
                                    "(default: links relative to the service's root)")

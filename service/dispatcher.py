@@ -22,11 +22,17 @@ log = logging.getLogger("mahf.service")
 
 
 class Dispatcher:
-    """Starts queued jobs, watches running ones, expires old results."""
+    """Starts queued jobs, watches running ones, expires old results.
 
-    def __init__(self, store: JobStore, runner: Runner) -> None:
+    Jobs run where ``jobs`` starts them: the ``runner``'s child processes by default, or a
+    :class:`~service.cluster.ClusterRunner`'s Dask tasks (the same interface: ``acquire``,
+    ``release``, ``start``, and a process-like handle).
+    """
+
+    def __init__(self, store: JobStore, runner: Runner, jobs: Any = None) -> None:
         self.store = store
         self.runner = runner
+        self.jobs = jobs if jobs is not None else runner
         self.running: dict[str, tuple[Any, float]] = {}
         self.stop_event = threading.Event()
         self.thread = threading.Thread(target=self.loop, name="mahf-jobs", daemon=True)
@@ -72,7 +78,7 @@ class Dispatcher:
         if entry is not None:
             entry[0].kill()
             entry[0].join()
-            self.runner.slots.release()
+            self.jobs.release()
         self.store.drop_input(job_id)
         return True
 
@@ -95,7 +101,7 @@ class Dispatcher:
                     process.kill()
                 process.join()
                 del self.running[job_id]
-                self.runner.slots.release()
+                self.jobs.release()
                 if overtime:
                     store.transition(job_id, ("running",), "failed", finished=time.time(),
                                      error_status=422, error=f"the job took longer than "
@@ -104,18 +110,19 @@ class Dispatcher:
                     self.finish(job_id, process.exitcode)
                 store.drop_input(job_id)
             for row in store.in_state("queued"):
-                if not self.runner.slots.acquire(blocking=False):
+                if not self.jobs.acquire():
                     break
                 if not store.transition(row["id"], ("queued",), "running", stage="load",
                                         progress=0.0, attempts=row["attempts"] + 1):
-                    self.runner.slots.release()
+                    self.jobs.release()
                     continue
                 folder = store.folder(row["id"])
                 (folder / "status.json").unlink(missing_ok=True)
-                process = self.runner.start(
+                process = self.jobs.start(
                     folder, row["mesh"], json.loads(row["params"]), row["format"], row["id"],
                     store.database)
-                store.set_worker(row["id"], process.pid, process_start(process.pid))
+                if process.pid is not None:
+                    store.set_worker(row["id"], process.pid, process_start(process.pid))
                 self.running[row["id"]] = (process, time.monotonic())
         if time.time() - self.last_expiry > 60:
             self.last_expiry = time.time()

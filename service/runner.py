@@ -88,6 +88,14 @@ class Runner:
         self.context = _context()
         self.slots = threading.BoundedSemaphore(settings.workers)
 
+    def acquire(self) -> bool:
+        """Take a free slot for a job, if there is one."""
+        return self.slots.acquire(blocking=False)
+
+    def release(self) -> None:
+        """Give back a job's slot."""
+        self.slots.release()
+
     def start(self, folder: Path, mesh: str, params: dict, output_format: str,
               job_id: str | None = None, database: str | None = None,
               max_seconds: float | None = None):

@@ -33,11 +33,20 @@ class JobStatus(BaseModel):
                                                  "PLY is kept too (result?format=ply)")
 
 
+class Cluster(BaseModel):
+    """The Dask cluster jobs run on (``MAHF_SCHEDULER``)."""
+
+    scheduler: str
+    reachable: bool = Field(description="whether the scheduler answered within 3 s")
+    threads: int = Field(description="its worker threads: jobs it runs at once")
+
+
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
     queued: int
     running: int
+    cluster: Cluster | None = Field(None, description="set when jobs run on a Dask cluster")
 
 
 class Problem(BaseModel):

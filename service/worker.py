@@ -52,13 +52,19 @@ def _write_status(folder: Path, status: dict[str, Any]) -> None:
     tmp.replace(folder / STATUS_FILE)
 
 
-class _Progress:
-    """Writes stage and fraction to the job's row, at most every half second; ends the
-    load-time limit when the filter starts."""
+PROGRESS_FILE = "progress.json"
 
-    def __init__(self, database: str | None, job_id: str | None) -> None:
+
+class _Progress:
+    """Writes stage and fraction to the job's row (or, on a cluster's worker, to
+    ``progress.json`` in the job's folder), at most every half second; ends the load-time
+    limit when the filter starts."""
+
+    def __init__(self, database: str | None, job_id: str | None,
+                 folder: Path | None = None) -> None:
         self.database = database
         self.job_id = job_id
+        self.folder = folder
         self.connection = None
         self.last = 0.0
 
@@ -66,18 +72,36 @@ class _Progress:
         if stage == "filter":
             signal.setitimer(signal.ITIMER_REAL, 0)   # loading and cleaning are over
         now = time.monotonic()
-        if not (self.database and self.job_id) or (now - self.last < 0.5 and fraction < 1.0):
+        if now - self.last < 0.5 and fraction < 1.0:
             return
         self.last = now
-        self.connection = write_progress(self.database, self.job_id, stage, fraction,
-                                         self.connection)
+        if self.folder is not None:
+            tmp = self.folder / (PROGRESS_FILE + ".tmp")
+            tmp.write_text(json.dumps({"stage": stage, "fraction": fraction}))
+            tmp.replace(self.folder / PROGRESS_FILE)
+        elif self.database and self.job_id:
+            self.connection = write_progress(self.database, self.job_id, stage, fraction,
+                                             self.connection)
+
+
+def read_progress(folder: Path) -> tuple[str, float] | None:
+    """The last ``(stage, fraction)`` a computation wrote to its folder, if any."""
+    try:
+        progress = json.loads((folder / PROGRESS_FILE).read_text())
+        return str(progress["stage"]), float(progress["fraction"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_mb: int,
             max_support: int, database: str | None = None, job_id: str | None = None,
             max_seconds: float | None = None, load_seconds: float = 60.0, workers: int = 1,
-            nice: int = 0) -> None:
-    """Run the pipeline on ``folder/input/mesh``; write ``folder/result.*`` and the status."""
+            nice: int = 0, progress_file: bool = False) -> None:
+    """Run the pipeline on ``folder/input/mesh``; write ``folder/result.*`` and the status.
+
+    Progress goes to the job store (``database``, ``job_id``), or with ``progress_file`` to
+    ``folder/progress.json`` (on a cluster's worker, which has no store).
+    """
     work = Path(folder)
     status: dict[str, Any]
     try:
@@ -93,7 +117,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
         from pymeshlab_filters.io import save_result
         from pymeshlab_filters.pipeline import Estimate, prepare, run
 
-        progress = _Progress(database, job_id)
+        progress = _Progress(database, job_id, work if progress_file else None)
         options = RunParams.model_validate(params)
         source = work / "input" / mesh
 

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pymeshlab
 import pytest
@@ -83,3 +88,30 @@ def client(tmp_path):
     with TestClient(create_app(settings)) as test_client:
         test_client.data_dir = settings.data_dir
         yield test_client
+
+
+def start_dask(folder: Path, workers: int = 2) -> tuple[str, list[subprocess.Popen]]:
+    """A real Dask scheduler and ``workers`` single-threaded workers (``dask scheduler``,
+    ``dask worker --no-nanny``) on loopback, as processes: ``(address, [scheduler,
+    workers...])``. Stop them with :func:`stop_processes`."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    dask = str(Path(sys.executable).parent / "dask")
+    processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port",
+                                   str(port), "--no-dashboard"], cwd=folder,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    for _ in range(workers):
+        processes.append(subprocess.Popen(
+            [dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny",
+             "--local-directory", str(folder)], cwd=folder, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL))
+    return address, processes
+
+
+def stop_processes(processes: list[subprocess.Popen]) -> None:
+    """Kill and reap processes."""
+    for process in processes:
+        process.kill()
+        process.wait()

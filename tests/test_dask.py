@@ -6,15 +6,12 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import load_sample, sphere_mesh
+from conftest import load_sample, sphere_mesh, start_dask, stop_processes
 from plyfile import PlyData
 from test_service import free_port
 
@@ -23,30 +20,17 @@ from pymeshlab_filters.cli import main
 from pymeshlab_filters.engine.parallel import cluster
 
 pytestmark = pytest.mark.slow
-DASK = str(Path(sys.executable).parent / "dask")
 
 
 @pytest.fixture(scope="module")
 def scheduler(tmp_path_factory):
     """A scheduler and two single-threaded workers, as separate processes."""
-    port = free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    folder = tmp_path_factory.mktemp("dask")
-    processes = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port",
-                                   str(port), "--no-dashboard"], cwd=folder,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    for _ in range(2):
-        processes.append(subprocess.Popen(
-            [DASK, "worker", address, "--nthreads", "1", "--no-dashboard", "--no-nanny",
-             "--local-directory", str(folder)], cwd=folder, stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL))
+    address, processes = start_dask(tmp_path_factory.mktemp("dask"))
     client = cluster(address)
     client.wait_for_workers(2, timeout=60)
     yield address, client, processes
     client.close()
-    for process in processes:
-        process.kill()
-        process.wait()
+    stop_processes(processes)
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +52,22 @@ def test_the_cluster_gives_the_local_result(scheduler, bunny):
     assert len(vertices) == 28088
     np.testing.assert_allclose(remote, local, rtol=0, atol=1e-12)
     assert done[-1][0] == done[-1][1] > 100   # progress as today, patch by patch
+
+
+def test_the_laguerre_variant_runs_patch_wise_on_the_cluster(scheduler, bunny):
+    """No worker diffuses the whole mesh: each diffuses its patches (halo, zero beyond), and
+    the result equals the local whole-mesh diffusion within the kernel's tol."""
+    _, client, _ = scheduler
+    vertices, faces, normals, t, _ = bunny
+    t = 0.3 * t   # 3 h²: several patches on the 28k bunny
+    local = engine.MahfSolver(vertices, faces, normals, workers=2).responses(
+        {"n": normals}, t, [1, 2], variant="laguerre")
+    remote = engine.MahfSolver(vertices, faces, normals, workers=client).responses(
+        {"n": normals}, t, [1, 2], variant="laguerre")
+    assert remote.method.endswith(", patch-wise") and "patch" not in local.method
+    for k in (1, 2):
+        peak = np.abs(local["n", t, k]).max()
+        assert np.abs(remote["n", t, k] - local["n", t, k]).max() <= 1e-4 * peak
 
 
 def test_a_worker_killed_in_the_middle_leaves_the_result_whole(scheduler, bunny):

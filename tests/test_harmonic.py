@@ -283,3 +283,54 @@ def test_laguerre_accuracy_on_a_scan_for_the_orders_it_states():
     for k in (1, 2, 3):
         explicit = (block.values[0] * offsets**k) @ signal[block.cols]
         assert np.abs(out["s", t, k][rows] - explicit).max() < 1e-4 * np.abs(explicit).max()
+
+
+@pytest.mark.parametrize("stiff", [False, True])
+def test_patch_wise_laguerre_equals_the_whole_mesh_diffusion(stiff):
+    """What a cluster runs (each cluster of nodes diffused over its own patch, zero beyond a
+    halo) against the whole-mesh diffusion: equal within the kernel's tol, for orders 1-3, on
+    a grid cut into many patches; with near-coincident vertices too (merged nodes)."""
+    vertices, faces = grid_mesh(121)
+    if stiff:  # every 7th vertex almost onto its neighbour: stiff edges, merged into nodes
+        moved = np.arange(0, len(vertices) - 1, 7)
+        moved = moved[(moved + 1) % 121 != 0]
+        vertices[moved] = vertices[moved + 1] - [1e-4, 0.0, 0.0]
+    x, y = vertices[:, 0], vertices[:, 1]
+    image = np.sin(0.3 * x) + (x + 0.5 * y > 80) + np.exp(-((x - 40) ** 2 + (y - 60) ** 2) / 50)
+    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
+    solver = MahfSolver(vertices, faces, normals, workers=2)
+    assert solver.kernel.aggregation.merged == stiff
+    stacked = image[:, None]
+    times = np.array([1.5])
+    whole, _ = solver._laguerre(stacked, times, [1, 2, 3])
+    done = []
+    patched = solver._laguerre_patches(stacked, times, [1, 2, 3], "chebyshev",
+                                       lambda k, total: done.append(total))
+    assert done[-1] >= 4   # really cut into patches
+    for a in range(3):
+        peak = np.abs(whole[0, a]).max()
+        assert np.abs(patched[0, a] - whole[0, a]).max() <= solver.kernel.tol * peak
+
+
+def test_patch_wise_laguerre_grows_a_halo_too_small(monkeypatch):
+    """The halo is checked by the heat that reaches the patch's edge, not assumed: with a
+    halo far too small (a tail of tol^0.5), the check grows it until the result is the
+    whole-mesh one within tol; without the check the same halo is off by far more."""
+    from pymeshlab_filters.engine import harmonic
+
+    vertices, faces = grid_mesh(121)
+    x, y = vertices[:, 0], vertices[:, 1]
+    image = np.sin(0.3 * x) + (x + 0.5 * y > 80)
+    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
+    solver = MahfSolver(vertices, faces, normals, workers=2)
+    times = np.array([1.5])
+    whole, _ = solver._laguerre(image[:, None], times, [1])
+    peak = np.abs(whole[0, 0]).max()
+    monkeypatch.setattr(harmonic, "LAGUERRE_HALO_POWER", 0.5)
+    errors = {}
+    for check, leak in (("checked", harmonic.LAGUERRE_LEAK), ("assumed", np.inf)):
+        monkeypatch.setattr(harmonic, "LAGUERRE_LEAK", leak)
+        patched = solver._laguerre_patches(image[:, None], times, [1], "chebyshev")
+        errors[check] = np.abs(patched[0, 0] - whole[0, 0]).max() / peak
+    assert errors["checked"] <= 0.01 * solver.kernel.tol
+    assert errors["assumed"] > solver.kernel.tol

@@ -71,7 +71,7 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Ask Linux to end this process when its parent ends (``PR_SET_PDEATHSIG``): a killed
     or interrupted parent leaves no workers behind."""
     if not sys.platform.startswith("linux"):
@@ -88,7 +88,7 @@ def _die_with_parent() -> None:
 def _initialize(function: Callable, context: Any) -> None:
     from threadpoolctl import threadpool_limits
 
-    _die_with_parent()
+    die_with_parent()
 
     # Several processes each with multi-threaded BLAS oversubscribe the cores.
     threadpool_limits(1)

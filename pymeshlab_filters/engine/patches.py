@@ -68,7 +68,7 @@ def spatial_clusters(points: NDArray[np.float64], size: int) -> list[NDArray[np.
 
 
 def make_patch(cluster: NDArray[np.int64], points: NDArray[np.float64], tree: cKDTree,
-               halo: float) -> Patch:
+               halo: float, *, tight: bool = False) -> Patch:
     """The patch of all vertices within ``halo`` of some vertex of ``cluster``.
 
     Parameters
@@ -78,10 +78,18 @@ def make_patch(cluster: NDArray[np.int64], points: NDArray[np.float64], tree: cK
     tree : cKDTree of ``points``
     halo : float, Euclidean radius (a lower bound of geodesic distance, so the ball holds the
         geodesic neighbourhood too)
+    tight : bool
+        Keep only the vertices within ``halo`` of the cluster itself (a query against the
+        cluster's own tree). By default the patch is the ball around the cluster's centre
+        that holds them, which costs nothing more for a small, round cluster but is several
+        times too large for a long one.
     """
     centre = points[cluster].mean(axis=0)
     spread = float(np.sqrt(((points[cluster] - centre) ** 2).sum(axis=1).max()))
     cols = np.asarray(tree.query_ball_point(centre, spread + halo), dtype=np.int64)
+    if tight:
+        distance, _ = cKDTree(points[cluster]).query(points[cols], distance_upper_bound=halo)
+        cols = cols[np.isfinite(distance)]
     cols.sort()
     local = np.searchsorted(cols, cluster)
     return Patch(rows=cluster, cols=cols, local_rows=local)
