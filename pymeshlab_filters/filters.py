@@ -53,15 +53,16 @@ def mesh_arrays(mesh: pymeshlab.Mesh) -> tuple[NDArray, NDArray | None, NDArray]
 
 def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
                    faces: NDArray | None) -> tuple[NDArray[np.float64], float]:
-    """Heat times in the mesh's units, and the mean edge length ``h`` used for ``"edge"``.
+    """Heat times in the mesh's units, and the length ``h`` used for ``"edge"``.
 
     ``t_unit="edge"``: ``t`` is in units of ``h²`` (the paper's 5, 10, 30 mean the same on any
-    mesh); ``"absolute"``: passed through.
+    mesh): the mean edge length, or on a mesh of long edges its vertices' spacing
+    (:func:`engine.length_unit`); ``"absolute"``: passed through.
     """
     if t_unit not in T_UNITS:
         raise ValueError(f"t_unit must be one of {', '.join(T_UNITS)}; got {t_unit!r}")
     times = engine.as_times(t)
-    h = engine.mean_edge_length(vertices, faces)
+    h = engine.length_unit(vertices, faces)
     return (times * h**2 if t_unit == "edge" else times), h
 
 
@@ -165,7 +166,8 @@ def compute_scalar_by_mahf_per_vertex(
 
     Returns
     -------
-    figures : dict with ``t`` (absolute), ``sigma``, ``t_edge``, ``mean_edge_length``,
+    figures : dict with ``t`` (absolute), ``sigma``, ``t_edge`` (``t / h²``), ``h`` (see
+        :func:`engine.length_unit`), ``mean_edge_length``,
         ``mean_support`` (kernel entries per row, per scale), ``method``, ``vertices``,
         ``seconds`` and ``attributes`` (the names written)
 
@@ -224,7 +226,8 @@ def compute_scalar_by_mahf_per_vertex(
     return {
         "filter": "mahf", "signal": signal, "k": k, "variant": variant, "centered": centered,
         "t": times.tolist(), "sigma": np.sqrt(2 * times).tolist(),
-        "t_edge": (times / h**2).tolist(), "mean_edge_length": h,
+        "t_edge": (times / h**2).tolist(), "h": h,
+        "mean_edge_length": engine.mean_edge_length(vertices, faces),
         "mean_support": responses.mean_support,
         "method": responses.method, "laplacian": solver.kernel.kind,
         "vertices": len(vertices), "seconds": time.perf_counter() - started,
@@ -275,7 +278,8 @@ def compute_scalar_by_mhw_per_vertex(
     return {
         "filter": "mhw", "signal": signal, "t": times.tolist(),
         "sigma": np.sqrt(2 * times).tolist(), "t_edge": (times / h**2).tolist(),
-        "mean_edge_length": h, "laplacian": kernel.kind, "vertices": len(vertices),
+        "h": h, "mean_edge_length": engine.mean_edge_length(vertices, faces),
+        "laplacian": kernel.kind, "vertices": len(vertices),
         "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
     }
 
@@ -345,7 +349,9 @@ def compute_selection_by_mahf_features_per_vertex(
         set_vertex_colors(ms, rgb)
     return {
         "filter": "features", "t": times.tolist(), "t_edge": (times / h**2).tolist(),
-        "mean_edge_length": h, "laplacian": solver.kernel.kind, "vertices": len(vertices),
+        "h": h,
+        "mean_edge_length": engine.mean_edge_length(vertices, faces),
+        "laplacian": solver.kernel.kind, "vertices": len(vertices),
         "features": int(found.label.sum()), "ridge": int(found.ridge.sum()),
         "corners": int(found.corner.sum()),
         "lines": [line.tolist() for line in found.lines], "spacing": found.spacing,

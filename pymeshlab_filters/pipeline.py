@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import inspect
+import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +34,11 @@ class MahfWarning(UserWarning):
 
 
 STAGES = ("load", "clean", "filter", "save")
+# progress while pymeshlab reads and cleans, from the file's size and the vertices (measured
+# here: an ASCII PLY of 1.5M vertices and 3M faces, 112 MB, read in 3.9 s)
+HEARTBEAT_S = 1.0
+LOAD_BYTES_PER_SECOND = 20e6
+CLEAN_SECONDS_PER_VERTEX = 4e-6
 
 
 def lines_path(output: str | Path) -> Path:
@@ -118,7 +125,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
     processes = worker_count(workers)
     vertices = mesh.vertex_matrix()
     faces = mesh.face_matrix() if mesh.face_number() else None
-    scale = engine.mean_edge_length(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
+    scale = engine.length_unit(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
     kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
                                tol=params.tol, workers=workers)
     times = np.asarray(params.t, dtype=float) * scale
@@ -163,22 +170,58 @@ class Prepared:
     textures: list[str]
 
 
+@contextlib.contextmanager
+def heartbeat(report: Stage, stage: str, expected: float, every: float | None = None
+              ) -> Iterator[None]:
+    """Tell ``report`` the stage's progress every ``every`` seconds (default
+    :data:`HEARTBEAT_S`) while the block runs (pymeshlab's readers and filters release the
+    GIL, so a thread can speak while they work): ``elapsed / expected``, at most 0.95 until
+    the block ends."""
+    done = threading.Event()
+    started = time.monotonic()
+    every = HEARTBEAT_S if every is None else every
+
+    def beat() -> None:
+        while not done.wait(every):
+            report(stage, min(0.95, (time.monotonic() - started) / max(expected, 1e-3)))
+
+    thread = threading.Thread(target=beat, name=f"mahf-{stage}", daemon=True)
+    report(stage, 0.0)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
+
+
 def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = None,
             workers: Workers = None) -> Prepared:
     """Load (texture warnings collected, not shown), clean, choose the signal and estimate
     the cost; see :func:`run`."""
     report = stage or (lambda name, fraction: None)
-    report("load", 0.0)
-    with warnings.catch_warnings(record=True) as caught:
+    size = Path(input_path).stat().st_size if Path(input_path).is_file() else 0
+    with warnings.catch_warnings(record=True) as caught, \
+            heartbeat(report, "load", size / LOAD_BYTES_PER_SECOND):
         warnings.simplefilter("always", TextureWarning)
         ms = load_mesh(input_path)
     found = [w.message for w in caught if issubclass(w.category, TextureWarning)]
-    report("clean", 0.0)
-    cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
-                          repair_non_manifold=params.repair_non_manifold)
+    with heartbeat(report, "clean", CLEAN_SECONDS_PER_VERTEX *
+                   ms.current_mesh().vertex_number()):
+        cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
+                              repair_non_manifold=params.repair_non_manifold)
     signal = params.signal or default_signal(ms.current_mesh())
     cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
     notes = [str(message) for message in found]
+    mesh = ms.current_mesh()
+    if params.t_unit == "edge" and mesh.face_number():
+        vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
+        h = engine.length_unit(vertices, faces)
+        edge = engine.mean_edge_length(vertices, faces)
+        if h < edge:
+            notes.append(f"long edges: the mean edge ({edge:.4g}) is {edge / h:.1f} times the "
+                         f"vertices' spacing, so t is in units of the spacing, h = {h:.4g}, "
+                         "as on the same samples well triangulated")
     if cost.coverage > WIDE_KERNEL:
         notes.append(f"t = {max(params.t):g}{' h²' if params.t_unit == 'edge' else ''}: the "
                      f"kernel's 2σ disc covers about {100 * cost.coverage:.0f}% of the "

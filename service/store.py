@@ -39,7 +39,8 @@ def write_progress(database: str, job_id: str, stage: str, fraction: float,
                    connection: sqlite3.Connection | None = None) -> sqlite3.Connection:
     """A running job's stage and fraction, from its worker process (advisory: a failed write
     is ignored). Returns the connection, for the next call to reuse."""
-    connection = connection or sqlite3.connect(database, timeout=5)
+    # the worker's heartbeat thread may write while its main thread reads a mesh
+    connection = connection or sqlite3.connect(database, timeout=5, check_same_thread=False)
     with contextlib.suppress(sqlite3.Error), connection:
         connection.execute(
             "UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "

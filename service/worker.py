@@ -14,6 +14,7 @@ import os
 import resource
 import shutil
 import signal
+import threading
 import time
 import traceback
 import zipfile
@@ -67,14 +68,19 @@ class _Progress:
         self.folder = folder
         self.connection = None
         self.last = 0.0
+        self.lock = threading.Lock()   # the pipeline's heartbeat thread calls too
 
     def __call__(self, stage: str, fraction: float) -> None:
-        if stage == "filter":
+        if stage == "filter" and threading.current_thread() is threading.main_thread():
             signal.setitimer(signal.ITIMER_REAL, 0)   # loading and cleaning are over
-        now = time.monotonic()
-        if now - self.last < 0.5 and fraction < 1.0:
-            return
-        self.last = now
+        with self.lock:
+            now = time.monotonic()
+            if now - self.last < 0.5 and fraction < 1.0:
+                return
+            self.last = now
+            self._write(stage, fraction)
+
+    def _write(self, stage: str, fraction: float) -> None:
         if self.folder is not None:
             tmp = self.folder / (PROGRESS_FILE + ".tmp")
             tmp.write_text(json.dumps({"stage": stage, "fraction": fraction}))

@@ -202,3 +202,50 @@ def test_progress_is_a_line_every_few_seconds_without_a_terminal(capsys):
     quiet.LINE_SECONDS = 0.0
     quiet("filter", 0.5)
     assert capsys.readouterr().err == ""
+
+
+def test_progress_moves_while_pymeshlab_reads_a_large_file(tmp_path, monkeypatch):
+    """pymeshlab's reader is one C++ call; a heartbeat reports the load stage meanwhile (the
+    reader releases the GIL), so progress moves however long a file takes to read."""
+    import time as clock
+
+    from conftest import grid_mesh
+
+    from mahf.params import RunParams
+    from pymeshlab_filters import pipeline
+
+    vertices, faces = grid_mesh(500)
+    path = tmp_path / "big.ply"
+    with path.open("w") as out:
+        out.write(f"ply\nformat ascii 1.0\nelement vertex {len(vertices)}\nproperty float x\n"
+                  f"property float y\nproperty float z\nelement face {len(faces)}\n"
+                  "property list uchar int vertex_indices\nend_header\n")
+        np.savetxt(out, vertices, fmt="%.6f")
+        np.savetxt(out, np.c_[np.full(len(faces), 3), faces], fmt="%d")
+    monkeypatch.setattr(pipeline, "HEARTBEAT_S", 0.01)
+    calls = []
+    real_load = pipeline.load_mesh
+
+    def load(source):
+        calls.append(("reader starts", clock.monotonic()))
+        ms = real_load(source)
+        calls.append(("reader ends", clock.monotonic()))
+        return ms
+
+    class EnoughError(Exception):
+        pass
+
+    def clean(ms, **options):
+        raise EnoughError  # what follows the load is not this test's
+
+    monkeypatch.setattr(pipeline, "load_mesh", load)
+    monkeypatch.setattr(pipeline, "preprocess", clean)
+    with pytest.raises(EnoughError):
+        pipeline.prepare(path, RunParams(t=[1]), workers=1,
+                         stage=lambda name, fraction: calls.append((name, fraction)))
+    names = [c[0] for c in calls]
+    start, end = names.index("reader starts"), names.index("reader ends")
+    during = [fraction for name, fraction in calls[start:end] if name == "load"]
+    assert calls[end][1] - calls[start][1] > 0.1   # long enough to need it
+    assert len(during) >= 3 and during == sorted(during) and 0 < during[-1] <= 0.95
+    assert calls[0] == ("load", 0.0) and calls[-1] == ("clean", 0.0)

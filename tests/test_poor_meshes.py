@@ -124,6 +124,49 @@ def test_a_plane_cut_in_long_fans_filters_like_the_grid():
 
 
 @pytest.mark.slow
+def test_t_in_edge_units_means_the_same_scale_on_fans_and_on_the_grid(tmp_path):
+    """``t = 10 h²`` on each mesh's own ``h``: the fans' mean edge is 3.4 times the grid's
+    (spokes), so ``h`` is their vertices' spacing there and the two R² agree; with the mean
+    edge itself the fans' kernel is 11 times wider in area and they do not."""
+    from mahf.params import RunParams
+    from pymeshlab_filters.pipeline import MahfWarning, run
+
+    n = 90
+    vertices, grid = grid_mesh(n, 1.0 / (n - 1), lattice="square")
+    fans = fan_strips(n, 20)
+    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
+    x, y = vertices[:, 0], vertices[:, 1]
+    luminance = (x > 0.3 + 0.2 * y) + ((x - 0.65) ** 2 + (y - 0.5) ** 2 < 0.02)
+    spacing = engine.lattice_spacing(vertices, fans)
+    assert engine.lattice_spacing(vertices, grid) == pytest.approx(spacing)
+    assert engine.mean_edge_length(vertices, fans) > 3 * spacing
+    assert engine.length_unit(vertices, fans) == spacing
+    assert engine.length_unit(vertices, grid) == engine.mean_edge_length(vertices, grid)
+    out = {}
+    for name, faces, h in (("grid", grid, engine.length_unit(vertices, grid)),
+                           ("fans", fans, engine.length_unit(vertices, fans)),
+                           ("fans, mean edge", fans, engine.mean_edge_length(vertices, fans))):
+        solver = engine.MahfSolver(vertices, faces, normals)
+        out[name] = engine.squared_modulus(solver.response(luminance, 10 * h * h,
+                                                           centered=True))
+    error, correlation = _agreement(out["fans"], out["grid"])
+    assert error <= 0.08 and correlation >= 0.985, (error, correlation)
+    error, _ = _agreement(out["fans, mean edge"], out["grid"])
+    assert error > 0.5
+    # the command line's run says so
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertices, fans))
+    ms.save_current_mesh(str(tmp_path / "fans.ply"))
+    with pytest.warns(MahfWarning, match="^long edges: "):
+        _, figures = run(tmp_path / "fans.ply", tmp_path / "out.ply", RunParams(t=[10]))
+    assert figures["h"] == pytest.approx(spacing)
+    assert figures["t"][0] == pytest.approx(10 * spacing**2)
+    assert figures["warnings"][0].startswith(
+        f"long edges: the mean edge ({figures['mean_edge_length']:.4g}) is 3.4 times the "
+        f"vertices' spacing, so t is in units of the spacing, h = {spacing:.4g}")
+
+
+@pytest.mark.slow
 def test_a_point_cloud_whose_density_steps_gives_the_mesh_r2(rng):
     good = _good(2.0)  # 7k vertices: the cloud has 17k points
     points, normals = stepped_cloud(good["ms"], rng)

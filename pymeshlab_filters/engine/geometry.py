@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -90,7 +92,8 @@ def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> flo
     Returns
     -------
     h : float
-        The length that ``t_unit="edge"`` squares: ``t_absolute = t * h**2``.
+        On any mesh without long edges, the length that ``t_unit="edge"`` squares
+        (see :func:`length_unit`).
     """
     points = as_vertices(vertices)
     if faces is None:
@@ -102,3 +105,39 @@ def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> flo
         return float(distances[:, 1].mean())
     edges = unique_edges(as_faces(faces, len(points)))
     return float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean())
+
+
+# a mean edge over this many times the area's spacing is a mesh of long edges (fans, needles)
+LONG_EDGES = 1.5
+
+
+def lattice_spacing(vertices: ArrayLike, faces: ArrayLike) -> float:
+    """The edge of the equilateral lattice that would give the mesh's vertices its area:
+    ``sqrt(2 A / (sqrt(3) N))`` (``N`` the vertices the faces use). It depends on the surface
+    and its sampling density, not on how the samples are joined into triangles.
+    """
+    points = as_vertices(vertices)
+    faces = as_faces(faces, len(points))
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+    used = len(np.unique(faces))
+    return math.sqrt(2.0 * area / (math.sqrt(3.0) * max(used, 1)))
+
+
+def length_unit(vertices: ArrayLike, faces: ArrayLike | None = None) -> float:
+    """The length ``h`` that ``t_unit="edge"`` squares: ``t_absolute = t * h**2``.
+
+    The mean edge length (:func:`mean_edge_length`; for a point cloud its mean
+    nearest-neighbour distance), unless long edges make it more than :data:`LONG_EDGES`
+    times the :func:`lattice_spacing`; then that spacing. A plane cut into long fans has a mean
+    edge 3-4 times its vertices' spacing, so ``t = 10 h²`` would mean a kernel 10 times
+    wider in area than on the same samples well triangulated; with the spacing it means the
+    same on both. On the bundled meshes and every poor mesh the tests make but the fans
+    (slivers, obtuse, decimated, near-duplicates) the mean edge is within 1.1 times the spacing,
+    so ``h`` is their mean edge.
+    """
+    h = mean_edge_length(vertices, faces)
+    if faces is None:
+        return h
+    spacing = lattice_spacing(vertices, faces)
+    return spacing if h > LONG_EDGES * spacing else h

@@ -418,7 +418,7 @@ async function showResult(job, entry) {
     }
     state.viewer = state.viewer || new Viewer($('canvas'));
     state.viewer.show({ positions, normals, faces: ply.faces && ply.faces.length ? ply.faces : null,
-                        spacing: job.figures.mean_edge_length });
+                        spacing: job.figures.h ?? job.figures.mean_edge_length });
     state.result = { job, entry, ply, layers: layers(ply, job.figures), lines: null };
     if (job.figures.lines_file) {
       const lines = parsePly(await (await api(`/v1/jobs/${job.job_id}/result?format=lines`)).arrayBuffer());
@@ -529,7 +529,8 @@ async function paint() {
     const [dx, dy, dz] = entries.directions;
     const d = new Float32Array(3 * values.length);
     for (let i = 0; i < values.length; i++) { d[3 * i] = dx[i]; d[3 * i + 1] = dy[i]; d[3 * i + 2] = dz[i]; }
-    state.viewer.setGlyphs(d, 1.5 * state.result.job.figures.mean_edge_length);
+    const figures = state.result.job.figures;
+    state.viewer.setGlyphs(d, 1.5 * (figures.h ?? figures.mean_edge_length));
   } else state.viewer.setGlyphs(null, 0);
   const lines = $('lines').checked && state.result.lines;
   state.viewer.setLines(lines ? lines.positions : null, lines ? lines.edges : null);
