@@ -232,7 +232,7 @@ class ClusterRunner:
         try:
             # jobs at once: the cluster's threads (one while it has none: it waits there)
             free = self.running < max(1, self.capacity())
-        except ValueError:
+        except (ValueError, OSError, TimeoutError):  # no scheduler, or it went away
             free = self.running == 0  # start one: it fails with the reason
         if free:
             self.running += 1

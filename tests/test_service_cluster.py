@@ -145,3 +145,15 @@ def test_a_worker_lost_mid_job_is_retried_on_the_other(dask_cluster, expected, t
     while computations(job_id) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert computations(job_id) == []
+
+
+def test_no_scheduler_at_the_address_fails_the_job_with_the_reason(tmp_path):
+    from test_service import free_port
+
+    address = f"tcp://127.0.0.1:{free_port()}"
+    with service(tmp_path, address) as api:
+        health = api.get("/healthz").json()
+        assert health["cluster"] == {"scheduler": address, "reachable": False, "threads": 0}
+        done = wait_done(api, submit(api, PARAMS), timeout=120)
+    assert done["state"] == "failed"
+    assert done["error"].startswith(f"no Dask scheduler answers at {address}")
