@@ -52,8 +52,9 @@ def mesh_arrays(mesh: pymeshlab.Mesh) -> tuple[NDArray, NDArray | None, NDArray]
 
 
 def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
-                   faces: NDArray | None) -> tuple[NDArray[np.float64], float]:
-    """Heat times in the mesh's units, and the length ``h`` used for ``"edge"``.
+                   faces: NDArray | None) -> tuple[NDArray[np.float64], float, float]:
+    """Heat times in the mesh's units, the length ``h`` used for ``"edge"`` and the mean edge
+    length.
 
     ``t_unit="edge"``: ``t`` is in units of ``h²`` (the paper's 5, 10, 30 mean the same on any
     mesh): the mean edge length, or on a mesh of long edges its vertices' spacing
@@ -62,8 +63,8 @@ def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
     if t_unit not in T_UNITS:
         raise ValueError(f"t_unit must be one of {', '.join(T_UNITS)}; got {t_unit!r}")
     times = engine.as_times(t)
-    h = engine.length_unit(vertices, faces)
-    return (times * h**2 if t_unit == "edge" else times), h
+    h, edge = engine.length_scales(vertices, faces)
+    return (times * h**2 if t_unit == "edge" else times), h, edge
 
 
 def _label(t: float) -> str:
@@ -189,7 +190,7 @@ def compute_scalar_by_mahf_per_vertex(
         raise ValueError(f"unknown signal {signal!r}")
     mesh = ms.current_mesh()
     vertices, faces, normals = mesh_arrays(mesh)
-    times, h = absolute_times(t, t_unit, vertices, faces)
+    times, h, edge = absolute_times(t, t_unit, vertices, faces)
     k = engine.check_order(k)
     signals = _signals_for(mesh, signal)
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
@@ -227,7 +228,7 @@ def compute_scalar_by_mahf_per_vertex(
         "filter": "mahf", "signal": signal, "k": k, "variant": variant, "centered": centered,
         "t": times.tolist(), "sigma": np.sqrt(2 * times).tolist(),
         "t_edge": (times / h**2).tolist(), "h": h,
-        "mean_edge_length": engine.mean_edge_length(vertices, faces),
+        "mean_edge_length": edge,
         "mean_support": responses.mean_support,
         "method": responses.method, "laplacian": solver.kernel.kind,
         "vertices": len(vertices), "seconds": time.perf_counter() - started,
@@ -252,7 +253,7 @@ def compute_scalar_by_mhw_per_vertex(
     prefix = _check_common(beta, prefix, attribute)
     mesh = ms.current_mesh()
     vertices, faces, _ = mesh_arrays(mesh)
-    times, h = absolute_times(t, t_unit, vertices, faces)
+    times, h, edge = absolute_times(t, t_unit, vertices, faces)
     signals = _signals_for(mesh, signal)
     _check_kernel(kernel, len(vertices))
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
@@ -278,7 +279,7 @@ def compute_scalar_by_mhw_per_vertex(
     return {
         "filter": "mhw", "signal": signal, "t": times.tolist(),
         "sigma": np.sqrt(2 * times).tolist(), "t_edge": (times / h**2).tolist(),
-        "h": h, "mean_edge_length": engine.mean_edge_length(vertices, faces),
+        "h": h, "mean_edge_length": edge,
         "laplacian": kernel.kind, "vertices": len(vertices),
         "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
     }
@@ -326,7 +327,7 @@ def compute_selection_by_mahf_features_per_vertex(
     workers = _executor(workers, scheduler)
     mesh = ms.current_mesh()
     vertices, faces, normals = mesh_arrays(mesh)
-    times, h = absolute_times(t, t_unit, vertices, faces)
+    times, h, edge = absolute_times(t, t_unit, vertices, faces)
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
     solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method,
                                workers=workers, kernel=kernel)
@@ -350,7 +351,7 @@ def compute_selection_by_mahf_features_per_vertex(
     return {
         "filter": "features", "t": times.tolist(), "t_edge": (times / h**2).tolist(),
         "h": h,
-        "mean_edge_length": engine.mean_edge_length(vertices, faces),
+        "mean_edge_length": edge,
         "laplacian": solver.kernel.kind, "vertices": len(vertices),
         "features": int(found.label.sum()), "ridge": int(found.ridge.sum()),
         "corners": int(found.corner.sum()),

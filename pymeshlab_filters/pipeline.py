@@ -91,6 +91,9 @@ class Estimate:
     coverage: float = 0.0
     # the kernel set up to estimate, which the filter then uses
     kernel: engine.HeatKernel | None = field(default=None, repr=False, compare=False)
+    # the length t_unit="edge" squares (engine.length_unit), and the mean edge length
+    h: float = 0.0
+    mean_edge: float = 0.0
 
     def describe(self) -> str:
         if not self.support:
@@ -125,7 +128,8 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
     processes = worker_count(workers)
     vertices = mesh.vertex_matrix()
     faces = mesh.face_matrix() if mesh.face_number() else None
-    scale = engine.length_unit(vertices, faces) ** 2 if params.t_unit == "edge" else 1.0
+    h, edge = engine.length_scales(vertices, faces)
+    scale = h**2 if params.t_unit == "edge" else 1.0
     kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
                                tol=params.tol, workers=workers)
     times = np.asarray(params.t, dtype=float) * scale
@@ -140,7 +144,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
         steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
         seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
             + DIFFUSION_SETUP_PER_VERTEX * n + cloud
-        return Estimate(n, 0.0, seconds, "diffusion", steps, coverage, kernel)
+        return Estimate(n, 0.0, seconds, "diffusion", steps, coverage, kernel, h, edge)
     radius2 = np.array([kernel.support_radius(float(t)) ** 2 for t in times])
     supports = np.minimum(float(n), np.pi * radius2 * n / max(area, 1e-300))
     degree = kernel.degree(times)
@@ -152,7 +156,8 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
         rows = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
     products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * channels * (1 + params.k)
     seconds = (rows + products) / processes + SECONDS_PER_VERTEX * n + cloud
-    return Estimate(n, float(supports.max()), seconds, method, degree, coverage, kernel)
+    return Estimate(n, float(supports.max()), seconds, method, degree, coverage, kernel, h,
+                    edge)
 
 
 @dataclass
@@ -213,15 +218,11 @@ def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = 
     signal = params.signal or default_signal(ms.current_mesh())
     cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
     notes = [str(message) for message in found]
-    mesh = ms.current_mesh()
-    if params.t_unit == "edge" and mesh.face_number():
-        vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
-        h = engine.length_unit(vertices, faces)
-        edge = engine.mean_edge_length(vertices, faces)
-        if h < edge:
-            notes.append(f"long edges: the mean edge ({edge:.4g}) is {edge / h:.1f} times the "
-                         f"vertices' spacing, so t is in units of the spacing, h = {h:.4g}, "
-                         "as on the same samples well triangulated")
+    if params.t_unit == "edge" and cost.h < cost.mean_edge:
+        notes.append(f"long edges: the mean edge ({cost.mean_edge:.4g}) is "
+                     f"{cost.mean_edge / cost.h:.1f} times the vertices' spacing, so t is in "
+                     f"units of the spacing, h = {cost.h:.4g}, as on the same samples well "
+                     "triangulated")
     if cost.coverage > WIDE_KERNEL:
         notes.append(f"t = {max(params.t):g}{' h²' if params.t_unit == 'edge' else ''}: the "
                      f"kernel's 2σ disc covers about {100 * cost.coverage:.0f}% of the "

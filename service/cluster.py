@@ -37,7 +37,7 @@ from typing import Any
 
 from .config import Settings
 from .store import write_progress
-from .worker import STATUS_FILE, compute, read_progress, read_status
+from .worker import STATUS_FILE, compute, read_progress, read_status, write_atomic, write_status
 
 PROGRESS_TOPIC = "mahf-progress"
 POLL_S = 0.25
@@ -140,8 +140,7 @@ class ClusterJob:
         self.exitcode: int | None = 0
         self.killed = False
         if error is not None:  # it never reached the cluster: fail with the reason
-            _write(folder / STATUS_FILE, json.dumps(
-                {"ok": False, "status": 503, "detail": error}).encode())
+            write_status(folder, {"ok": False, "status": 503, "detail": error})
 
     def is_alive(self) -> bool:
         return self.future is not None and not self.future.done()
@@ -161,9 +160,9 @@ class ClusterJob:
             answer = future.result()
         except Exception as error:  # lost more often than the scheduler allows, or a bug
             self.exitcode = None
-            _write(self.folder / STATUS_FILE, json.dumps({
+            write_status(self.folder, {
                 "ok": False, "status": 503, "detail": f"the cluster could not run this job "
-                f"({type(error).__name__}: {str(error)[:200]})"}).encode())
+                f"({type(error).__name__}: {str(error)[:200]})"})
             return
         finally:
             future.release()
@@ -172,15 +171,9 @@ class ClusterJob:
             return
         self.exitcode = answer["exitcode"]
         for name, data in answer["files"].items():
-            _write(self.folder / name, data)
+            write_atomic(self.folder / name, data)
         if answer["status"] is not None:  # written last: the dispatcher reads it
-            _write(self.folder / STATUS_FILE, json.dumps(answer["status"]).encode())
-
-
-def _write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
+            write_status(self.folder, answer["status"])
 
 
 class ClusterRunner:

@@ -47,10 +47,16 @@ def _limit_memory(megabytes: int) -> None:
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
 
 
-def _write_status(folder: Path, status: dict[str, Any]) -> None:
-    tmp = folder / (STATUS_FILE + ".tmp")
-    tmp.write_text(json.dumps(status))
-    tmp.replace(folder / STATUS_FILE)
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a reader sees the old file or the new, never part."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def write_status(folder: Path, status: dict[str, Any]) -> None:
+    """The status a computation leaves: ``{"ok": ...}`` (see :func:`read_status`)."""
+    write_atomic(folder / STATUS_FILE, json.dumps(status).encode())
 
 
 PROGRESS_FILE = "progress.json"
@@ -71,7 +77,7 @@ class _Progress:
         self.lock = threading.Lock()   # the pipeline's heartbeat thread calls too
 
     def __call__(self, stage: str, fraction: float) -> None:
-        if stage == "filter" and threading.current_thread() is threading.main_thread():
+        if stage == "filter":
             signal.setitimer(signal.ITIMER_REAL, 0)   # loading and cleaning are over
         with self.lock:
             now = time.monotonic()
@@ -82,9 +88,8 @@ class _Progress:
 
     def _write(self, stage: str, fraction: float) -> None:
         if self.folder is not None:
-            tmp = self.folder / (PROGRESS_FILE + ".tmp")
-            tmp.write_text(json.dumps({"stage": stage, "fraction": fraction}))
-            tmp.replace(self.folder / PROGRESS_FILE)
+            write_atomic(self.folder / PROGRESS_FILE,
+                         json.dumps({"stage": stage, "fraction": fraction}).encode())
         elif self.database and self.job_id:
             self.connection = write_progress(self.database, self.job_id, stage, fraction,
                                              self.connection)
@@ -187,7 +192,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
         status = {"ok": False, "status": 500,
                   "detail": f"internal error ({type(error).__name__})"}
     signal.setitimer(signal.ITIMER_REAL, 0)
-    _write_status(work, status)
+    write_status(work, status)
 
 
 def read_status(folder: Path) -> dict[str, Any] | None:

@@ -106,13 +106,20 @@ def test_the_laguerre_variant_and_mhw_on_a_sliver_mesh_use_the_fast_diffusion(go
     assert error <= 0.08 and correlation >= 0.985, (error, correlation)
 
 
-def test_a_plane_cut_in_long_fans_filters_like_the_grid():
-    n = 90
+def _plane_in_fans(n: int = 90) -> tuple:
+    """The unit square's ``n x n`` samples as a square grid and cut in long fans, with their
+    normals and a luminance of a slanted edge and a disc: ``(vertices, grid, fans, normals,
+    luminance)``."""
     vertices, grid = grid_mesh(n, 1.0 / (n - 1), lattice="square")
-    fans = fan_strips(n, 20)
     normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
     x, y = vertices[:, 0], vertices[:, 1]
     luminance = (x > 0.3 + 0.2 * y) + ((x - 0.65) ** 2 + (y - 0.5) ** 2 < 0.02)
+    return vertices, grid, fan_strips(n, 20), normals, luminance
+
+
+def test_a_plane_cut_in_long_fans_filters_like_the_grid():
+    n = 90
+    vertices, grid, fans, normals, luminance = _plane_in_fans(n)
     t = 10 / (n - 1) ** 2
     out = {}
     for name, faces in (("grid", grid), ("fans", fans)):
@@ -131,12 +138,7 @@ def test_t_in_edge_units_means_the_same_scale_on_fans_and_on_the_grid(tmp_path):
     from mahf.params import RunParams
     from pymeshlab_filters.pipeline import MahfWarning, run
 
-    n = 90
-    vertices, grid = grid_mesh(n, 1.0 / (n - 1), lattice="square")
-    fans = fan_strips(n, 20)
-    normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
-    x, y = vertices[:, 0], vertices[:, 1]
-    luminance = (x > 0.3 + 0.2 * y) + ((x - 0.65) ** 2 + (y - 0.5) ** 2 < 0.02)
+    vertices, grid, fans, normals, luminance = _plane_in_fans()
     spacing = engine.lattice_spacing(vertices, fans)
     assert engine.lattice_spacing(vertices, grid) == pytest.approx(spacing)
     assert engine.mean_edge_length(vertices, fans) > 3 * spacing

@@ -3,7 +3,7 @@
 from .expm import chebyshev_degree
 from .features import Features, sharp_features
 from .frames import azimuths, tangent_frames, unit_normals
-from .geometry import lattice_spacing, length_unit, mean_edge_length
+from .geometry import lattice_spacing, length_scales, length_unit, mean_edge_length
 from .harmonic import (
                       MAX_ORDER,
                       VARIANTS,
@@ -23,7 +23,8 @@ __all__ = [
     "KINDS", "LAPLACIANS", "MAX_ORDER", "METHODS", "VARIANTS", "Features", "HeatKernel",
     "MahfSolver", "Responses",
     "as_times", "azimuths", "chebyshev_degree", "check_order", "default_workers", "direction",
-    "face_areas", "heat_operator", "laplacian", "lattice_spacing", "length_unit", "mahf",
+    "face_areas", "heat_operator", "laplacian", "lattice_spacing", "length_scales", "length_unit",
+    "mahf",
     "mean_edge_length", "mhw",
     "sharp_features", "squared_modulus", "tangent_frames", "unit_normals",
 ]

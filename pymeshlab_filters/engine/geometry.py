@@ -75,9 +75,18 @@ def unique_edges(faces: NDArray[np.int64]) -> NDArray[np.int64]:
     -------
     edges : (E, 2) int, ``edges[:, 0] < edges[:, 1]``
     """
-    pairs = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    pairs.sort(axis=1)
-    return np.unique(pairs, axis=0)
+    a = faces.astype(np.int64, copy=False).T
+    first = np.concatenate([a[0], a[1], a[2]])
+    second = np.concatenate([a[1], a[2], a[0]])
+    if not len(first):
+        return np.zeros((0, 2), np.int64)
+    # one int64 key a pair, lexicographic, deduplicated by a sort: np.unique(axis=0) took 8.3 s
+    # on the 1.34M scan's 8M pairs, and numpy 2.4's 1-D np.unique (hashing) still 5 s
+    n = int(max(first.max(), second.max())) + 1
+    keys = np.minimum(first, second) * n + np.maximum(first, second)
+    keys.sort()
+    keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
+    return np.stack([keys // n, keys % n], axis=1)
 
 
 def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> float:
@@ -120,7 +129,7 @@ def lattice_spacing(vertices: ArrayLike, faces: ArrayLike) -> float:
     faces = as_faces(faces, len(points))
     a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
     area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
-    used = len(np.unique(faces))
+    used = int(np.count_nonzero(np.bincount(faces.ravel(), minlength=len(points))))
     return math.sqrt(2.0 * area / (math.sqrt(3.0) * max(used, 1)))
 
 
@@ -136,8 +145,13 @@ def length_unit(vertices: ArrayLike, faces: ArrayLike | None = None) -> float:
     (slivers, obtuse, decimated, near-duplicates) the mean edge is within 1.1 times the spacing,
     so ``h`` is their mean edge.
     """
-    h = mean_edge_length(vertices, faces)
+    return length_scales(vertices, faces)[0]
+
+
+def length_scales(vertices: ArrayLike, faces: ArrayLike | None = None) -> tuple[float, float]:
+    """``(length_unit, mean_edge_length)`` with the edges measured once."""
+    edge = mean_edge_length(vertices, faces)
     if faces is None:
-        return h
+        return edge, edge
     spacing = lattice_spacing(vertices, faces)
-    return spacing if h > LONG_EDGES * spacing else h
+    return (spacing if edge > LONG_EDGES * spacing else edge), edge

@@ -17,9 +17,9 @@ async def healthz(request: Request, store: StoreDep) -> Health:
     # one indexed read on the event loop's own connection: no thread pool in the way
     counts = store.counts()
     cluster = None
-    jobs = request.app.state.dispatcher.jobs
-    if hasattr(jobs, "capacity"):  # jobs on a Dask cluster: ask it, off the event loop
-        scheduler = request.app.state.settings.scheduler
+    scheduler = request.app.state.settings.scheduler
+    if scheduler:  # jobs on a Dask cluster: ask it, off the event loop
+        jobs = request.app.state.dispatcher.jobs
         try:
             threads = await asyncio.wait_for(asyncio.to_thread(jobs.capacity), 3.0)
             cluster = Cluster(scheduler=scheduler, reachable=True, threads=threads)
