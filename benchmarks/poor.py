@@ -6,7 +6,8 @@
 
 Every case runs in a fresh process: the product's load and clean, the cost estimate printed
 before a run, then ``compute_scalar_by_mahf_per_vertex`` of the normal field at t = 10 h²
-(k = 1, two worker processes), then the Laguerre variant, then MeshLab's scale-dependent
+(k = 1, two worker processes), then the Laguerre variant (best of three runs: they take
+a second or two), then MeshLab's scale-dependent
 quadric fitting (SDQF) with the kernel's support radius as its scale, in a process of its
 own that is stopped after ``--timeout`` seconds. Times per vertex are given as ratios to the
 clean 28k bunny's, measured in the same run. The poor inputs are generated
@@ -38,8 +39,10 @@ preprocess(ms, min_component_faces=0)
 params = RunParams(signal="normals", t=t, t_unit=unit)
 cost = estimate(ms, params, workers=2)
 figures = compute_scalar_by_mahf_per_vertex(ms, signal="normals", t=t, t_unit=unit, workers=2)
-laguerre = compute_scalar_by_mahf_per_vertex(ms, signal="normals", t=t, t_unit=unit,
-                                             variant="laguerre", workers=2)
+# the best of three: a run of a second or two is mostly the shared machine's noise
+laguerre = min((compute_scalar_by_mahf_per_vertex(ms, signal="normals", t=t, t_unit=unit,
+                                                  variant="laguerre", workers=2)
+                for _ in range(3)), key=lambda figures: figures["seconds"])
 lag_cost = estimate(ms, params.model_copy(update={"variant": "laguerre"}), workers=2)
 mesh = ms.current_mesh()
 kernel = engine.HeatKernel(mesh.vertex_matrix(), mesh.face_matrix() if mesh.face_number()

@@ -68,11 +68,14 @@ SECONDS_PER_STEP = 4.3e-9
 SECONDS_PER_RATIONAL = 1.8e-6
 SECONDS_PER_PRODUCT = 1.2e-9
 # per operator entry, diffused column and Chebyshev step (one process: sparse products)
-SECONDS_PER_DIFFUSION = 3e-9
+SECONDS_PER_DIFFUSION = 8e-10
 # set-up (Laplacian, spectral bound, frames, tree), mostly serial; the whole-signal
-# diffusions need the Laplacian and the bound only
+# diffusions need the Laplacian and the bound only, and on a mesh whose operator is
+# intrinsic Delaunay, that Laplacian after the cotangent one (fitted on the Laguerre
+# columns of ``python benchmarks/poor.py``)
 SECONDS_PER_VERTEX = 3.6e-5
-DIFFUSION_SETUP_PER_VERTEX = 9e-6
+DIFFUSION_SETUP_PER_VERTEX = 5e-6
+ROBUST_SETUP_PER_VERTEX = 5e-6
 # robust-laplacian's point-cloud Laplacian (neighbours and local Delaunay), per point
 CLOUD_SETUP_PER_POINT = 3.7e-5
 
@@ -142,8 +145,10 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
         order = 0 if params.filter == "mhw" else params.k
         fields = (order + 1) * (order + 2) * (order + 3) // 6
         steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
+        robust = ROBUST_SETUP_PER_VERTEX * n if faces is not None and kernel.kind == "robust" \
+            else 0.0
         seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
-            + DIFFUSION_SETUP_PER_VERTEX * n + cloud
+            + DIFFUSION_SETUP_PER_VERTEX * n + robust + cloud
         return Estimate(n, 0.0, seconds, "diffusion", steps, coverage, kernel, h, edge)
     radius2 = np.array([kernel.support_radius(float(t)) ** 2 for t in times])
     supports = np.minimum(float(n), np.pi * radius2 * n / max(area, 1e-300))

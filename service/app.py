@@ -9,7 +9,6 @@ brings numpy into the API process, never pymeshlab or scipy).
 from __future__ import annotations
 
 import asyncio
-from concurrent.futures import ProcessPoolExecutor
 from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
 
@@ -23,7 +22,7 @@ from .config import Settings
 from .dispatcher import Dispatcher
 from .routers import filter as filter_router
 from .routers import health, jobs, page
-from .runner import Runner
+from .runner import Runner, checker_pool
 from .store import JobStore
 from .uploads import UploadError
 
@@ -97,7 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         dispatcher.start()
         # processes that check and rewrite uploads, beside the API process's event loop
         app.state.checker_context = runner.context
-        app.state.checkers = ProcessPoolExecutor(settings.workers, mp_context=runner.context)
+        app.state.checkers = checker_pool(settings.workers, runner.context)
         try:
             yield
         finally:

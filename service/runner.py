@@ -14,12 +14,13 @@ import os
 import signal
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .config import Settings
-from .worker import compute, read_status
+from .worker import compute, process_start, read_status, service_process, watch_parent
 
 SLOT_POLL_S = 0.05
 
@@ -34,17 +35,11 @@ def _context() -> multiprocessing.context.BaseContext:
     return multiprocessing.get_context("spawn")
 
 
-def process_start(pid: int) -> int | None:
-    """The kernel's start time of process ``pid`` (clock ticks since boot), or None.
-
-    With the pid it names one process for good: a pid reused later has another start time.
-    """
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    # the command name (field 2) may hold spaces and parentheses: split after its last ')'
-    return int(stat.rsplit(")", 1)[1].split()[19])
+def checker_pool(workers: int, context: multiprocessing.context.BaseContext
+                 ) -> ProcessPoolExecutor:
+    """Processes that check and rewrite uploads; each ends when the service process does."""
+    return ProcessPoolExecutor(workers, mp_context=context, initializer=watch_parent,
+                               initargs=(service_process(),))
 
 
 def stop_orphan(pid: int | None, start: int | None) -> bool:
@@ -106,7 +101,8 @@ class Runner:
             kwargs={"memory_mb": settings.memory_limit_mb, "max_support": settings.max_support,
                     "database": database, "job_id": job_id, "max_seconds": max_seconds,
                     "load_seconds": settings.load_time_limit_s,
-                    "workers": engine_workers(settings), "nice": settings.worker_nice})
+                    "workers": engine_workers(settings), "nice": settings.worker_nice,
+                    "parent": service_process()})
         process.start()
         return process
 

@@ -24,6 +24,45 @@ from typing import Any
 from .store import write_progress
 
 STATUS_FILE = "status.json"
+# how often a fork server's child checks that the service process is still there
+PARENT_POLL_S = 0.5
+
+
+def process_start(pid: int) -> int | None:
+    """The kernel's start time of process ``pid`` (clock ticks since boot), or None.
+
+    With the pid it names one process for good: a pid reused later has another start time.
+    """
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    # the command name (field 2) may hold spaces and parentheses: split after its last ')'
+    return int(stat.rsplit(")", 1)[1].split()[19])
+
+
+def service_process() -> tuple[int, int | None]:
+    """This process's ``(pid, start time)``, for :func:`watch_parent` in its children."""
+    return os.getpid(), process_start(os.getpid())
+
+
+def watch_parent(parent: tuple[int, int | None] | None) -> None:
+    """End this process soon after the service process ``parent`` (pid, start time) ends.
+
+    Computations and upload checkers are children of the fork server, not of the service
+    process, so ``PR_SET_PDEATHSIG`` would wait for the fork server, and the fork server
+    lives as long as any child holds its pipe (each does): a killed service left them all
+    running. A thread polls the service's pid instead.
+    """
+    if parent is None or parent[1] is None:
+        return
+
+    def watch() -> None:
+        while process_start(parent[0]) == parent[1]:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
 
 
 # the output format that asks for the cost estimate only (``/v1/estimate``)
@@ -107,14 +146,17 @@ def read_progress(folder: Path) -> tuple[str, float] | None:
 def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_mb: int,
             max_support: int, database: str | None = None, job_id: str | None = None,
             max_seconds: float | None = None, load_seconds: float = 60.0, workers: int = 1,
-            nice: int = 0, progress_file: bool = False) -> None:
+            nice: int = 0, progress_file: bool = False,
+            parent: tuple[int, int | None] | None = None) -> None:
     """Run the pipeline on ``folder/input/mesh``; write ``folder/result.*`` and the status.
 
     Progress goes to the job store (``database``, ``job_id``), or with ``progress_file`` to
-    ``folder/progress.json`` (on a cluster's worker, which has no store).
+    ``folder/progress.json`` (on a cluster's worker, which has no store). With ``parent``
+    (the service process's pid and start time) the computation ends when the service does.
     """
     work = Path(folder)
     status: dict[str, Any]
+    watch_parent(parent)
     try:
         if nice:
             os.nice(nice)

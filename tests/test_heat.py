@@ -181,6 +181,49 @@ def test_rows_meet_the_stated_accuracy_against_expm_multiply(method):
         assert error.max() <= kernel.accuracy, (t / h2, error.max())
 
 
+def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatch):
+    """Beside the face scan's longest edges (4.7 to 5.7 h, border slivers) heat runs further
+    than a Gaussian's tail: with the halo assumed, single-row patches were off by up to 1e-2
+    of the row's peak against scipy's ``expm_multiply``; checked at the patch's edge and grown
+    where a row is not held, they are within 3 times ``accuracy`` (computation and ``tol``
+    truncation together; 2.3 measured), also when a cluster's patch holds some of its rows
+    and computes the others again."""
+    import pymeshlab_filters.engine.heat as heat
+
+    vertices, faces, _ = load_sample("rangemaps/face000.ply")
+    kernel = HeatKernel(vertices, faces)
+    t = 10 * engine.length_unit(vertices, faces) ** 2
+    lengths = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
+    longest = np.zeros(len(vertices))
+    np.maximum.at(longest, faces.ravel(), np.repeat(lengths.max(axis=1), 3))
+    rows = np.argsort(-longest)[:24]
+    # and a cluster of 64 around the first, whose patch holds some of its rows and not others
+    cluster = kernel.tree().query(vertices[rows[0]], k=64)[1]
+    reference = _reference_rows(kernel.L, kernel.M, np.r_[rows, cluster[1:5]], t)
+
+    def error(dense, reference):
+        return (np.abs(dense - reference).max(axis=1) / np.abs(reference).max(axis=1)).max()
+
+    errors, limit = {}, heat.HALO_EDGE
+    for check, edge in (("checked", limit), ("assumed", np.inf)):
+        monkeypatch.setattr(heat, "HALO_EDGE", edge)
+        dense = np.zeros((len(rows), kernel.n))
+        for a, row in enumerate(rows):
+            block = kernel.block([row], [t], method="chebyshev")
+            dense[a, block.cols] = block.values[0, 0]
+        errors[check] = error(dense, reference[: len(rows)])
+    assert errors["checked"] <= 3 * kernel.accuracy, errors
+    assert errors["assumed"] > 30 * kernel.accuracy, errors
+    monkeypatch.setattr(heat, "HALO_EDGE", limit)
+    held, check = [], HeatKernel._held
+    monkeypatch.setattr(HeatKernel, "_held", lambda *a: held.append(check(*a)) or held[-1])
+    block = kernel.block(cluster, [t], method="chebyshev")
+    assert 0 < held[0].sum() < len(held[0]) and held[-1].all()  # recomputed in part
+    dense = np.zeros((5, kernel.n))
+    dense[:, block.cols] = block.values[0, :5]
+    assert error(dense, reference[[0, *range(len(rows), len(rows) + 4)]]) <= 3 * kernel.accuracy
+
+
 def test_negative_entries_are_kept_and_rows_sum_to_one():
     """cow.obj's cotan kernel has negative entries; they are truncated by magnitude, so rows
     still sum to one (they summed to 1 ± 1.2e-2 when only positive entries were kept)."""

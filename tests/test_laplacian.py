@@ -100,3 +100,30 @@ def test_bad_input_is_named():
         engine.laplacian(np.vstack([vertices, [[9.0, 9, 9]]]), faces)
     with pytest.raises(ValueError, match="kind must be one of cotan, robust, knn, graph; got 'x'"):
         engine.laplacian(vertices, faces, kind="x")
+
+
+@pytest.mark.parametrize("kind", ["cotan", "robust"])
+def test_a_square_grid_gives_the_five_point_stencil(kind):
+    """Squares cut along a diagonal, turned in space: the diagonal's weight is
+    cot 90° + cot 90° = 0, computed as round-off (1e-17). It is dropped, so each interior
+    row is the five-point stencil ``[4, -1, -1, -1, -1]``, rows still sum to zero, and
+    nothing else moved."""
+    from pymeshlab_filters.engine.laplacian import cotan_laplacian, without_round_off
+
+    n, spacing = 12, 0.1
+    vertices, faces = grid_mesh(n, spacing, lattice="square")
+    # turned in space, so that the right angles' dot products are round-off, not exact zeros
+    rotation, _ = np.linalg.qr(np.random.default_rng(5).normal(size=(3, 3)))
+    vertices = vertices @ rotation.T
+    L, _ = engine.laplacian(vertices, faces, kind=kind)
+    i, j = np.meshgrid(np.arange(1, n - 1), np.arange(1, n - 1), indexing="ij")
+    for v in (i * n + j).ravel():
+        row = L.getrow(v)
+        assert sorted(row.indices.tolist()) == sorted([v, v - 1, v + 1, v - n, v + n])
+        np.testing.assert_allclose(row.toarray().ravel()[[v, v - 1, v + 1, v - n, v + n]],
+                                   [4.0, -1.0, -1.0, -1.0, -1.0], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(L.sum(axis=1)).ravel(), 0.0, atol=1e-12)
+    raw, _ = cotan_laplacian(vertices, faces)
+    assert raw.nnz > L.nnz  # the raw weights have the diagonals, as round-off
+    assert abs(raw - L).max() <= 1e-12 * abs(raw.diagonal()).max()
+    assert without_round_off(L).nnz == L.nnz

@@ -8,6 +8,7 @@ import asyncio
 import io
 import json
 import os
+import signal
 import socket
 import struct
 import subprocess
@@ -281,6 +282,47 @@ def test_a_reused_pid_is_never_killed():
         assert sleeper.wait(timeout=10) == -9
     finally:
         sleeper.kill()
+
+
+def _descendants(pid: int) -> dict[int, int | None]:
+    """The processes below ``pid`` (children, theirs, ...), with their start times."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(parent, []).append(int(stat.parent.name))
+    found, stack = {}, [pid]
+    while stack:
+        for child in children.get(stack.pop(), []):
+            found[child] = process_start(child)
+            stack.append(child)
+    return found
+
+
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM], ids=["killed", "stopped"])
+def test_a_killed_or_stopped_service_leaves_no_process_behind(server, how):
+    """Computations and upload checkers are the fork server's children, and the fork server
+    lives while any of them does: a killed (or even a cleanly stopped) service left its fork
+    server, an upload checker and the resource tracker running. They end with it now."""
+    base, process, _ = server
+    job = httpx.post(f"{base}/v1/jobs", files=[("files", ("bunny.obj", (
+        SAMPLES / "bunny.obj").read_bytes()))], data={"params": json.dumps({"t": [60]})},
+        timeout=60).json()
+    deadline = time.monotonic() + 60
+    while httpx.get(f"{base}/v1/jobs/{job['job_id']}", timeout=10).json()["state"] != "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    below = _descendants(process.pid)
+    # fork server, resource tracker, an upload checker, the computation and its workers
+    assert len(below) >= 4, below
+    process.send_signal(how)
+    process.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while (alive := [p for p, start in below.items() if start and process_start(p) == start]):
+        assert time.monotonic() < deadline, f"still running: {alive}"
+        time.sleep(0.1)
 
 
 @pytest.mark.slow

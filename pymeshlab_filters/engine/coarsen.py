@@ -16,10 +16,11 @@ the median edge. Measured with intrinsic Delaunay weights: the stiffest edge
 of clean meshes is 2.9 (bone) to 7.9 (the 28k bunny) times the median, and 8 of the bunny's
 28,088 vertices merge, one of the airplane's 5,400, none of the bone's, 57 of the face scan's
 85,182 (slivers on its border: 4% of the median mass, its top mode, λmax h² 73 to 18); on
-the textured bunny 701 of 5,051 merge, ``λmax h²`` falls from 57 to 21 and ``R²`` (exact
-kernels, normals, k = 1, t = 10 h²) moves by 3.4% (relative L2); on the bunny decimated
-without quality constraints, whose R² differs from the good bunny's by 3.1%, merging makes
-that 3.2%.
+the textured bunny 708 of 5,051 merge, ``λmax h²`` falls from 57 to 19 and ``R²`` (exact
+kernels, normals, k = 1, t = 10 h²) moves by 3.5% (relative L2); on the bunny decimated
+without quality constraints, whose R² differs from the good bunny's by 3.1%, merging made
+that 3.2% (measured with a small mass of 0.25 of the median; 0.35 since, see
+:data:`SMALL_MASS`).
 
 A row of the kernel at vertex ``i`` is then its node's row, shared among the node's vertices
 by mass: ``H[i, j] = Hc[a(i), a(j)] M_j / Mc[a(j)]``. Rows still sum to one and the heat
@@ -40,8 +41,12 @@ from numpy.typing import NDArray
 STIFFNESS_LIMIT = 4.0
 # ... if they are shorter than this share of the spacing, sqrt(median vertex mass).
 SHORT_EDGE = 0.7
-# ... or if one end's mass is under this share of the median.
-SMALL_MASS = 0.25
+# ... or if one end's mass is under this share of the median. A height field cut in long
+# fans has its top modes (λmax h² 47) at vertices of 0.24 to 0.27 of the median mass beside
+# ones of 6 to 7 times: at 0.35 (instead of 0.25) 19 of its 14,400 vertices merge, λmax h²
+# is 30 and its Chebyshev degree 62 instead of 78; the clean bunny and the face scan merge
+# what they did (10 and none), the textured bunny 708 instead of 701.
+SMALL_MASS = 0.35
 MAX_ROUNDS = 16
 
 

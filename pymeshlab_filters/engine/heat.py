@@ -65,6 +65,10 @@ AUTO_EXACT_VERTICES = 400
 # Accuracy of the localized rows, relative to each row's maximum: the default truncation.
 ACCURACY = 1e-4
 HALO_MARGIN = 1.0
+# A row may be worth this many times max(tol, accuracy) of its peak at its patch's edge (clean
+# meshes: at most 2.5), else it is computed again with a halo HALO_GROWTH times larger.
+HALO_EDGE = 4.0
+HALO_GROWTH = 1.5
 # Relative accuracy of whole-signal diffusion (the Laguerre variant and MHW), the Chebyshev
 # degree above which it switches to the rational method, and that method's nodes (24: 2e-12).
 DIFFUSION_ACCURACY = 1e-12
@@ -203,6 +207,7 @@ class HeatKernel:
         self._lookup: NDArray[np.int64] | None = None
         self._renumbered: tuple[sp.csr_matrix, NDArray[np.int64]] | None = None
         self._eig: tuple[NDArray, NDArray] | None = None
+        self._degree: NDArray[np.int64] | None = None
 
 
     def __getstate__(self) -> dict:
@@ -410,9 +415,34 @@ class HeatKernel:
 
     def patch_block(self, rows: NDArray[np.int64], times: NDArray, method: str) -> KernelBlock:
         """Kernel rows of a cluster of nodes, over its patch, by ``"chebyshev"`` or
-        ``"rational"``."""
-        patch = self.patch(rows, times)
+        ``"rational"``.
+
+        The halo is checked, not assumed (:meth:`_held`): the rows worth more than
+        ``HALO_EDGE * max(tol, accuracy)`` of their peak at the patch's edge (heat runs
+        further than a Gaussian's tail beside long, obtuse triangles) are computed again
+        over a patch whose halo is ``HALO_GROWTH`` times larger, until every row is held.
+        """
+        halo = self.halo(float(times.max()))
+        blocks = []
+        while True:
+            patch = make_patch(rows, self.nodes, self.tree(), halo)
+            cols, columns, outer = self._patch_columns(patch, times, method)
+            held = self._held(outer, cols, columns, times)
+            if held.any():
+                blocks.append(self._finish(rows[held], cols, columns[:, :, held]))
+            if held.all():
+                return blocks[0] if len(blocks) == 1 else _stacked(blocks)
+            # only the rows the patch did not hold are computed again
+            rows, halo = rows[~held], halo * HALO_GROWTH
+
+    def _patch_columns(self, patch: Patch, times: NDArray, method: str
+                       ) -> tuple[NDArray[np.int64], NDArray, NDArray[np.bool_]]:
+        """Columns ``patch.rows`` of ``exp(-tS)`` on the patch: ``(nodes (P,), (T, P, C),
+        outer (P,))``, ``outer`` marking the nodes with a neighbour outside the patch."""
         S = self.submatrix(patch.cols)
+        if self._degree is None:
+            self._degree = np.diff(self.S.indptr)
+        outer = np.diff(S.indptr) < self._degree[patch.cols]
         accuracy = self.column_accuracy(times)
         if method == "chebyshev":
             # The patch's spectrum lies inside the mesh's (Cauchy interlacing) and is often
@@ -426,14 +456,31 @@ class HeatKernel:
             position[order] = np.arange(len(order))
             columns = chebyshev_columns(S[order][:, order], position[patch.local_rows], times,
                                         bound, accuracy, levels[order])
-            return self._finish(patch.rows, patch.cols[order], columns)
-        elif method == "rational":
+            return patch.cols[order], columns, outer[order]
+        if method == "rational":
             # the contour rule's error is about 3.2^-nodes
             nodes = 2 * math.ceil(math.log(1.0 / float(accuracy.min())) / math.log(3.2) / 2)
-            columns = rational_columns(S, patch.local_rows, times, nodes)
-        else:
-            raise ValueError(f"unknown method {method!r}")
-        return self._finish(patch.rows, patch.cols, columns)
+            return patch.cols, rational_columns(S, patch.local_rows, times, nodes), outer
+        raise ValueError(f"unknown method {method!r}")
+
+    def _held(self, outer: NDArray[np.bool_], cols: NDArray[np.int64], columns: NDArray,
+              times: NDArray) -> NDArray[np.bool_]:
+        """Which rows the patch holds: at the largest time, those at most
+        ``HALO_EDGE * max(tol, accuracy)`` of their peak on the patch's outer layer ``outer``
+        (its nodes with a neighbour outside it). ``columns`` are ``(T, P, C)`` of ``exp(-tS)``
+        over the patch's nodes ``cols``; returns ``(C,)`` bool.
+
+        Beyond the patch the rows are zero, so an entry's error is bounded by what the row
+        is worth at the patch's edge (the maximum principle), and the halo is made for that
+        to be about ``tol`` of the peak. Measured at ``t = 10 h²``: on the clean 28k bunny
+        the edge is at most 2.5 times ``tol``; beside the face scan's border slivers up to
+        111 times, and those rows were off by up to 38 times ``accuracy`` of their peak.
+        """
+        if not outer.any():
+            return np.ones(columns.shape[2], bool)
+        values = np.abs(columns[int(np.argmax(times))]) * np.sqrt(self.node_mass[cols])[:, None]
+        edge = values[outer].max(axis=0)
+        return edge <= HALO_EDGE * max(self.tol, self.accuracy) * values.max(axis=0)
 
     def operator(self, t: float, *, method: str | None = None) -> sp.csr_matrix:
         """``H_t`` as a sparse matrix (entries below ``tol`` times the row maximum dropped).
@@ -532,6 +579,18 @@ def _length_scale(points: NDArray, L: sp.spmatrix, M: NDArray) -> float:
     moment = np.bincount(W.row, W.data * d2, n) + np.bincount(W.col, W.data * d2, n)
     ratio = 0.25 * moment / M
     return float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
+
+
+def _stacked(blocks: list[KernelBlock]) -> KernelBlock:
+    """One block of the rows of several, over the union of their columns."""
+    cols = np.unique(np.concatenate([block.cols for block in blocks]))
+    values = np.zeros((blocks[0].values.shape[0], sum(len(b.rows) for b in blocks), len(cols)))
+    start = 0
+    for block in blocks:
+        values[:, start:start + len(block.rows), np.searchsorted(cols, block.cols)] = \
+            block.values
+        start += len(block.rows)
+    return KernelBlock(np.concatenate([block.rows for block in blocks]), cols, values)
 
 
 def _kernel_block(kernel: HeatKernel, work: tuple[NDArray, NDArray, str]) -> KernelBlock:

@@ -15,6 +15,9 @@ from scipy.spatial import cKDTree
 from .geometry import as_faces, as_vertices, unique_edges
 
 KINDS = ("cotan", "robust", "knn", "graph")
+# Off-diagonal weights at most this share of their diagonal are round-off (see
+# without_round_off): on the fans 19,000 are below 1e-14, 388 between 1e-14 and 1e-12.
+ROUND_OFF = 1e-12
 
 
 def face_areas(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -274,11 +277,45 @@ def laplacian(
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
     if kind == "cotan":
-        if faces is None:
-            return robust_laplacian_of(vertices, None)
-        return cotan_laplacian(vertices, faces)
-    if kind == "robust":
-        return robust_laplacian_of(vertices, faces)
-    if kind == "knn":
-        return knn_laplacian(vertices)
-    return graph_laplacian(vertices, faces)
+        L, M = robust_laplacian_of(vertices, None) if faces is None else \
+            cotan_laplacian(vertices, faces)
+    elif kind == "robust":
+        L, M = robust_laplacian_of(vertices, faces)
+    elif kind == "knn":
+        L, M = knn_laplacian(vertices)
+    else:
+        L, M = graph_laplacian(vertices, faces)
+    return without_round_off(L), M
+
+
+def without_round_off(L: sp.csr_matrix, rtol: float = ROUND_OFF) -> sp.csr_matrix:
+    """``L`` without the weights that are zero but for round-off: ``|L_ij|`` at most ``rtol``
+    times ``max(L_ii, L_jj)``, the diagonal restored so that rows still sum to zero.
+
+    A right angle on both sides of an edge (a square grid's diagonals, the intrinsic
+    Delaunay triangulation of one) gives it a weight ``cot 90° + cot 90°`` of 1e-17 rather
+    than 0. Such entries cost a sparse product as much as real ones, and in single precision
+    their products with a kernel's small values fall to subnormal numbers, which run many
+    times slower: on a height field cut in long fans 19,000 of 99,000 entries were below
+    1e-14 of their diagonal, and the kernel's products took 3 times the bunny's per step.
+
+    Parameters
+    ----------
+    L : (N, N) scipy.sparse, symmetric, rows summing to zero
+    rtol : float
+
+    Returns
+    -------
+    L : (N, N) scipy.sparse.csr_matrix
+    """
+    L = sp.csr_matrix(L)
+    diagonal = np.abs(L.diagonal())
+    row = np.repeat(np.arange(L.shape[0]), np.diff(L.indptr))
+    negligible = (row != L.indices) & (
+        np.abs(L.data) <= rtol * np.maximum(diagonal[row], diagonal[L.indices]))
+    if not negligible.any():
+        return L
+    L = L.copy()
+    L.data[negligible] = 0.0
+    L.eliminate_zeros()
+    return (L - sp.diags(np.asarray(L.sum(axis=1)).ravel())).tocsr()

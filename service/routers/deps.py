@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import shutil
-from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +19,7 @@ from mahf.params import ServiceParams
 from ..config import Settings
 from ..dispatcher import Dispatcher
 from ..receive import parse_json_object, receive_body
-from ..runner import Runner
+from ..runner import Runner, checker_pool
 from ..schemas import Problem
 from ..store import JobStore
 from ..uploads import Upload, UploadError, check_upload
@@ -109,8 +108,8 @@ async def receive(request: Request, folder: Path, settings: Settings) -> Receive
         except BrokenProcessPool:
             # a checker died (killed, out of memory): a fresh pool serves the next uploads
             if request.app.state.checkers is checkers:
-                request.app.state.checkers = ProcessPoolExecutor(
-                    settings.workers, mp_context=request.app.state.checker_context)
+                request.app.state.checkers = checker_pool(
+                    settings.workers, request.app.state.checker_context)
                 checkers.shutdown(wait=False, cancel_futures=True)
             raise HTTPException(503, "the upload checker stopped while reading this upload; "
                                      "send it again") from None
