@@ -172,8 +172,8 @@ def main() -> int:
             before = f" {row['before']:.1f} |" if args.before else ""
             print(f"| {description} | {row['vertices']} | {row['method']} | "
                   f"{row['estimate']:.1f} | {row['seconds']:.1f} | "
-                  f"{per_vertex[0] / base[0]:.2f} | {row['laguerre_estimate']:.1f} | "
-                  f"{row['laguerre']:.1f} | "
+                  f"{per_vertex[0] / base[0]:.2f} | {row['laguerre_estimate']:.2f} | "
+                  f"{row['laguerre']:.2f} | "
                   f"{per_vertex[1] / base[1]:.2f} | {sdqf} | {row['peak_mb']:.0f} |{before}",
                   flush=True)
     return 0
