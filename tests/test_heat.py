@@ -184,10 +184,10 @@ def test_rows_meet_the_stated_accuracy_against_expm_multiply(method):
 def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatch):
     """Beside the face scan's longest edges (4.7 to 5.7 h, border slivers) heat runs further
     than a Gaussian's tail: with the halo assumed, single-row patches were off by up to 1e-2
-    of the row's peak against scipy's ``expm_multiply``; checked at the patch's edge and grown
-    where a row is not held, they are within 3 times ``accuracy`` (computation and ``tol``
-    truncation together; 2.3 measured), also when a cluster's patch holds some of its rows
-    and computes the others again."""
+    of the row's peak against scipy's ``expm_multiply``; checked (the row at the patch's edge,
+    the mass it misses) and grown where a row is not held, they are within 3 times
+    ``accuracy`` (computation and ``tol`` truncation together; 2.3 measured), also when a
+    cluster's patch holds some of its rows and computes the others again."""
     import pymeshlab_filters.engine.heat as heat
 
     vertices, faces, _ = load_sample("rangemaps/face000.ply")
@@ -204,9 +204,10 @@ def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatc
     def error(dense, reference):
         return (np.abs(dense - reference).max(axis=1) / np.abs(reference).max(axis=1)).max()
 
-    errors, limit = {}, heat.HALO_EDGE
-    for check, edge in (("checked", limit), ("assumed", np.inf)):
+    errors, limits = {}, (heat.HALO_EDGE, heat.HALO_LEAK)
+    for check, (edge, leak) in (("checked", limits), ("assumed", (np.inf, np.inf))):
         monkeypatch.setattr(heat, "HALO_EDGE", edge)
+        monkeypatch.setattr(heat, "HALO_LEAK", leak)
         dense = np.zeros((len(rows), kernel.n))
         for a, row in enumerate(rows):
             block = kernel.block([row], [t], method="chebyshev")
@@ -214,7 +215,8 @@ def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatc
         errors[check] = error(dense, reference[: len(rows)])
     assert errors["checked"] <= 3 * kernel.accuracy, errors
     assert errors["assumed"] > 30 * kernel.accuracy, errors
-    monkeypatch.setattr(heat, "HALO_EDGE", limit)
+    monkeypatch.setattr(heat, "HALO_EDGE", limits[0])
+    monkeypatch.setattr(heat, "HALO_LEAK", limits[1])
     held, check = [], HeatKernel._held
     monkeypatch.setattr(HeatKernel, "_held", lambda *a: held.append(check(*a)) or held[-1])
     block = kernel.block(cluster, [t], method="chebyshev")

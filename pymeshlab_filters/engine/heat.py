@@ -69,6 +69,8 @@ HALO_MARGIN = 1.0
 # meshes: at most 2.5), else it is computed again with a halo HALO_GROWTH times larger.
 HALO_EDGE = 4.0
 HALO_GROWTH = 1.5
+# ... and may miss this many times max(tol, accuracy) of its mass (clean meshes: up to 1.9).
+HALO_LEAK = 3.0
 # Relative accuracy of whole-signal diffusion (the Laguerre variant and MHW), the Chebyshev
 # degree above which it switches to the rational method, and that method's nodes (24: 2e-12).
 DIFFUSION_ACCURACY = 1e-12
@@ -427,7 +429,7 @@ class HeatKernel:
         while True:
             patch = make_patch(rows, self.nodes, self.tree(), halo)
             cols, columns, outer = self._patch_columns(patch, times, method)
-            held = self._held(outer, cols, columns, times)
+            held = self._held(rows, outer, cols, columns, times)
             if held.any():
                 blocks.append(self._finish(rows[held], cols, columns[:, :, held]))
             if held.all():
@@ -463,24 +465,34 @@ class HeatKernel:
             return patch.cols, rational_columns(S, patch.local_rows, times, nodes), outer
         raise ValueError(f"unknown method {method!r}")
 
-    def _held(self, outer: NDArray[np.bool_], cols: NDArray[np.int64], columns: NDArray,
-              times: NDArray) -> NDArray[np.bool_]:
-        """Which rows the patch holds: at the largest time, those at most
+    def _held(self, rows: NDArray[np.int64], outer: NDArray[np.bool_], cols: NDArray[np.int64],
+              columns: NDArray, times: NDArray) -> NDArray[np.bool_]:
+        """Which of the nodes ``rows`` the patch holds, at the largest time: those at most
         ``HALO_EDGE * max(tol, accuracy)`` of their peak on the patch's outer layer ``outer``
-        (its nodes with a neighbour outside it). ``columns`` are ``(T, P, C)`` of ``exp(-tS)``
-        over the patch's nodes ``cols``; returns ``(C,)`` bool.
+        (its nodes with a neighbour outside it) and whose sum misses at most
+        ``HALO_LEAK * max(tol, accuracy)`` of one. ``columns`` are ``(T, P, C)`` of
+        ``exp(-tS)`` over the patch's nodes ``cols``; returns ``(C,)`` bool.
 
         Beyond the patch the rows are zero, so an entry's error is bounded by what the row
         is worth at the patch's edge (the maximum principle), and the halo is made for that
         to be about ``tol`` of the peak. Measured at ``t = 10 h²``: on the clean 28k bunny
         the edge is at most 2.5 times ``tol``; beside the face scan's border slivers up to
         111 times, and those rows were off by up to 38 times ``accuracy`` of their peak.
+        The computed edge can understate the true one where the last edges are long, so the
+        mass the row misses is checked too: clean meshes' rows miss up to 1.9 times what a
+        Gaussian misses at the halo (``tol``); one row of the 1.34M scan missed 5.8e-4 with a
+        quiet edge, and was off by 6.6e-4 of its peak.
         """
         if not outer.any():
             return np.ones(columns.shape[2], bool)
-        values = np.abs(columns[int(np.argmax(times))]) * np.sqrt(self.node_mass[cols])[:, None]
-        edge = values[outer].max(axis=0)
-        return edge <= HALO_EDGE * max(self.tol, self.accuracy) * values.max(axis=0)
+        # H's row i times sqrt(M_i), over the patch
+        values = columns[int(np.argmax(times))] * np.sqrt(self.node_mass[cols])[:, None]
+        magnitude = np.abs(values)
+        limit = max(self.tol, self.accuracy)
+        edge = magnitude[outer].max(axis=0) <= HALO_EDGE * limit * magnitude.max(axis=0)
+        # the row's kernel mass beyond the patch: what its sum misses of one
+        sums = values.sum(axis=0, dtype=np.float64) / np.sqrt(self.node_mass[rows])
+        return edge & (np.abs(sums - 1.0) <= HALO_LEAK * limit)
 
     def operator(self, t: float, *, method: str | None = None) -> sp.csr_matrix:
         """``H_t`` as a sparse matrix (entries below ``tol`` times the row maximum dropped).
