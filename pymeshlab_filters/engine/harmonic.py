@@ -25,7 +25,14 @@ from numpy.typing import ArrayLike, NDArray
 from .expm import chebyshev_apply, chebyshev_degree, rational_apply
 from .frames import tangent_coordinates, tangent_frames, unit_normals
 from .geometry import as_vertices
-from .heat import DIFFUSION_ACCURACY, DIFFUSION_NODES, HeatKernel, KernelBlock, as_times
+from .heat import (
+    DIFFUSION_ACCURACY,
+    DIFFUSION_NODES,
+    HALO_GROWTH,
+    HeatKernel,
+    KernelBlock,
+    as_times,
+)
 from .parallel import is_client, map_patches
 from .patches import make_patch, spatial_clusters
 
@@ -445,7 +452,7 @@ def _laguerre_patch(context: tuple[MahfSolver, NDArray, list[int]],
         lost = float(np.abs(1.0 - columns[:, patch.local_rows, -1]).max())
         if whole or lost <= LAGUERRE_LEAK * kernel.tol:
             break
-        halo *= 1.5
+        halo *= HALO_GROWTH
     # the cluster's own vertices: where their nodes sit in the patch
     inside = np.zeros(len(patch.cols), bool)
     inside[patch.local_rows] = True

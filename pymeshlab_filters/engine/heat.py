@@ -419,10 +419,10 @@ class HeatKernel:
         """Kernel rows of a cluster of nodes, over its patch, by ``"chebyshev"`` or
         ``"rational"``.
 
-        The halo is checked, not assumed (:meth:`_held`): the rows worth more than
-        ``HALO_EDGE * max(tol, accuracy)`` of their peak at the patch's edge (heat runs
-        further than a Gaussian's tail beside long, obtuse triangles) are computed again
-        over a patch whose halo is ``HALO_GROWTH`` times larger, until every row is held.
+        The halo is checked, not assumed (:meth:`_held`): the rows worth too much at the
+        patch's edge, or missing too much of their mass (heat runs further than a Gaussian's
+        tail beside long, obtuse triangles), are computed again over a patch whose halo is
+        ``HALO_GROWTH`` times larger, until every row is held.
         """
         halo = self.halo(float(times.max()))
         blocks = []

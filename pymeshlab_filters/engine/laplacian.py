@@ -297,7 +297,7 @@ def without_round_off(L: sp.csr_matrix, rtol: float = ROUND_OFF) -> sp.csr_matri
     than 0. Such entries cost a sparse product as much as real ones, and in single precision
     their products with a kernel's small values fall to subnormal numbers, which run many
     times slower: on a height field cut in long fans 19,000 of 99,000 entries were below
-    1e-14 of their diagonal, and the kernel's products took 3 times the bunny's per step.
+    1e-14 of their diagonal, and the kernel's Chebyshev steps took 2.7 times the bunny's.
 
     Parameters
     ----------
