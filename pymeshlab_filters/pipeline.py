@@ -18,6 +18,7 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
+from .engine.laplacian import CLOUD_SLAB_POINTS
 from .engine.parallel import Workers, worker_count
 from .filters import (
     compute_scalar_by_mahf_per_vertex,
@@ -76,8 +77,11 @@ SECONDS_PER_DIFFUSION = 8e-10
 SECONDS_PER_VERTEX = 3.6e-5
 DIFFUSION_SETUP_PER_VERTEX = 5e-6
 ROBUST_SETUP_PER_VERTEX = 5e-6
-# robust-laplacian's point-cloud Laplacian (neighbours and local Delaunay), per point
+# robust-laplacian's point-cloud Laplacian (neighbours and local Delaunay), per point; built
+# in slabs on several processes, its time over the slabs' count times this (two slabs of the
+# 70k density-stepped cloud: 1.63 s against 2.15 s in one build)
 CLOUD_SETUP_PER_POINT = 3.7e-5
+CLOUD_SLAB_SHARE = 1.5
 
 
 @dataclass
@@ -140,7 +144,10 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
     area = float(kernel.node_mass.sum())
     # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight
     coverage = float(min(1.0, 8 * np.pi * times.max() * kernel.length_scale / max(area, 1e-300)))
-    cloud = CLOUD_SETUP_PER_POINT * n if faces is None else 0.0
+    cloud = 0.0
+    if faces is None:
+        slabs = min(processes, n // CLOUD_SLAB_POINTS)
+        cloud = CLOUD_SETUP_PER_POINT * n * (CLOUD_SLAB_SHARE / slabs if slabs > 1 else 1.0)
     if params.filter == "mhw" or params.variant == "laguerre":
         order = 0 if params.filter == "mhw" else params.k
         fields = (order + 1) * (order + 2) * (order + 3) // 6

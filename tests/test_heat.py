@@ -144,6 +144,12 @@ def test_hop_ordered_patches_change_nothing():
     local = np.array([0, 5, 17])
     levels = hop_levels(kernel.S, local)
     assert (levels[local] == 0).all() and (levels >= 0).all()
+    # breadth-first hops: one more than the nearest neighbour's, off the sources
+    S = kernel.S.tocsr()
+    nearest = np.array([levels[S.indices[S.indptr[i]:S.indptr[i + 1]]].min()
+                        for i in range(S.shape[0])])
+    off = np.setdiff1d(np.arange(S.shape[0]), local)
+    np.testing.assert_array_equal(levels[off], nearest[off] + 1)
     order = np.argsort(levels, kind="stable")
     position = np.empty_like(order)
     position[order] = np.arange(len(order))
@@ -152,6 +158,25 @@ def test_hop_ordered_patches_change_nothing():
         ordered = chebyshev_columns(kernel.S[order][:, order], position[local], np.array(times),
                                     kernel.bound, 1e-5, levels[order])
         np.testing.assert_allclose(ordered[:, position], plain, atol=1e-6)
+
+
+def test_chebyshev_steps_by_scipys_kernel_match_the_public_product(monkeypatch):
+    """The in-place steps on row prefixes (the hop-ordered case) against scipy's ``@``."""
+    import pymeshlab_filters.engine.expm as expm
+    from pymeshlab_filters.engine.patches import hop_levels
+
+    vertices, faces = sphere_mesh(3)
+    kernel = HeatKernel(vertices, faces)
+    levels = hop_levels(kernel.S, np.array([0, 5, 17]))
+    order = np.argsort(levels, kind="stable")
+    S, local = kernel.S[order][:, order].tocsr(), np.flatnonzero(levels[order] == 0)
+    for times in ([0.01], [0.01, 0.05]):
+        args = (S, local, np.array(times), kernel.bound, 1e-5, levels[order])
+        fast = chebyshev_columns(*args)
+        monkeypatch.setattr(expm, "_csr_matvecs", None)
+        public = chebyshev_columns(*args)
+        monkeypatch.undo()
+        np.testing.assert_allclose(fast, public, rtol=0, atol=1e-6 * float(np.abs(public).max()))
 
 
 def _reference_rows(L, M, rows, t):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -127,3 +129,38 @@ def test_a_square_grid_gives_the_five_point_stencil(kind):
     assert raw.nnz > L.nnz  # the raw weights have the diagonals, as round-off
     assert abs(raw - L).max() <= 1e-12 * abs(raw.diagonal()).max()
     assert without_round_off(L).nnz == L.nnz
+
+
+@pytest.fixture(scope="module")
+def stepped_cloud() -> np.ndarray:
+    """About 12,000 points of the textured bunny, four times as dense on one side."""
+    import pymeshlab
+
+    from pymeshlab_filters import samples
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(samples.bundled_mesh("bunny10k_textured.obj")))
+    points, _ = samples.stepped_cloud(ms, np.random.default_rng(5))
+    return points
+
+
+def test_a_cloud_built_in_slabs_has_the_rows_of_one_build(stepped_cloud, monkeypatch):
+    # the module, which engine's function of the same name hides
+    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    monkeypatch.setattr(module, "CLOUD_SLAB_POINTS", 4000)
+    slabs = module.cloud_slabs(stepped_cloud, 2)
+    assert len(slabs) == 2
+    owners = np.zeros(len(stepped_cloud), dtype=int)
+    for held, owned in slabs:
+        np.add.at(owners, held[owned], 1)
+        assert len(held) < len(stepped_cloud)
+    assert (owners == 1).all()
+    L1, M1 = engine.laplacian(stepped_cloud, None, kind="robust", workers=1)
+    L2, M2 = engine.laplacian(stepped_cloud, None, kind="robust", workers=2)
+    scale = abs(L1.diagonal()).max()
+    assert abs(L1 - L2).max() <= 1e-12 * scale
+    np.testing.assert_allclose(M2, M1, rtol=1e-12)
+    # a margin of one neighbour distance misses what rows at the cut depend on
+    monkeypatch.setattr(module, "CLOUD_SLAB_MARGIN", 1.0)
+    L3, _ = engine.laplacian(stepped_cloud, None, kind="robust", workers=2)
+    assert abs(L1 - L3).max() > 1e-3 * scale

@@ -25,6 +25,11 @@ import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import ive
 
+try:  # scipy's CSR-times-dense kernel, private but unchanged for years; else the public product
+    from scipy.sparse._sparsetools import csr_matvecs as _csr_matvecs
+except ImportError:  # pragma: no cover
+    _csr_matvecs = None
+
 RATIONAL_NODES = 12
 
 
@@ -163,6 +168,22 @@ def _row_prefix(A: sp.csr_matrix, rows: int) -> sp.csr_matrix:
                          shape=(rows, A.shape[1]))
 
 
+def _step(A: sp.csr_matrix, rows: int, x: NDArray[np.float32], y: NDArray[np.float32]) -> None:
+    """``y[:rows] = A[:rows] @ x - y[:rows]`` in place: one Chebyshev (or Clenshaw) step.
+
+    With scipy's own CSR kernel, called on the arrays as they are: a patch's steps are many
+    and small (the face scan: 78,000 of them), and building a matrix and dispatching its
+    product cost a quarter of a step there. ``x``, ``y`` C-contiguous, of ``A``'s dtype.
+    """
+    target = y[:rows]
+    if _csr_matvecs is None:
+        np.subtract(_row_prefix(A, rows) @ x, target, out=target)
+        return
+    np.negative(target, out=target)
+    _csr_matvecs(rows, A.shape[1], x.shape[1], A.indptr, A.indices, A.data, x.ravel(),
+                 target.ravel())
+
+
 def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
                       bound: float, accuracy: float | ArrayLike,
                       levels: NDArray[np.int64] | None = None) -> NDArray[np.float32]:
@@ -192,7 +213,7 @@ def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
         for m in range(2, degree + 1):
             rows = reach[m]
             # prev's buffer (m - 2 hops) becomes T_m: rows beyond `rows` are still zero
-            np.subtract(_row_prefix(A, rows) @ cur, prev[:rows], out=prev[:rows])
+            _step(A, rows, cur, prev)
             prev, cur = cur, prev
             for s in range(len(times)):
                 out[s, :rows] += coeffs[s, m] * cur[:rows]
@@ -203,7 +224,7 @@ def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
     for step, k in enumerate(range(degree, 0, -1)):
         rows = reach[step]
         # later's buffer (step - 2 hops) becomes b_k
-        np.subtract(_row_prefix(A, rows) @ current, later[:rows], out=later[:rows])
+        _step(A, rows, current, later)
         later[local, columns] += c[k]
         later, current = current, later
     out = 0.5 * (A @ current)

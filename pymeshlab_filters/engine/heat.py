@@ -197,7 +197,8 @@ class HeatKernel:
                                    stiffness_limit)
         else:
             kind = "robust" if kind == "auto" else kind
-            self._set_operator(kind, *laplacian(self.points, faces, kind=kind), stiffness_limit)
+            self._set_operator(kind, *laplacian(self.points, faces, kind=kind,
+                                                workers=workers), stiffness_limit)
         self.tol = float(tol)
         self.accuracy = float(accuracy)
         self.method = method

@@ -13,11 +13,23 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from .geometry import as_faces, as_vertices, unique_edges
+from .parallel import default_workers, is_client, map_patches
 
 KINDS = ("cotan", "robust", "knn", "graph")
 # Off-diagonal weights at most this share of their diagonal are round-off (see
 # without_round_off): on the fans 19,000 are below 1e-14, 388 between 1e-14 and 1e-12.
 ROUND_OFF = 1e-12
+# The point-cloud Laplacian's neighbours (robust-laplacian's default).
+CLOUD_NEIGHBORS = 30
+# Clouds of at least this many points per process have their Laplacian built in slabs, one
+# process each (see cloud_slabs): robust-laplacian's build is single-threaded, 30 µs a point.
+# Two slabs of the 28k bunny's vertices took no less than one build (0.76 against 0.70 s).
+CLOUD_SLAB_POINTS = 20_000
+# A point's reach, in the largest CLOUD_NEIGHBORS-th neighbour distance among it and its
+# neighbours: a row depends on its neighbours' neighbourhoods and the flips beside them. Two
+# slabs' rows were those of one build at 2.0 and 2.5 on the 28k bunny's vertices (clean and
+# noisy) and the 70k density-stepped cloud; at 1.5, 10 to 52 rows were off by 2 to 10%.
+CLOUD_SLAB_MARGIN = 2.5
 
 
 def face_areas(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -119,11 +131,19 @@ def cotan_laplacian(
 
 
 def robust_laplacian_of(
-    vertices: ArrayLike, faces: ArrayLike | None, *, mollify_factor: float = 1e-5
+    vertices: ArrayLike, faces: ArrayLike | None, *, mollify_factor: float = 1e-5,
+    workers: int | None = 1,
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """Intrinsic-Delaunay Laplacian (mesh) or tufted point-cloud Laplacian (``faces=None``).
 
-    Uses the ``robust-laplacian`` package (Sharp & Crane 2020).
+    Uses the ``robust-laplacian`` package (Sharp & Crane 2020). A point cloud of at least
+    ``CLOUD_SLAB_POINTS`` points per process is built in overlapping slabs, one process each
+    (:func:`cloud_slabs`); each point's row comes from the slab that owns it, and is the one
+    a single build gives (the slabs hold every point the row depends on). Where local
+    triangles are degenerate the mollification lengthens every edge by an amount set by the
+    whole build's mean edge, which a slab's differs from: on the face scan's vertices as a
+    cloud rows then differ by up to 1.2e-4 of their diagonal (median 1e-8); with no
+    mollification they are identical there too.
 
     Parameters
     ----------
@@ -131,6 +151,8 @@ def robust_laplacian_of(
     faces : (F, 3) int or None
     mollify_factor : float
         Intrinsic mollification, relative to the mean edge length.
+    workers : int or None
+        Processes for a point cloud's slabs (None: the cores this process may use).
 
     Returns
     -------
@@ -143,9 +165,15 @@ def robust_laplacian_of(
     if faces is None:
         if len(points) < 4:
             raise ValueError(f"a point cloud Laplacian needs at least 4 points, got {len(points)}")
-        stiffness, mass = robust_laplacian.point_cloud_laplacian(
-            points, mollify_factor=mollify_factor, n_neighbors=min(30, len(points) - 1)
-        )
+        processes = default_workers() if workers is None or is_client(workers) \
+            else int(workers)
+        slabs = cloud_slabs(points, min(processes, len(points) // CLOUD_SLAB_POINTS))
+        if len(slabs) > 1:
+            stiffness, mass = _slabbed(points, slabs, processes, mollify_factor)
+        else:
+            stiffness, mass = robust_laplacian.point_cloud_laplacian(
+                points, mollify_factor=mollify_factor,
+                n_neighbors=min(CLOUD_NEIGHBORS, len(points) - 1))
     else:
         tris = as_faces(faces, len(points))
         stiffness, mass = robust_laplacian.mesh_laplacian(
@@ -163,6 +191,133 @@ def robust_laplacian_of(
     stiffness = 0.5 * (stiffness + stiffness.T)
     stiffness = stiffness - sp.diags(np.asarray(stiffness.sum(axis=1)).ravel())
     return stiffness.tocsr(), masses
+
+
+def cloud_slabs(points: NDArray[np.float64], parts: int
+                ) -> list[tuple[NDArray[np.int64], NDArray[np.bool_]]]:
+    """Overlapping slabs of a point cloud across its longest principal axis, for building its
+    Laplacian in pieces.
+
+    The cuts are at quantiles, so the slabs own about as many points each. A point's reach is
+    ``CLOUD_SLAB_MARGIN`` times the largest ``CLOUD_NEIGHBORS``-th neighbour distance among it
+    and its neighbours; a slab holds the points it owns and every point within the reach of
+    one of them. Fewer slabs than ``parts`` are made when a reach is over half a slab.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    parts : int, the slabs wanted
+
+    Returns
+    -------
+    slabs : list of ``(held, owned)``: ``held`` (H,) int, sorted indices of the slab's points;
+        ``owned`` (H,) bool, which of them the slab owns. Every point is owned once. One slab
+        (all points, all owned) when ``parts <= 1``.
+    """
+    n = len(points)
+    whole = [(np.arange(n), np.ones(n, dtype=bool))]
+    if parts <= 1 or n <= CLOUD_NEIGHBORS * 4 * parts:
+        return whole
+    centered = points - points.mean(axis=0)
+    axes = np.linalg.svd(centered[:: max(1, n // 5000)], full_matrices=False)[2]
+    x, plane = centered @ axes[0], axes[1:]
+    width = float(np.ptp(x)) / parts
+    cuts = np.quantile(x, np.arange(1, parts) / parts)
+    to_cut = np.abs(x[:, None] - cuts[None, :]).min(axis=1)
+    owner = np.searchsorted(cuts, x, side="right")
+    tree = cKDTree(points)
+    # Reaches are computed for the points near a cut only, in a band widened until it holds
+    # every point whose reach crosses one.
+    radius = np.full(n, np.nan)
+    reach = np.zeros(n)
+    band = width / 16
+    while True:
+        near = np.flatnonzero((to_cut <= band) & (reach == 0))
+        if len(near):
+            _, neighbours = tree.query(points[near], k=CLOUD_NEIGHBORS + 1, workers=-1)
+            unknown = np.unique(neighbours[np.isnan(radius[neighbours])])
+            if len(unknown):
+                radius[unknown] = tree.query(points[unknown], k=CLOUD_NEIGHBORS + 1,
+                                             workers=-1)[0][:, -1]
+            reach[near] = CLOUD_SLAB_MARGIN * radius[neighbours].max(axis=1)
+        widest = float(reach.max())
+        if widest > width / 2:
+            return cloud_slabs(points, parts - 1)
+        if widest <= band:
+            break
+        band = widest
+    return [(held, owner[held] == part) for part, held in
+            enumerate(_reached(points, x, centered @ plane.T, owner, cuts, reach, tree))]
+
+
+def _reached(points: NDArray[np.float64], x: NDArray[np.float64], across: NDArray[np.float64],
+             owner: NDArray[np.int64], cuts: NDArray[np.float64], reach: NDArray[np.float64],
+             tree: cKDTree) -> list[NDArray[np.int64]]:
+    """Each slab's points: those it owns and those within the reach of one of them.
+
+    A point owned by another slab is taken when its distance along ``x`` to the slab is
+    within the largest reach of the slab's points in the 3 x 3 cells around it on the cut's
+    plane (``across``, (N, 2)): cells as wide as twice the median reach, the few wider
+    reaches found by ball queries. Any point within a reach is taken (and a few more).
+    """
+    crossing = np.flatnonzero(np.abs(x[:, None] - cuts[None, :]).min(axis=1) < reach)
+    # no point near a cut reaches over it (a gap in the cloud there): any cell will do
+    cell = 2.0 * float(np.median(reach[crossing])) if len(crossing) else 1.0
+    cell = max(cell, 1e-12 * float(np.ptp(across)) + 1e-300)
+    low = across.min(axis=0)
+    shape = np.minimum(np.floor((across.max(axis=0) - low) / cell).astype(np.int64) + 1, 1024)
+    cell = max(cell, float(((across.max(axis=0) - low) / shape).max()) * (1 + 1e-9))
+    at = np.minimum(np.floor((across - low) / cell).astype(np.int64), shape - 1)
+    edges = np.concatenate([[-np.inf], cuts, [np.inf]])
+    candidates = np.flatnonzero(np.abs(x[:, None] - cuts[None, :]).min(axis=1)
+                                <= float(reach.max()))
+    slabs = []
+    for part in range(len(cuts) + 1):
+        mine = crossing[owner[crossing] == part]
+        small = mine[reach[mine] <= cell]
+        grid = np.zeros(shape + 2)  # padded: the 3 x 3 dilation below
+        np.maximum.at(grid, (at[small, 0] + 1, at[small, 1] + 1), reach[small])
+        near = np.max([grid[1 + du:shape[0] + 1 + du, 1 + dv:shape[1] + 1 + dv]
+                       for du in (-1, 0, 1) for dv in (-1, 0, 1)], axis=0)
+        others = candidates[owner[candidates] != part]
+        distance = np.maximum(edges[part] - x[others], x[others] - edges[part + 1])
+        taken = [others[distance <= near[at[others, 0], at[others, 1]]]]
+        big = mine[reach[mine] > cell]
+        if len(big):
+            balls = tree.query_ball_point(points[big], reach[big], return_sorted=False)
+            taken += [np.asarray(ball, dtype=np.int64) for ball in balls]
+        slabs.append(np.unique(np.concatenate([np.flatnonzero(owner == part), *taken])))
+    return slabs
+
+
+def _slab_laplacian(context: tuple[NDArray[np.float64], float], held: NDArray[np.int64]
+                    ) -> tuple[sp.coo_matrix, NDArray[np.float64]]:
+    """robust-laplacian's point-cloud Laplacian of the points ``held`` (a worker's task)."""
+    import robust_laplacian
+
+    points, mollify_factor = context
+    stiffness, mass = robust_laplacian.point_cloud_laplacian(
+        points[held], mollify_factor=mollify_factor, n_neighbors=CLOUD_NEIGHBORS)
+    return sp.coo_matrix(stiffness), np.asarray(mass.diagonal(), dtype=np.float64)
+
+
+def _slabbed(points: NDArray[np.float64], slabs: list, processes: int, mollify_factor: float
+             ) -> tuple[sp.csr_matrix, sp.dia_matrix]:
+    """The point-cloud Laplacian from its slabs: each point's row and mass from its owner."""
+    rows, cols, values = [], [], []
+    mass = np.zeros(len(points))
+    built = map_patches(_slab_laplacian, (points, mollify_factor), [held for held, _ in slabs],
+                        processes, min_per_worker=1)
+    for (held, owned), (stiffness, masses) in zip(slabs, built, strict=True):
+        keep = owned[stiffness.row]
+        rows.append(held[stiffness.row[keep]])
+        cols.append(held[stiffness.col[keep]])
+        values.append(stiffness.data[keep])
+        mass[held[owned]] = masses[owned]
+    stiffness = sp.csr_matrix((np.concatenate(values), (np.concatenate(rows),
+                                                         np.concatenate(cols))),
+                              shape=(len(points), len(points)))
+    return stiffness, sp.diags(mass)
 
 
 def _neighbour_pairs(points: NDArray[np.float64], n_neighbors: int) -> tuple[NDArray, NDArray]:
@@ -248,7 +403,8 @@ def graph_laplacian(
 
 
 def laplacian(
-    vertices: ArrayLike, faces: ArrayLike | None = None, *, kind: str = "cotan"
+    vertices: ArrayLike, faces: ArrayLike | None = None, *, kind: str = "cotan",
+    workers: int | None = 1,
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """Stiffness ``L`` and lumped mass ``M`` of a mesh or point cloud.
 
@@ -263,6 +419,9 @@ def laplacian(
         ``robust-laplacian`` package). ``"knn"``: Gaussian k-nearest-neighbour weights (point
         clouds, or a mesh's vertices). ``"graph"``: ``D - W`` with unit weights and unit mass.
         ``faces=None`` with ``kind="cotan"`` uses ``"robust"``.
+    workers : int or None
+        Processes a large point cloud's robust Laplacian is built on (in slabs, identical
+        rows; see :func:`robust_laplacian_of`); None: the cores this process may use.
 
     Returns
     -------
@@ -277,10 +436,10 @@ def laplacian(
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
     if kind == "cotan":
-        L, M = robust_laplacian_of(vertices, None) if faces is None else \
+        L, M = robust_laplacian_of(vertices, None, workers=workers) if faces is None else \
             cotan_laplacian(vertices, faces)
     elif kind == "robust":
-        L, M = robust_laplacian_of(vertices, faces)
+        L, M = robust_laplacian_of(vertices, faces, workers=workers)
     elif kind == "knn":
         L, M = knn_laplacian(vertices)
     else:

@@ -148,7 +148,7 @@ def _map_cluster(function: Callable, context: Any, items: Sequence[Any], client:
 
 
 def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Sequence[Item],
-                workers: Workers = None) -> Iterator[Result]:
+                workers: Workers = None, *, min_per_worker: int = 2) -> Iterator[Result]:
     """``function(context, item)`` for every item, in order, over ``workers``.
 
     Parameters
@@ -160,6 +160,9 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
     workers : int (local processes, default :func:`default_workers`) or a
         ``distributed.Client`` (tasks of several patches, :data:`TASKS_PER_THREAD` a
         cluster thread, at most 4 a thread in flight)
+    min_per_worker : int
+        Below this many items per local process the items run in this process (forking costs
+        more than a few small items); 1 for a few large ones.
     """
     if is_client(workers):
         threads = worker_count(workers)
@@ -168,7 +171,7 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
         return
     workers = default_workers() if workers is None else workers
     fork_ok = "fork" in multiprocessing.get_all_start_methods()
-    if workers <= 1 or len(items) < 2 * workers or not fork_ok:
+    if workers <= 1 or len(items) < min_per_worker * workers or not fork_ok:
         for item in items:
             yield function(context, item)
         return

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 
@@ -107,17 +108,9 @@ def hop_levels(S: sp.spmatrix, sources: NDArray[np.int64]) -> NDArray[np.int64]:
     -------
     levels : (P,) int
     """
-    pattern = sp.csr_matrix((np.ones(S.nnz, np.float32), S.indices, S.indptr), shape=S.shape) \
-        if sp.isspmatrix_csr(S) else sp.csr_matrix(S != 0, dtype=np.float32)
-    levels = np.full(S.shape[0], -1, dtype=np.int64)
-    levels[sources] = 0
-    frontier = np.zeros(S.shape[0], np.float32)
-    frontier[sources] = 1.0
-    hop = 0
-    while True:
-        hop += 1
-        found = (pattern @ frontier > 0) & (levels < 0)
-        if not found.any():
-            return levels
-        levels[found] = hop
-        frontier = found.astype(np.float32)
+    # unit weights: a multi-source breadth-first search (scipy's, one call)
+    pattern = sp.csr_matrix((np.ones(S.nnz), S.indices, S.indptr), shape=S.shape) \
+        if sp.isspmatrix_csr(S) else sp.csr_matrix(S != 0, dtype=np.float64)
+    hops = dijkstra(pattern, directed=True, indices=np.asarray(sources), unweighted=True,
+                    min_only=True)
+    return np.where(np.isinf(hops), -1, hops).astype(np.int64)
