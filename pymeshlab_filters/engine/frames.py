@@ -81,17 +81,27 @@ def tangent_coordinates(points: NDArray[np.float64], rows: NDArray[np.int64],
     -------
     x, y : (len(rows), len(cols)) float each
     """
-    # (p_j - p_i)·e = p_j·e - p_i·e: two small matrix products instead of a (C, P, 3) array.
-    base = points[rows]
-    x = e1[rows] @ points[cols].T - np.einsum("ij,ij->i", e1[rows], base)[:, None]
-    y = e2[rows] @ points[cols].T - np.einsum("ij,ij->i", e2[rows], base)[:, None]
+    x, y, roundoff = planar_differences(points, rows, cols, e1, e2)
     # The difference of products leaves round-off where p_j = p_i: such pairs have no
     # azimuth and must be exactly zero.
-    roundoff = 1e-12 * max(float(np.abs(points[cols]).max()), float(np.abs(base).max()))
     coincident = np.hypot(x, y) <= roundoff
     x[coincident] = 0.0
     y[coincident] = 0.0
     return x, y
+
+
+def planar_differences(points: NDArray[np.float64], rows: NDArray[np.int64],
+                       cols: NDArray[np.int64], e1: NDArray[np.float64],
+                       e2: NDArray[np.float64]) -> tuple[NDArray, NDArray, float]:
+    """:func:`tangent_coordinates` before coincident pairs are zeroed, and the round-off
+    below which ``hypot(x, y)`` means ``p_j = p_i``: ``(x, y, roundoff)``, ``x``, ``y``
+    ``(len(rows), len(cols))``. For callers that take ``hypot`` anyway.
+    """
+    # (p_j - p_i)·e = p_j·e - p_i·e: two small matrix products instead of a (C, P, 3) array.
+    base, near = points[rows], points[cols]
+    x = e1[rows] @ near.T - np.einsum("ij,ij->i", e1[rows], base)[:, None]
+    y = e2[rows] @ near.T - np.einsum("ij,ij->i", e2[rows], base)[:, None]
+    return x, y, 1e-12 * max(float(np.abs(near).max()), float(np.abs(base).max()))
 
 
 def tangent_offsets(points: NDArray[np.float64], rows: NDArray[np.int64],

@@ -23,7 +23,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from .expm import chebyshev_apply, chebyshev_degree, rational_apply
-from .frames import tangent_coordinates, tangent_frames, unit_normals
+from .frames import planar_differences, tangent_frames, unit_normals
 from .geometry import as_vertices
 from .heat import (
     DIFFUSION_ACCURACY,
@@ -359,9 +359,11 @@ def _apply_block(solver: MahfSolver, block: KernelBlock, signal: NDArray, orders
     ``cos k theta`` and ``sin k theta`` by the angle-addition recurrence from ``cos theta``,
     ``sin theta``, in real arithmetic (a complex product would cost four times the flops).
     """
-    x, y = tangent_coordinates(solver.points, block.rows, block.cols, solver.e1, solver.e2)
-    inverse = np.hypot(x, y)
-    np.divide(1.0, inverse, out=inverse, where=inverse > 0)
+    x, y, roundoff = planar_differences(solver.points, block.rows, block.cols, solver.e1,
+                                        solver.e2)
+    # coincident pairs (p_j = p_i to round-off) have no azimuth: their cos and sin are 0
+    distance = np.hypot(x, y)
+    inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > roundoff)
     cos1, sin1 = np.multiply(x, inverse, out=x), np.multiply(y, inverse, out=y)
     local_signal = signal[block.cols]
     times, rows = block.values.shape[0], len(block.rows)

@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from .geometry import as_faces, as_vertices, unique_edges
-from .parallel import default_workers, is_client, map_patches
+from .parallel import can_fork, default_workers, is_client, map_patches
 
 KINDS = ("cotan", "robust", "knn", "graph")
 # Off-diagonal weights at most this share of their diagonal are round-off (see
@@ -167,6 +167,8 @@ def robust_laplacian_of(
             raise ValueError(f"a point cloud Laplacian needs at least 4 points, got {len(points)}")
         processes = default_workers() if workers is None or is_client(workers) \
             else int(workers)
+        # slabs one after the other would cost more than one build (their overlap)
+        processes = processes if can_fork() else 1
         slabs = cloud_slabs(points, min(processes, len(points) // CLOUD_SLAB_POINTS))
         if len(slabs) > 1:
             stiffness, mass = _slabbed(points, slabs, processes, mollify_factor)

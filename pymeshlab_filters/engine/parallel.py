@@ -71,6 +71,11 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def can_fork() -> bool:
+    """Whether local workers can be forked (they inherit the work's context): not on Windows."""
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
 def die_with_parent() -> None:
     """Ask Linux to end this process when its parent ends (``PR_SET_PDEATHSIG``): a killed
     or interrupted parent leaves no workers behind."""
@@ -170,8 +175,7 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
                                 per_task=max(1, len(items) // (TASKS_PER_THREAD * threads)))
         return
     workers = default_workers() if workers is None else workers
-    fork_ok = "fork" in multiprocessing.get_all_start_methods()
-    if workers <= 1 or len(items) < min_per_worker * workers or not fork_ok:
+    if workers <= 1 or len(items) < min_per_worker * workers or not can_fork():
         for item in items:
             yield function(context, item)
         return
