@@ -79,7 +79,7 @@ DIFFUSION_SETUP_PER_VERTEX = 5e-6
 ROBUST_SETUP_PER_VERTEX = 5e-6
 # robust-laplacian's point-cloud Laplacian (neighbours and local Delaunay), per point; built
 # in slabs on several processes, its time over the slabs' count times this (two slabs of the
-# 70k density-stepped cloud: 1.63 s against 2.15 s in one build)
+# 70k density-stepped cloud: 1.55-1.82 s against 2.03-2.13 s in one build)
 CLOUD_SETUP_PER_POINT = 3.7e-5
 CLOUD_SLAB_SHARE = 1.5
 

@@ -176,7 +176,8 @@ def _step(A: sp.csr_matrix, rows: int, x: NDArray[np.float32], y: NDArray[np.flo
     product cost a quarter of a step there. ``x``, ``y`` C-contiguous, of ``A``'s dtype.
     """
     target = y[:rows]
-    if _csr_matvecs is None:
+    if _csr_matvecs is None or not (x.flags.c_contiguous and y.flags.c_contiguous
+                                    and x.dtype == y.dtype == A.dtype):
         np.subtract(_row_prefix(A, rows) @ x, target, out=target)
         return
     np.negative(target, out=target)
