@@ -164,3 +164,23 @@ def test_a_cloud_built_in_slabs_has_the_rows_of_one_build(stepped_cloud, monkeyp
     monkeypatch.setattr(module, "CLOUD_SLAB_MARGIN", 1.0)
     L3, _ = engine.laplacian(stepped_cloud, None, kind="robust", workers=2)
     assert abs(L1 - L3).max() > 1e-3 * scale
+
+
+def test_a_long_cloud_in_three_slabs_has_the_rows_of_one_build(monkeypatch):
+    """A middle slab, cut on both sides, on a wavy strip of uniformly random points."""
+    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    monkeypatch.setattr(module, "CLOUD_SLAB_POINTS", 3000)
+    rng = np.random.default_rng(3)
+    u, v = rng.uniform(0, 30, 12000), rng.uniform(0, 4, 12000)
+    points = np.c_[u, v, 0.5 * np.sin(u / 2) * np.cos(v)]
+    slabs = module.cloud_slabs(points, 3)
+    assert len(slabs) == 3
+    middle, owned = slabs[1]
+    assert owned.sum() == 4000
+    # it holds points of both neighbours, beyond each of its cuts
+    extra = u[middle[~owned]]
+    assert (extra < 10).any() and (extra > 20).any()
+    L1, M1 = engine.laplacian(points, None, kind="robust", workers=1)
+    L3, M3 = engine.laplacian(points, None, kind="robust", workers=3)
+    assert abs(L1 - L3).max() <= 1e-12 * abs(L1.diagonal()).max()
+    np.testing.assert_allclose(M3, M1, rtol=1e-12)
