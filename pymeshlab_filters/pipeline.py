@@ -18,7 +18,7 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
-from .engine.laplacian import CLOUD_SLAB_POINTS
+from .engine.laplacian import cloud_slab_count
 from .engine.parallel import Workers, worker_count
 from .filters import (
     compute_scalar_by_mahf_per_vertex,
@@ -146,7 +146,7 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
     coverage = float(min(1.0, 8 * np.pi * times.max() * kernel.length_scale / max(area, 1e-300)))
     cloud = 0.0
     if faces is None:
-        slabs = min(processes, n // CLOUD_SLAB_POINTS)
+        slabs = cloud_slab_count(n, workers)
         cloud = CLOUD_SETUP_PER_POINT * n * (CLOUD_SLAB_SHARE / slabs if slabs > 1 else 1.0)
     if params.filter == "mhw" or params.variant == "laguerre":
         order = 0 if params.filter == "mhw" else params.k

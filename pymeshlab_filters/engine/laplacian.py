@@ -165,23 +165,20 @@ def robust_laplacian_of(
     if faces is None:
         if len(points) < 4:
             raise ValueError(f"a point cloud Laplacian needs at least 4 points, got {len(points)}")
-        processes = default_workers() if workers is None or is_client(workers) \
-            else int(workers)
-        # slabs one after the other would cost more than one build (their overlap)
-        processes = processes if can_fork() else 1
-        slabs = cloud_slabs(points, min(processes, len(points) // CLOUD_SLAB_POINTS))
+        slabs = cloud_slabs(points, cloud_slab_count(len(points), workers))
         if len(slabs) > 1:
-            stiffness, mass = _slabbed(points, slabs, processes, mollify_factor)
+            stiffness, masses = _slabbed(points, slabs, mollify_factor)
         else:
             stiffness, mass = robust_laplacian.point_cloud_laplacian(
                 points, mollify_factor=mollify_factor,
                 n_neighbors=min(CLOUD_NEIGHBORS, len(points) - 1))
+            masses = np.asarray(mass.diagonal(), dtype=np.float64)
     else:
         tris = as_faces(faces, len(points))
         stiffness, mass = robust_laplacian.mesh_laplacian(
             points, tris, mollify_factor=mollify_factor
         )
-    masses = np.asarray(mass.diagonal(), dtype=np.float64)
+        masses = np.asarray(mass.diagonal(), dtype=np.float64)
     isolated = masses <= 0
     if isolated.any():
         raise ValueError(
@@ -193,6 +190,15 @@ def robust_laplacian_of(
     stiffness = 0.5 * (stiffness + stiffness.T)
     stiffness = stiffness - sp.diags(np.asarray(stiffness.sum(axis=1)).ravel())
     return stiffness.tocsr(), masses
+
+
+def cloud_slab_count(points: int, workers: int | None) -> int:
+    """The slabs a cloud of ``points`` points is asked to be built in over ``workers``
+    (None or a cluster client: this machine's cores): one per ``CLOUD_SLAB_POINTS`` points, at
+    most one a process, one where workers cannot be forked (slabs one after the other would
+    cost more than one build: their overlap). :func:`cloud_slabs` may make fewer."""
+    processes = default_workers() if workers is None or is_client(workers) else int(workers)
+    return max(1, min(processes if can_fork() else 1, points // CLOUD_SLAB_POINTS))
 
 
 def cloud_slabs(points: NDArray[np.float64], parts: int
@@ -249,20 +255,22 @@ def cloud_slabs(points: NDArray[np.float64], parts: int
             break
         band = widest
     return [(held, owner[held] == part) for part, held in
-            enumerate(_reached(points, x, centered @ plane.T, owner, cuts, reach, tree))]
+            enumerate(_reached(points, x, to_cut, centered @ plane.T, owner, cuts, reach,
+                               tree))]
 
 
-def _reached(points: NDArray[np.float64], x: NDArray[np.float64], across: NDArray[np.float64],
-             owner: NDArray[np.int64], cuts: NDArray[np.float64], reach: NDArray[np.float64],
-             tree: cKDTree) -> list[NDArray[np.int64]]:
+def _reached(points: NDArray[np.float64], x: NDArray[np.float64], to_cut: NDArray[np.float64],
+             across: NDArray[np.float64], owner: NDArray[np.int64], cuts: NDArray[np.float64],
+             reach: NDArray[np.float64], tree: cKDTree) -> list[NDArray[np.int64]]:
     """Each slab's points: those it owns and those within the reach of one of them.
 
     A point owned by another slab is taken when its distance along ``x`` to the slab is
     within the largest reach of the slab's points in the 3 x 3 cells around it on the cut's
-    plane (``across``, (N, 2)): cells as wide as twice the median reach, the few wider
+    plane (``across``, (N, 2); ``to_cut``, (N,), is each point's distance along ``x`` to the
+    nearest cut): cells as wide as twice the median reach, the few wider
     reaches found by ball queries. Any point within a reach is taken (and a few more).
     """
-    crossing = np.flatnonzero(np.abs(x[:, None] - cuts[None, :]).min(axis=1) < reach)
+    crossing = np.flatnonzero(to_cut < reach)
     # no point near a cut reaches over it (a gap in the cloud there): any cell will do
     cell = 2.0 * float(np.median(reach[crossing])) if len(crossing) else 1.0
     cell = max(cell, 1e-12 * float(np.ptp(across)) + 1e-300)
@@ -271,8 +279,7 @@ def _reached(points: NDArray[np.float64], x: NDArray[np.float64], across: NDArra
     cell = max(cell, float(((across.max(axis=0) - low) / shape).max()) * (1 + 1e-9))
     at = np.minimum(np.floor((across - low) / cell).astype(np.int64), shape - 1)
     edges = np.concatenate([[-np.inf], cuts, [np.inf]])
-    candidates = np.flatnonzero(np.abs(x[:, None] - cuts[None, :]).min(axis=1)
-                                <= float(reach.max()))
+    candidates = np.flatnonzero(to_cut <= float(reach.max()))
     slabs = []
     for part in range(len(cuts) + 1):
         mine = crossing[owner[crossing] == part]
@@ -303,13 +310,14 @@ def _slab_laplacian(context: tuple[NDArray[np.float64], float], held: NDArray[np
     return sp.coo_matrix(stiffness), np.asarray(mass.diagonal(), dtype=np.float64)
 
 
-def _slabbed(points: NDArray[np.float64], slabs: list, processes: int, mollify_factor: float
-             ) -> tuple[sp.csr_matrix, sp.dia_matrix]:
-    """The point-cloud Laplacian from its slabs: each point's row and mass from its owner."""
+def _slabbed(points: NDArray[np.float64], slabs: list, mollify_factor: float
+             ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """The point-cloud Laplacian from its slabs, one process each: each point's row and mass
+    from its owner. Returns ``L`` (N, N) and ``M`` (N,)."""
     rows, cols, values = [], [], []
     mass = np.zeros(len(points))
     built = map_patches(_slab_laplacian, (points, mollify_factor), [held for held, _ in slabs],
-                        processes, min_per_worker=1)
+                        len(slabs), min_per_worker=1)
     for (held, owned), (stiffness, masses) in zip(slabs, built, strict=True):
         keep = owned[stiffness.row]
         rows.append(held[stiffness.row[keep]])
@@ -319,7 +327,7 @@ def _slabbed(points: NDArray[np.float64], slabs: list, processes: int, mollify_f
     stiffness = sp.csr_matrix((np.concatenate(values), (np.concatenate(rows),
                                                          np.concatenate(cols))),
                               shape=(len(points), len(points)))
-    return stiffness, sp.diags(mass)
+    return stiffness, mass
 
 
 def _neighbour_pairs(points: NDArray[np.float64], n_neighbors: int) -> tuple[NDArray, NDArray]:
