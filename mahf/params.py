@@ -54,7 +54,8 @@ class RunParams(BaseModel):
                         description="weight of R²_N in the fusion R²_L + beta R²_N")
     laplacian: Literal[LAPLACIANS] = Field(  # type: ignore[valid-type]
         "auto", description="Laplace–Beltrami discretization; auto: cotan, or robust (intrinsic "
-                            "Delaunay) where cotan's spectrum is wide (fans, needles, slivers)")
+                            "Delaunay) where cotan's spectrum is wide (fans, needles, slivers); "
+                            "a point cloud's on its local Delaunay triangles")
     method: Literal[METHODS] = Field(  # type: ignore[valid-type]
         "auto", description="how the heat kernel is computed")
     variant: Literal[VARIANTS] = Field(  # type: ignore[valid-type]

@@ -147,7 +147,8 @@ def compute_scalar_by_mahf_per_vertex(
     k : int in [0, 8], the harmonic order (1 edges, 2 corners, 3 forks, 4 crosses)
     beta : float >= 0, the weight of ``R²_N`` in the fusion
     laplacian : {"auto", "cotan", "robust", "knn", "graph"}; "auto" is cotan unless its
-        spectrum is wide (fans, needles, slivers), then robust (intrinsic Delaunay)
+        spectrum is wide (fans, needles, slivers), then robust (intrinsic Delaunay); a point
+        cloud's on its local Delaunay triangles
     method : {"auto", "exact", "chebyshev", "rational"}, how kernel rows are computed
     variant : {"paper", "laguerre"}
     tol : float, kernel truncation relative to each row's maximum

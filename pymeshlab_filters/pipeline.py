@@ -18,7 +18,6 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
-from .engine.laplacian import cloud_slab_count
 from .engine.parallel import Workers, worker_count
 from .filters import (
     compute_scalar_by_mahf_per_vertex,
@@ -77,11 +76,12 @@ SECONDS_PER_DIFFUSION = 8e-10
 SECONDS_PER_VERTEX = 3.6e-5
 DIFFUSION_SETUP_PER_VERTEX = 5e-6
 ROBUST_SETUP_PER_VERTEX = 5e-6
-# robust-laplacian's point-cloud Laplacian (neighbours and local Delaunay), per point; built
-# in slabs on several processes, its time over the slabs' count times this (two slabs of the
-# 70k density-stepped cloud: 1.55-1.82 s against 2.03-2.13 s in one build)
-CLOUD_SETUP_PER_POINT = 3.7e-5
-CLOUD_SLAB_SHARE = 1.5
+# a point cloud's local Delaunay triangulations, per point (the 70k density-stepped cloud's
+# on two threads: 0.45-0.56 s); and robust-laplacian's Laplacian of their triangles, three
+# times a mesh's (each triangle in three triangulations: the face scan's 85k vertices as a
+# cloud 1.4 s)
+CLOUD_SETUP_PER_POINT = 7e-6
+CLOUD_ROBUST_PER_POINT = 1.6e-5
 
 
 @dataclass
@@ -144,16 +144,13 @@ def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = Non
     area = float(kernel.node_mass.sum())
     # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight
     coverage = float(min(1.0, 8 * np.pi * times.max() * kernel.length_scale / max(area, 1e-300)))
-    cloud = 0.0
-    if faces is None:
-        slabs = cloud_slab_count(n, workers)
-        cloud = CLOUD_SETUP_PER_POINT * n * (CLOUD_SLAB_SHARE / slabs if slabs > 1 else 1.0)
+    cloud = CLOUD_SETUP_PER_POINT * n if faces is None else 0.0
     if params.filter == "mhw" or params.variant == "laguerre":
         order = 0 if params.filter == "mhw" else params.k
         fields = (order + 1) * (order + 2) * (order + 3) // 6
         steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
-        robust = ROBUST_SETUP_PER_VERTEX * n if faces is not None and kernel.kind == "robust" \
-            else 0.0
+        robust = 0.0 if kernel.kind != "robust" else \
+            (ROBUST_SETUP_PER_VERTEX if faces is not None else CLOUD_ROBUST_PER_POINT) * n
         seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
             + DIFFUSION_SETUP_PER_VERTEX * n + robust + cloud
         return Estimate(n, 0.0, seconds, "diffusion", steps, coverage, kernel, h, edge)

@@ -221,10 +221,22 @@ def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatc
     lengths = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
     longest = np.zeros(len(vertices))
     np.maximum.at(longest, faces.ravel(), np.repeat(lengths.max(axis=1), 3))
-    rows = np.argsort(-longest)[:24]
-    # and a cluster of 64 around the first, whose patch holds some of its rows and not others
-    cluster = kernel.tree().query(vertices[rows[0]], k=64)[1]
-    reference = _reference_rows(kernel.L, kernel.M, np.r_[rows, cluster[1:5]], t)
+    rows = np.argsort(-longest, kind="stable")[:24]
+    # and a cluster of 64 around one of them whose patch holds some of its rows and not
+    # others (the first such: which of the tied longest edges sorts first varies)
+    held, check = [], HeatKernel._held
+    monkeypatch.setattr(HeatKernel, "_held", lambda *a: held.append(check(*a)) or held[-1])
+    for centre in rows:
+        held.clear()
+        cluster = kernel.tree().query(vertices[centre], k=64)[1]
+        clustered = kernel.block(cluster, [t], method="chebyshev")
+        if 0 < held[0].sum() < len(held[0]):
+            break
+    else:
+        pytest.fail("no cluster beside the longest edges is held in part")
+    assert held[-1].all()  # recomputed in part, then all held
+    monkeypatch.setattr(HeatKernel, "_held", check)
+    reference = _reference_rows(kernel.L, kernel.M, np.r_[rows, cluster[:5]], t)
 
     def error(dense, reference):
         return (np.abs(dense - reference).max(axis=1) / np.abs(reference).max(axis=1)).max()
@@ -240,15 +252,9 @@ def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatc
         errors[check] = error(dense, reference[: len(rows)])
     assert errors["checked"] <= 3 * kernel.accuracy, errors
     assert errors["assumed"] > 30 * kernel.accuracy, errors
-    monkeypatch.setattr(heat, "HALO_EDGE", limits[0])
-    monkeypatch.setattr(heat, "HALO_LEAK", limits[1])
-    held, check = [], HeatKernel._held
-    monkeypatch.setattr(HeatKernel, "_held", lambda *a: held.append(check(*a)) or held[-1])
-    block = kernel.block(cluster, [t], method="chebyshev")
-    assert 0 < held[0].sum() < len(held[0]) and held[-1].all()  # recomputed in part
     dense = np.zeros((5, kernel.n))
-    dense[:, block.cols] = block.values[0, :5]
-    assert error(dense, reference[[0, *range(len(rows), len(rows) + 4)]]) <= 3 * kernel.accuracy
+    dense[:, clustered.cols] = clustered.values[0, :5]
+    assert error(dense, reference[len(rows):]) <= 3 * kernel.accuracy
 
 
 def test_negative_entries_are_kept_and_rows_sum_to_one():

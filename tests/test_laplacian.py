@@ -144,43 +144,104 @@ def stepped_cloud() -> np.ndarray:
     return points
 
 
-def test_a_cloud_built_in_slabs_has_the_rows_of_one_build(stepped_cloud, monkeypatch):
-    # the module, which engine's function of the same name hides
-    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
-    monkeypatch.setattr(module, "CLOUD_SLAB_POINTS", 4000)
-    slabs = module.cloud_slabs(stepped_cloud, 2)
-    assert len(slabs) == 2
-    owners = np.zeros(len(stepped_cloud), dtype=int)
-    for held, owned in slabs:
-        np.add.at(owners, held[owned], 1)
-        assert len(held) < len(stepped_cloud)
-    assert (owners == 1).all()
-    L1, M1 = engine.laplacian(stepped_cloud, None, kind="robust", workers=1)
-    L2, M2 = engine.laplacian(stepped_cloud, None, kind="robust", workers=2)
-    scale = abs(L1.diagonal()).max()
-    assert abs(L1 - L2).max() <= 1e-12 * scale
-    np.testing.assert_allclose(M2, M1, rtol=1e-12)
-    # a margin of one neighbour distance misses what rows at the cut depend on
-    monkeypatch.setattr(module, "CLOUD_SLAB_MARGIN", 1.0)
-    L3, _ = engine.laplacian(stepped_cloud, None, kind="robust", workers=2)
-    assert abs(L1 - L3).max() > 1e-3 * scale
+def _scipy_local_triangles(points: np.ndarray, centers: np.ndarray, k: int) -> set:
+    """The oracle: each center's triangles in scipy's (Qhull's) Delaunay triangulation of it
+    and its k nearest neighbours, projected to the plane of least squares through it."""
+    from scipy.spatial import Delaunay, cKDTree
+
+    _, near = cKDTree(points).query(points[centers], k=k + 1)
+    found = set()
+    for center, ids in zip(centers, near, strict=True):
+        ids = np.r_[center, ids[ids != center][:k]]
+        offsets = points[ids] - points[center]
+        basis = np.linalg.svd(offsets[1:], full_matrices=False)[2][:2]
+        simplices = Delaunay(offsets @ basis.T).simplices
+        found |= {tuple(sorted(ids[s])) for s in simplices if (s == 0).any()}
+    return found
 
 
-def test_a_long_cloud_in_three_slabs_has_the_rows_of_one_build(monkeypatch):
-    """A middle slab, cut on both sides, on a wavy strip of uniformly random points."""
+@pytest.mark.parametrize("first", [16, 5])
+def test_local_triangulations_are_scipys_delaunay(stepped_cloud, first, monkeypatch):
+    """On a density-stepped cloud and on an open, jittered sheet (points on its border have
+    their neighbours on one side), the triangles found for all points at once are those of
+    Qhull's triangulation one point at a time, also when few points are tried first (5: most
+    points' triangulations are then found again from all 30)."""
     module = importlib.import_module("pymeshlab_filters.engine.laplacian")
-    monkeypatch.setattr(module, "CLOUD_SLAB_POINTS", 3000)
-    rng = np.random.default_rng(3)
-    u, v = rng.uniform(0, 30, 12000), rng.uniform(0, 4, 12000)
-    points = np.c_[u, v, 0.5 * np.sin(u / 2) * np.cos(v)]
-    slabs = module.cloud_slabs(points, 3)
-    assert len(slabs) == 3
-    middle, owned = slabs[1]
-    assert owned.sum() == 4000
-    # it holds points of both neighbours, beyond each of its cuts
-    extra = u[middle[~owned]]
-    assert (extra < 10).any() and (extra > 20).any()
-    L1, M1 = engine.laplacian(points, None, kind="robust", workers=1)
-    L3, M3 = engine.laplacian(points, None, kind="robust", workers=3)
-    assert abs(L1 - L3).max() <= 1e-12 * abs(L1.diagonal()).max()
-    np.testing.assert_allclose(M3, M1, rtol=1e-12)
+    monkeypatch.setattr(module, "CLOUD_HULL_FIRST", first)
+    rng = np.random.default_rng(11)
+    u, v = rng.uniform(0, 1, (2, 3000))
+    sheet = np.c_[u, v, 0.1 * np.sin(3 * u) + rng.normal(0, 0.002, 3000)]
+    from scipy.spatial import cKDTree
+
+    k = module.CLOUD_NEIGHBORS
+    border = np.flatnonzero((u < 0.01) | (u > 0.99) | (v < 0.01) | (v > 0.99))
+    for points, extra in ((stepped_cloud, border[:0]), (sheet, border)):
+        centers = np.union1d(np.arange(0, len(points), 7), extra)
+        found = module._local_delaunay((points, cKDTree(points), k), centers)
+        assert {tuple(sorted(t)) for t in found.tolist()} == _scipy_local_triangles(
+            points, centers, k)
+    # the points on their neighbourhood's hull were among them (46 of these 96 measured): their
+    # fans are open, two of their neighbours in one triangle only
+    fans = module._local_delaunay((sheet, cKDTree(sheet), k), border)
+    open_fans = sum((np.unique(fans[fans[:, 0] == c, 1:], return_counts=True)[1] == 1).any()
+                    for c in border)
+    assert open_fans >= 30
+
+
+def test_a_cloud_laplacian_has_the_spectrum_of_the_sphere():
+    """8,000 uniformly random points of the unit sphere: the first 24 non-zero eigenvalues
+    of ``L v = λ M v`` for the cotangent weights of the local triangles (what ``auto`` takes
+    here) are l(l + 1) for l = 1..4 within 1.5% (0.27% on average, 0.62% at most measured;
+    robust-laplacian's own point-cloud Laplacian: 5.2%). The intrinsic Delaunay Laplacian of
+    the same triangles, each stacked as often as triangulations hold it, is 5.2% off too:
+    the flips among the stacked copies cost that. Both keep the area."""
+    from scipy.sparse.linalg import eigsh
+
+    rng = np.random.default_rng(7)
+    points = rng.normal(size=(8000, 3))
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    degree = np.arange(1, 5)
+    expected = np.repeat(degree * (degree + 1), 2 * degree + 1)
+    kernel = engine.HeatKernel(points, None)
+    assert kernel.kind == "cotan"
+    for (L, M), rtol in (((kernel.L, kernel.M), 0.015),
+                         (engine.laplacian(points, None, kind="robust"), 0.07)):
+        values = np.sort(eigsh(L.tocsc(), 25, sp.diags(M).tocsc(), sigma=-1e-6,
+                               return_eigenvectors=False))
+        assert abs(values[0]) < 1e-6
+        np.testing.assert_allclose(values[1:], expected, rtol=rtol)
+        assert M.sum() == pytest.approx(4 * np.pi, rel=2e-3)
+
+
+def test_a_clouds_cotan_laplacian_is_its_triangles_stacked_over_three(stepped_cloud):
+    """Each local triangle counts once for each corner whose triangulation holds it, over
+    three: the cotangent Laplacian of the stacked triangles divided by three."""
+    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    faces, counts = module.cloud_triangles(stepped_cloud)
+    L, M = engine.laplacian(stepped_cloud, None, kind="cotan")
+    stacked, mass = module.cotan_laplacian(stepped_cloud, np.repeat(faces, counts, axis=0))
+    assert abs(L - stacked / 3).max() <= 1e-12 * abs(L.diagonal()).max()
+    np.testing.assert_allclose(M, mass / 3, rtol=1e-12)
+
+
+def test_cloud_triangles_are_the_same_on_threads_and_cover_every_point(stepped_cloud):
+    from scipy.spatial import cKDTree
+
+    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    faces, counts = module.cloud_triangles(stepped_cloud, workers=1)
+    again, again_counts = module.cloud_triangles(stepped_cloud, workers=2)
+    assert np.array_equal(faces, again) and np.array_equal(counts, again_counts)
+    assert (np.bincount(faces.ravel(), minlength=len(stepped_cloud)) > 0).all()
+    # each triangle once, with the local triangulations that hold it
+    assert len(np.unique(faces, axis=0)) == len(faces) and (faces[:, :2] < faces[:, 1:]).all()
+    every = module._local_delaunay((stepped_cloud, cKDTree(stepped_cloud),
+                                    module.CLOUD_NEIGHBORS), np.arange(len(stepped_cloud)))
+    assert counts.sum() == len(every) and set(np.unique(counts)) == {1, 2, 3}
+
+
+def test_a_cloud_without_triangles_is_refused():
+    line = np.c_[np.linspace(0, 1, 40), np.zeros(40), np.zeros(40)]
+    with pytest.raises(ValueError, match=r"points have no local triangle .* on one line"):
+        engine.laplacian(line, None, kind="robust")
+    with pytest.raises(ValueError, match="needs at least 4 points, got 3"):
+        engine.HeatKernel(line[:3], None)

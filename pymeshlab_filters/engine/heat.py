@@ -54,7 +54,7 @@ from .expm import (
     symmetric_operator,
 )
 from .geometry import as_vertices, mean_edge_length
-from .laplacian import KINDS, laplacian
+from .laplacian import KINDS, cloud_laplacian, cloud_triangles, laplacian
 from .parallel import default_workers, is_client, map_patches
 from .patches import Patch, hop_levels, make_patch, spatial_clusters
 
@@ -82,7 +82,8 @@ LOCAL_BOUND_RATIO = 0.8
 CLUSTER_SIZES = {"chebyshev": 64, "rational": 128, "exact": 256}
 # The Laplacians a kernel takes: "auto" is cotan unless its merged spectrum's top passes
 # AUTO_COTAN_BOUND / h² (clean meshes: 8.8 to 17.3; the bundled textured bunny 122, the cow
-# 79, a plane in long fans 5,134), then robust; robust for a point cloud.
+# 79, a plane in long fans 5,134), then robust; a point cloud the same, of the union of its
+# local Delaunay triangulations (laplacian.cloud_laplacian).
 LAPLACIANS = ("auto", *KINDS)
 AUTO_COTAN_BOUND = 30.0
 
@@ -131,7 +132,9 @@ class HeatKernel:
     kind : {"auto", "cotan", "robust", "knn", "graph"}
         See :func:`pymeshlab_filters.engine.laplacian`; ``"auto"`` (the default) is
         ``"cotan"`` unless its spectrum, stiff edges merged, is wide (see
-        :data:`AUTO_COTAN_BOUND`), then ``"robust"``. :attr:`kind` is the one used. For
+        :data:`AUTO_COTAN_BOUND`), then ``"robust"``; for a point cloud, both of the union of
+        its local Delaunay triangulations (:func:`.laplacian.cloud_laplacian`). :attr:`kind`
+        is the one used. For
         ``"graph"`` the operator is rescaled by its length scale, so that ``t`` is in length²
         as for the others.
     method : {"auto", "exact", "chebyshev", "rational"}
@@ -186,17 +189,26 @@ class HeatKernel:
                 raise ValueError(f"operator must be (L, M) of shapes ({n}, {n}) and ({n},), got "
                                  f"{L.shape} and {M.shape}")
             self._set_operator("given", L, M, stiffness_limit)
-        elif kind == "auto" and faces is not None:
-            # cotangent weights where they are sound (the paper's operator, cheap); intrinsic
-            # Delaunay ones where even merged they leave the spectrum wide (fans, needles)
-            self._set_operator("cotan", *laplacian(self.points, faces, kind="cotan"),
-                               stiffness_limit)
-            h = mean_edge_length(self.points, faces)
-            if self.bound * h * h > AUTO_COTAN_BOUND:
-                self._set_operator("robust", *laplacian(self.points, faces, kind="robust"),
-                                   stiffness_limit)
+        elif kind == "auto":
+            # a point cloud as the union of its local Delaunay triangulations; then cotangent
+            # weights where they are sound (the paper's operator, cheap), intrinsic Delaunay
+            # ones where even merged they leave the spectrum wide (fans, needles, a range
+            # grid's cocircular points)
+            triangles = None if faces is not None else cloud_triangles(self.points,
+                                                                        workers=workers)
+            try:
+                cotan = laplacian(self.points, faces, kind="cotan") if faces is not None \
+                    else cloud_laplacian(self.points, triangles, "cotan")
+            except ValueError:  # a cloud's local triangle of no area
+                cotan = None
+            if cotan is not None:
+                self._set_operator("cotan", *cotan, stiffness_limit)
+            h = mean_edge_length(self.points, faces if faces is not None else triangles[0])
+            if cotan is None or self.bound * h * h > AUTO_COTAN_BOUND:
+                self._set_operator("robust", *(
+                    laplacian(self.points, faces, kind="robust") if faces is not None
+                    else cloud_laplacian(self.points, triangles, "robust")), stiffness_limit)
         else:
-            kind = "robust" if kind == "auto" else kind
             self._set_operator(kind, *laplacian(self.points, faces, kind=kind,
                                                 workers=workers), stiffness_limit)
         self.tol = float(tol)

@@ -7,13 +7,16 @@ equation reads ``M du/dt = -L u``.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
+
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from .geometry import as_faces, as_vertices, unique_edges
-from .parallel import can_fork, default_workers, is_client, map_patches
+from .parallel import default_workers, is_client
 
 KINDS = ("cotan", "robust", "knn", "graph")
 # Off-diagonal weights at most this share of their diagonal are round-off (see
@@ -21,15 +24,10 @@ KINDS = ("cotan", "robust", "knn", "graph")
 ROUND_OFF = 1e-12
 # The point-cloud Laplacian's neighbours (robust-laplacian's default).
 CLOUD_NEIGHBORS = 30
-# Clouds of at least this many points per process have their Laplacian built in slabs, one
-# process each (see cloud_slabs): robust-laplacian's build is single-threaded, 30 µs a point.
-# Two slabs of the 28k bunny's vertices took no less than one build (0.76 against 0.70 s).
-CLOUD_SLAB_POINTS = 20_000
-# A point's reach, in the largest CLOUD_NEIGHBORS-th neighbour distance among it and its
-# neighbours: a row depends on its neighbours' neighbourhoods and the flips beside them. Two
-# slabs' rows were those of one build at 2.0 and 2.5 on the 28k bunny's vertices (clean and
-# noisy) and the 70k density-stepped cloud; at 1.5, 10 to 52 rows were off by 2 to 10%.
-CLOUD_SLAB_MARGIN = 2.5
+# Points a task of a cloud's local triangulations takes
+CLOUD_CHUNK = 5000
+# The nearest neighbours a point's local triangulation is tried on first (see _local_delaunay)
+CLOUD_HULL_FIRST = 16
 
 
 def face_areas(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -83,7 +81,7 @@ def _stiffness_from_weights(
 
 
 def cotan_laplacian(
-    vertices: ArrayLike, faces: ArrayLike
+    vertices: ArrayLike, faces: ArrayLike, weights: ArrayLike | None = None
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """Cotangent stiffness and lumped (barycentric) mass of a triangle mesh.
 
@@ -91,6 +89,9 @@ def cotan_laplacian(
     ----------
     vertices : (N, 3) float
     faces : (F, 3) int
+    weights : (F,) float or None
+        Each face's share of the sums (a point cloud's local triangles: see
+        :func:`cloud_laplacian`); None: 1.
 
     Returns
     -------
@@ -115,35 +116,30 @@ def cotan_laplacian(
             f"{int(degenerate.sum())} faces have zero area (first: face {row} = "
             f"{tris[row].tolist()}); clean the mesh or use kind='robust'"
         )
-    mass = np.bincount(tris.ravel(), weights=np.repeat(areas / 3.0, 3), minlength=len(points))
+    share = np.ones(len(tris)) if weights is None else np.asarray(weights, dtype=np.float64)
+    mass = np.bincount(tris.ravel(), weights=np.repeat(share * areas / 3.0, 3),
+                       minlength=len(points))
     isolated = mass == 0
     if isolated.any():
         raise ValueError(
             f"{int(isolated.sum())} vertices belong to no face (first: vertex "
             f"{int(np.flatnonzero(isolated)[0])}); remove unreferenced vertices"
         )
-    cot = corner_cotangents(points, tris)
+    cot = corner_cotangents(points, tris) * share[:, None]
     # The corner c weights the opposite edge (c+1, c+2).
     rows = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
     cols = np.concatenate([tris[:, 2], tris[:, 0], tris[:, 1]])
-    weights = 0.5 * np.concatenate([cot[:, 0], cot[:, 1], cot[:, 2]])
-    return _stiffness_from_weights(rows, cols, weights, len(points)), mass
+    edge_weights = 0.5 * np.concatenate([cot[:, 0], cot[:, 1], cot[:, 2]])
+    return _stiffness_from_weights(rows, cols, edge_weights, len(points)), mass
 
 
 def robust_laplacian_of(
     vertices: ArrayLike, faces: ArrayLike | None, *, mollify_factor: float = 1e-5,
     workers: int | None = 1,
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
-    """Intrinsic-Delaunay Laplacian (mesh) or tufted point-cloud Laplacian (``faces=None``).
-
-    Uses the ``robust-laplacian`` package (Sharp & Crane 2020). A point cloud of at least
-    ``CLOUD_SLAB_POINTS`` points per process is built in overlapping slabs, one process each
-    (:func:`cloud_slabs`); each point's row comes from the slab that owns it, and is the one
-    a single build gives (the slabs hold every point the row depends on). Where local
-    triangles are degenerate the mollification lengthens every edge by an amount set by the
-    whole build's mean edge, which a slab's differs from: on the face scan's vertices as a
-    cloud rows then differ by up to 1.2e-4 of their diagonal (median 1e-8); with no
-    mollification they are identical there too.
+    """Intrinsic-Delaunay Laplacian of a mesh, or of a point cloud's local triangles
+    (``faces=None``, see :func:`cloud_laplacian`), by the ``robust-laplacian`` package
+    (Sharp & Crane 2020).
 
     Parameters
     ----------
@@ -152,182 +148,264 @@ def robust_laplacian_of(
     mollify_factor : float
         Intrinsic mollification, relative to the mean edge length.
     workers : int or None
-        Processes for a point cloud's slabs (None: the cores this process may use).
+        Threads a point cloud's local triangulations are shared over (None: the cores this
+        process may use).
 
     Returns
     -------
     L : (N, N) scipy.sparse.csr_matrix
     M : (N,) float
     """
-    import robust_laplacian
-
     points = as_vertices(vertices)
     if faces is None:
-        if len(points) < 4:
-            raise ValueError(f"a point cloud Laplacian needs at least 4 points, got {len(points)}")
-        slabs = cloud_slabs(points, cloud_slab_count(len(points), workers))
-        if len(slabs) > 1:
-            stiffness, masses = _slabbed(points, slabs, mollify_factor)
-        else:
-            stiffness, mass = robust_laplacian.point_cloud_laplacian(
-                points, mollify_factor=mollify_factor,
-                n_neighbors=min(CLOUD_NEIGHBORS, len(points) - 1))
-            masses = np.asarray(mass.diagonal(), dtype=np.float64)
-    else:
-        tris = as_faces(faces, len(points))
-        stiffness, mass = robust_laplacian.mesh_laplacian(
-            points, tris, mollify_factor=mollify_factor
-        )
-        masses = np.asarray(mass.diagonal(), dtype=np.float64)
+        return cloud_laplacian(points, cloud_triangles(points, workers=workers), "robust",
+                               mollify_factor=mollify_factor)
+    return _robust(points, as_faces(faces, len(points)), mollify_factor)
+
+
+def _robust(points: NDArray[np.float64], tris: NDArray[np.int64], mollify_factor: float,
+            share: float = 1.0) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """robust-laplacian's Laplacian of ``tris`` (a soup: repeated triangles stack), times
+    ``share``; symmetrized exactly, rows summing to zero."""
+    import robust_laplacian
+
+    stiffness, mass = robust_laplacian.mesh_laplacian(points, tris, mollify_factor=mollify_factor)
+    masses = share * np.asarray(mass.diagonal(), dtype=np.float64)
     isolated = masses <= 0
     if isolated.any():
         raise ValueError(
             f"{int(isolated.sum())} vertices have no area (first: vertex "
             f"{int(np.flatnonzero(isolated)[0])}); remove unreferenced vertices"
         )
-    stiffness = sp.csr_matrix(stiffness, dtype=np.float64)
+    stiffness = share * sp.csr_matrix(stiffness, dtype=np.float64)
     # Symmetrize exactly and make rows sum to zero to round-off.
     stiffness = 0.5 * (stiffness + stiffness.T)
     stiffness = stiffness - sp.diags(np.asarray(stiffness.sum(axis=1)).ravel())
     return stiffness.tocsr(), masses
 
 
-def cloud_slab_count(points: int, workers: int | None) -> int:
-    """The slabs a cloud of ``points`` points is asked to be built in over ``workers``
-    (None or a cluster client: this machine's cores): one per ``CLOUD_SLAB_POINTS`` points, at
-    most one a process, one where workers cannot be forked (slabs one after the other would
-    cost more than one build: their overlap). :func:`cloud_slabs` may make fewer."""
-    processes = default_workers() if workers is None or is_client(workers) else int(workers)
-    return max(1, min(processes if can_fork() else 1, points // CLOUD_SLAB_POINTS))
+def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHBORS,
+                    workers: int | None = 1) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The union of a point cloud's local Delaunay triangulations (Sharp & Crane 2020, §5.7).
 
-
-def cloud_slabs(points: NDArray[np.float64], parts: int
-                ) -> list[tuple[NDArray[np.int64], NDArray[np.bool_]]]:
-    """Overlapping slabs of a point cloud across its longest principal axis, for building its
-    Laplacian in pieces.
-
-    The cuts are at quantiles, so the slabs own about as many points each. A point's reach is
-    ``CLOUD_SLAB_MARGIN`` times the largest ``CLOUD_NEIGHBORS``-th neighbour distance among it
-    and its neighbours; a slab holds the points it owns and every point within the reach of
-    one of them. Fewer slabs than ``parts`` are made when a reach is over half a slab.
+    Each point's ``n_neighbors`` nearest neighbours are projected to its tangent plane (the
+    least-squares plane through the point, as robust-laplacian fits it), and the triangles at
+    the point of the Delaunay triangulation of the point and its projected neighbours are
+    kept. They are found exactly, all points at once: under inversion about the point a
+    circle through it becomes a line, so its Delaunay triangles are the edges of the convex
+    hull of the inverted neighbours that do not pass through it.
 
     Parameters
     ----------
     points : (N, 3) float
-    parts : int, the slabs wanted
+    n_neighbors : int
+    workers : int or None
+        Threads the points are shared over (None, or a cluster client: the cores this
+        process may use).
 
     Returns
     -------
-    slabs : list of ``(held, owned)``: ``held`` (H,) int, sorted indices of the slab's points;
-        ``owned`` (H,) bool, which of them the slab owns. Every point is owned once. One slab
-        (all points, all owned) when ``parts <= 1``.
+    faces : (T, 3) int, each triangle once, corners in increasing order
+    counts : (T,) int, in how many of its corners' triangulations it is (1 to 3)
     """
+    points = as_vertices(points)
     n = len(points)
-    whole = [(np.arange(n), np.ones(n, dtype=bool))]
-    if parts <= 1 or n <= CLOUD_NEIGHBORS * 4 * parts:
-        return whole
-    centered = points - points.mean(axis=0)
-    axes = np.linalg.svd(centered[:: max(1, n // 5000)], full_matrices=False)[2]
-    x, plane = centered @ axes[0], axes[1:]
-    width = float(np.ptp(x)) / parts
-    cuts = np.quantile(x, np.arange(1, parts) / parts)
-    to_cut = np.abs(x[:, None] - cuts[None, :]).min(axis=1)
-    owner = np.searchsorted(cuts, x, side="right")
-    tree = cKDTree(points)
-    # Reaches are computed for the points near a cut only, in a band widened until it holds
-    # every point whose reach crosses one.
-    radius = np.full(n, np.nan)
-    reach = np.zeros(n)
-    band = width / 16
-    while True:
-        near = np.flatnonzero((to_cut <= band) & (reach == 0))
-        if len(near):
-            _, neighbours = tree.query(points[near], k=CLOUD_NEIGHBORS + 1, workers=-1)
-            unknown = np.unique(neighbours[np.isnan(radius[neighbours])])
-            if len(unknown):
-                radius[unknown] = tree.query(points[unknown], k=CLOUD_NEIGHBORS + 1,
-                                             workers=-1)[0][:, -1]
-            reach[near] = CLOUD_SLAB_MARGIN * radius[neighbours].max(axis=1)
-        widest = float(reach.max())
-        if widest > width / 2:
-            return cloud_slabs(points, parts - 1)
-        if widest <= band:
-            break
-        band = widest
-    return [(held, owner[held] == part) for part, held in
-            enumerate(_reached(points, x, to_cut, centered @ plane.T, owner, cuts, reach,
-                               tree))]
+    if n < 4:
+        raise ValueError(f"a point cloud Laplacian needs at least 4 points, got {n}")
+    n_neighbors = min(n_neighbors, n - 1)
+    # In chunks, on threads (scipy's tree and numpy let go of the lock). On the 70k
+    # density-stepped cloud, neighbour queries apart, one chunk took 0.69-1.0 s and fourteen
+    # 0.51-0.53 s; on two threads, queries included, the whole takes 0.45-0.52 s.
+    chunks = np.array_split(np.arange(n), max(1, n // CLOUD_CHUNK))
+    threads = default_workers() if workers is None or is_client(workers) else int(workers)
+    task = partial(_local_delaunay, (points, cKDTree(points), n_neighbors))
+    if threads <= 1 or len(chunks) == 1:
+        found = [task(chunk) for chunk in chunks]
+    else:
+        with ThreadPoolExecutor(min(threads, len(chunks))) as pool:
+            found = list(pool.map(task, chunks))
+    found = np.concatenate(found)
+    low, high = found.min(axis=1), found.max(axis=1)
+    faces = np.stack([low, found.sum(axis=1) - low - high, high], axis=1)
+    if n >= 2**21:  # a key of three corners would overflow
+        faces, counts = np.unique(faces, axis=0, return_counts=True)
+    else:
+        _, first, counts = np.unique((low * n + faces[:, 1]) * n + high, return_index=True,
+                                     return_counts=True)
+        faces = faces[first]
+    bare = np.bincount(faces.ravel(), minlength=n) == 0
+    if bare.any():
+        raise ValueError(
+            f"{int(bare.sum())} points have no local triangle (first: point "
+            f"{int(np.flatnonzero(bare)[0])}): their neighbours are on one line")
+    return faces, counts
 
 
-def _reached(points: NDArray[np.float64], x: NDArray[np.float64], to_cut: NDArray[np.float64],
-             across: NDArray[np.float64], owner: NDArray[np.int64], cuts: NDArray[np.float64],
-             reach: NDArray[np.float64], tree: cKDTree) -> list[NDArray[np.int64]]:
-    """Each slab's points: those it owns and those within the reach of one of them.
+def _local_delaunay(context: tuple[NDArray[np.float64], cKDTree, int],
+                    centers: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The triangles ``(center, a, b)`` (T, 3) of each center's local Delaunay triangulation
+    (:func:`cloud_triangles`; a thread's task)."""
+    points, tree, k = context
+    n = len(centers)
+    near = tree.query(points[centers], k=k + 1)[1]
+    # the point itself out (robust-laplacian's rule: where a duplicate displaced it, the last)
+    own = near == centers[:, None]
+    own[~own.any(axis=1), -1] = True
+    near = near[~own].reshape(n, k)
+    offsets = points[near] - points[centers][:, None, :]
+    # the normal: the smallest principal axis of the offsets (not centred, as in
+    # robust-laplacian)
+    normal = np.linalg.eigh(np.matmul(offsets.transpose(0, 2, 1), offsets))[1][:, :, 0]
+    helper = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    plane = np.matmul(offsets, np.stack([u, np.cross(normal, u)], axis=2))
+    x, y = plane[..., 0], plane[..., 1]
+    r2 = x * x + y * y
+    # a neighbour on the point itself is moved off it, as robust-laplacian does
+    tiny = r2 < 1e-12 * r2[:, -1:]
+    if tiny.any():
+        x = np.where(tiny, x + 1e-6 * np.sqrt(r2[:, -1:]), x)
+        r2 = x * x + y * y
+    # the neighbours inverted about the point
+    qx, qy = x / r2, y / r2
+    # The nearest CLOUD_HULL_FIRST first: their hull is all the neighbours' where every
+    # further one is inside the largest disc about the point that the hull holds.
+    first = min(k, CLOUD_HULL_FIRST)
+    rows, a, b, inradius = _fan(qx[:, :first], qy[:, :first])
+    if first < k:
+        further = np.sqrt((qx[:, first:] ** 2 + qy[:, first:] ** 2).max(axis=1))
+        redo = np.flatnonzero(further >= inradius)
+        if len(redo):
+            keep = np.ones(n, dtype=bool)
+            keep[redo] = False
+            kept = keep[rows]
+            again, a2, b2, _ = _fan(qx[redo], qy[redo])
+            rows = np.concatenate([rows[kept], redo[again]])
+            a, b = np.concatenate([a[kept], a2]), np.concatenate([b[kept], b2])
+    return np.stack([centers[rows], near[rows, a], near[rows, b]], axis=1)
 
-    A point owned by another slab is taken when its distance along ``x`` to the slab is
-    within the largest reach of the slab's points in the 3 x 3 cells around it on the cut's
-    plane (``across``, (N, 2); ``to_cut``, (N,), is each point's distance along ``x`` to the
-    nearest cut): cells as wide as twice the median reach, the few wider
-    reaches found by ball queries. Any point within a reach is taken (and a few more).
+
+def _fan(qx: NDArray[np.float64], qy: NDArray[np.float64]
+         ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """The Delaunay triangles at the origin of the origin and each row's points, given
+    inverted about it (``qx, qy``, (N, K)): the edges of the hull of the inverted points
+    (and the origin) that do not pass through the origin.
+
+    Returns
+    -------
+    rows, a, b : (T,) int, a triangle ``(origin, a, b)`` of row ``rows`` (columns of ``qx``)
+    inradius : (N,) float, the distance from the origin to the nearest of its row's edges
+        (0 where the origin is on the hull)
     """
-    crossing = np.flatnonzero(to_cut < reach)
-    # no point near a cut reaches over it (a gap in the cloud there): any cell will do
-    cell = 2.0 * float(np.median(reach[crossing])) if len(crossing) else 1.0
-    cell = max(cell, 1e-12 * float(np.ptp(across)) + 1e-300)
-    low = across.min(axis=0)
-    shape = np.minimum(np.floor((across.max(axis=0) - low) / cell).astype(np.int64) + 1, 1024)
-    cell = max(cell, float(((across.max(axis=0) - low) / shape).max()) * (1 + 1e-9))
-    at = np.minimum(np.floor((across - low) / cell).astype(np.int64), shape - 1)
-    edges = np.concatenate([[-np.inf], cuts, [np.inf]])
-    candidates = np.flatnonzero(to_cut <= float(reach.max()))
-    slabs = []
-    for part in range(len(cuts) + 1):
-        mine = crossing[owner[crossing] == part]
-        small = mine[reach[mine] <= cell]
-        grid = np.zeros(shape + 2)  # padded: the 3 x 3 dilation below
-        np.maximum.at(grid, (at[small, 0] + 1, at[small, 1] + 1), reach[small])
-        near = np.max([grid[1 + du:shape[0] + 1 + du, 1 + dv:shape[1] + 1 + dv]
-                       for du in (-1, 0, 1) for dv in (-1, 0, 1)], axis=0)
-        others = candidates[owner[candidates] != part]
-        distance = np.maximum(edges[part] - x[others], x[others] - edges[part + 1])
-        taken = [others[distance <= near[at[others, 0], at[others, 1]]]]
-        big = mine[reach[mine] > cell]
-        if len(big):
-            balls = tree.query_ball_point(points[big], reach[big], return_sorted=False)
-            taken += [np.asarray(ball, dtype=np.int64) for ball in balls]
-        slabs.append(np.unique(np.concatenate([np.flatnonzero(owner == part), *taken])))
-    return slabs
+    n, k = qx.shape
+    angle = np.arctan2(qy, qx)
+    order = np.argsort(angle, axis=1)
+    angle = np.take_along_axis(angle, order, axis=1)
+    gaps = np.diff(angle, axis=1, append=angle[:, :1] + 2 * np.pi)
+    # start after the widest gap; a gap of pi or more puts the origin on the hull
+    start = np.argmax(gaps, axis=1) + 1
+    order = np.take_along_axis(order, (start[:, None] + np.arange(k)) % k, axis=1)
+    # in angular order, the origin last
+    sx, sy = np.zeros((n, k + 1)), np.zeros((n, k + 1))
+    sx[:, :k] = np.take_along_axis(qx, order, axis=1)
+    sy[:, :k] = np.take_along_axis(qy, order, axis=1)
+    boundary = gaps.max(axis=1) >= np.pi
+    scan = _hull_scan(sx, sy, boundary)
+    head, tail = scan[:-1], scan[1:]
+    rows, step = np.nonzero(((head < k) & (tail < k)).T)
+    i, j = head[step, rows], tail[step, rows]
+    ax, ay, bx, by = sx[rows, i], sy[rows, i], sx[rows, j], sy[rows, j]
+    distance = (ax * by - ay * bx) / np.hypot(bx - ax, by - ay)
+    inradius = np.full(n, np.inf)
+    np.minimum.at(inradius, rows, distance)
+    inradius[boundary] = 0.0
+    return rows, order[rows, i], order[rows, j], inradius
 
 
-def _slab_laplacian(context: tuple[NDArray[np.float64], float], held: NDArray[np.int64]
-                    ) -> tuple[sp.coo_matrix, NDArray[np.float64]]:
-    """robust-laplacian's point-cloud Laplacian of the points ``held`` (a worker's task)."""
-    import robust_laplacian
+def _hull_scan(qx: NDArray[np.float64], qy: NDArray[np.float64], boundary: NDArray[np.bool_]
+               ) -> NDArray[np.int64]:
+    """Graham's scan of each row's points, all rows at once.
 
-    points, mollify_factor = context
-    stiffness, mass = robust_laplacian.point_cloud_laplacian(
-        points[held], mollify_factor=mollify_factor, n_neighbors=CLOUD_NEIGHBORS)
-    return sp.coo_matrix(stiffness), np.asarray(mass.diagonal(), dtype=np.float64)
+    ``qx, qy`` (N, K+1): K points in counter-clockwise order about the origin, which is
+    column K. ``boundary`` (N,): the origin is on the row's hull (the points span at most
+    half a turn from column 0), and the scan starts there; elsewhere it starts at the point
+    farthest from the origin, which is on the hull. Points where the boundary turns right or
+    goes straight on are dropped.
+
+    Returns
+    -------
+    hull : (K+3, N) int, each row's hull vertices as columns of ``qx`` in order, from the
+        start round to the start again, then padded with K+1 (no column).
+    """
+    n, m = qx.shape
+    k = m - 1
+    sequence = np.empty((n, k + 2), dtype=np.int64)
+    sequence[boundary] = np.r_[k, np.arange(k), k]
+    inner = ~boundary
+    start = np.argmax(qx[inner, :k] ** 2 + qy[inner, :k] ** 2, axis=1)[:, None]
+    sequence[inner, :k + 1] = (start + np.arange(k + 1)) % k
+    sequence[inner, k + 1] = start[:, 0]
+    # coordinates in scan order, one contiguous row per step
+    sx = np.ascontiguousarray(np.take_along_axis(qx, sequence, axis=1).T)
+    sy = np.ascontiguousarray(np.take_along_axis(qy, sequence, axis=1).T)
+    stack = np.full((k + 3, n), k + 2, dtype=np.int64)  # steps of the scan; k + 2: none
+    stack[0], stack[1] = 0, 1
+    flat, sxf, syf = stack.ravel(), sx.ravel(), sy.ravel()
+    rows = np.arange(n)
+    size = np.full(n, 2)
+    # the top of each stack and the vertex below it
+    tx, ty, ux, uy = sx[1].copy(), sy[1].copy(), sx[0].copy(), sy[0].copy()
+    for step in range(2, k + 2):
+        cx, cy = sx[step], sy[step]
+        popping = np.flatnonzero((tx - ux) * (cy - ty) - (ty - uy) * (cx - tx) <= 0)
+        while len(popping):
+            size[popping] -= 1
+            tx[popping], ty[popping] = ux[popping], uy[popping]
+            popping = popping[size[popping] >= 2]
+            below = flat[(size[popping] - 2) * n + popping] * n + popping
+            ux[popping], uy[popping] = sxf[below], syf[below]
+            p = popping
+            popping = p[(tx[p] - ux[p]) * (cy[p] - ty[p]) - (ty[p] - uy[p]) * (cx[p] - tx[p])
+                        <= 0]
+        flat[size * n + rows] = step
+        # a stack of one (its start) keeps the start below the new top
+        deep = size >= 2
+        ux, uy = np.where(deep, tx, ux), np.where(deep, ty, uy)
+        tx, ty = cx.copy(), cy.copy()
+        size += 1
+    stack[np.arange(k + 3)[:, None] >= size] = k + 2  # what was popped
+    padded = np.concatenate([sequence, np.full((n, 1), k + 1)], axis=1)
+    return np.take_along_axis(padded, stack.T, axis=1).T
 
 
-def _slabbed(points: NDArray[np.float64], slabs: list, mollify_factor: float
-             ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
-    """The point-cloud Laplacian from its slabs, one process each: each point's row and mass
-    from its owner. Returns ``L`` (N, N) and ``M`` (N,)."""
-    rows, cols, values = [], [], []
-    mass = np.zeros(len(points))
-    built = map_patches(_slab_laplacian, (points, mollify_factor), [held for held, _ in slabs],
-                        len(slabs), min_per_worker=1)
-    for (held, owned), (stiffness, masses) in zip(slabs, built, strict=True):
-        keep = owned[stiffness.row]
-        rows.append(held[stiffness.row[keep]])
-        cols.append(held[stiffness.col[keep]])
-        values.append(stiffness.data[keep])
-        mass[held[owned]] = masses[owned]
-    stiffness = sp.csr_matrix((np.concatenate(values), (np.concatenate(rows),
-                                                         np.concatenate(cols))),
-                              shape=(len(points), len(points)))
-    return stiffness, mass
+def cloud_laplacian(points: NDArray[np.float64],
+                    triangles: tuple[NDArray[np.int64], NDArray[np.int64]], kind: str, *,
+                    mollify_factor: float = 1e-5) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+    """A point cloud's Laplacian from the union of its local Delaunay triangulations (Sharp &
+    Crane 2020, §5.7): each triangle counted once for each of its corners' triangulations
+    that holds it, and the sums divided by three, so that where the triangulations agree it
+    is a mesh's.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    triangles : ``(faces, counts)`` of :func:`cloud_triangles`
+    kind : ``"cotan"`` (cotangent weights, barycentric mass) or ``"robust"`` (robust-laplacian's
+        intrinsic Delaunay Laplacian of the triangles, each repeated ``counts`` times)
+    mollify_factor : float, for ``"robust"``
+
+    Returns
+    -------
+    L : (N, N) scipy.sparse.csr_matrix
+    M : (N,) float
+    """
+    faces, counts = triangles
+    if kind == "cotan":
+        return cotan_laplacian(points, faces, counts / 3.0)
+    if kind == "robust":
+        return _robust(points, np.repeat(faces, counts, axis=0), mollify_factor, 1.0 / 3.0)
+    raise ValueError(f"kind must be cotan or robust; got {kind!r}")
 
 
 def _neighbour_pairs(points: NDArray[np.float64], n_neighbors: int) -> tuple[NDArray, NDArray]:
@@ -424,14 +502,14 @@ def laplacian(
     faces : (F, 3) int or None
         None for a point cloud.
     kind : {"cotan", "robust", "knn", "graph"}
-        ``"cotan"``: cotangent weights, barycentric mass (meshes only). ``"robust"``: intrinsic
-        Delaunay cotangent Laplacian for meshes, tufted Laplacian for point clouds (the
-        ``robust-laplacian`` package). ``"knn"``: Gaussian k-nearest-neighbour weights (point
-        clouds, or a mesh's vertices). ``"graph"``: ``D - W`` with unit weights and unit mass.
-        ``faces=None`` with ``kind="cotan"`` uses ``"robust"``.
+        ``"cotan"``: cotangent weights, barycentric mass. ``"robust"``: intrinsic Delaunay
+        cotangent Laplacian (the ``robust-laplacian`` package). A point cloud's are those of
+        its local Delaunay triangles (:func:`cloud_laplacian`). ``"knn"``: Gaussian
+        k-nearest-neighbour weights (point clouds, or a mesh's vertices). ``"graph"``:
+        ``D - W`` with unit weights and unit mass.
     workers : int or None
-        Processes a large point cloud's robust Laplacian is built on (in slabs, identical
-        rows; see :func:`robust_laplacian_of`); None: the cores this process may use.
+        Threads a point cloud's local triangulations are shared over (see
+        :func:`cloud_triangles`); None: the cores this process may use.
 
     Returns
     -------
@@ -446,8 +524,8 @@ def laplacian(
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
     if kind == "cotan":
-        L, M = robust_laplacian_of(vertices, None, workers=workers) if faces is None else \
-            cotan_laplacian(vertices, faces)
+        L, M = cotan_laplacian(vertices, faces) if faces is not None else cloud_laplacian(
+            as_vertices(vertices), cloud_triangles(vertices, workers=workers), "cotan")
     elif kind == "robust":
         L, M = robust_laplacian_of(vertices, faces, workers=workers)
     elif kind == "knn":

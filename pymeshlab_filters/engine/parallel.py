@@ -153,7 +153,7 @@ def _map_cluster(function: Callable, context: Any, items: Sequence[Any], client:
 
 
 def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Sequence[Item],
-                workers: Workers = None, *, min_per_worker: int = 2) -> Iterator[Result]:
+                workers: Workers = None) -> Iterator[Result]:
     """``function(context, item)`` for every item, in order, over ``workers``.
 
     Parameters
@@ -164,10 +164,8 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
     items : sequence of picklable work descriptions
     workers : int (local processes, default :func:`default_workers`) or a
         ``distributed.Client`` (tasks of several patches, :data:`TASKS_PER_THREAD` a
-        cluster thread, at most 4 a thread in flight)
-    min_per_worker : int
-        Below this many items per local process the items run in this process (forking costs
-        more than a few small items); 1 for a few large ones.
+        cluster thread, at most 4 a thread in flight); fewer than two items a process run in
+        this process (forking costs more than a few small items)
     """
     if is_client(workers):
         threads = worker_count(workers)
@@ -175,7 +173,7 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
                                 per_task=max(1, len(items) // (TASKS_PER_THREAD * threads)))
         return
     workers = default_workers() if workers is None else workers
-    if workers <= 1 or len(items) < min_per_worker * workers or not can_fork():
+    if workers <= 1 or len(items) < 2 * workers or not can_fork():
         for item in items:
             yield function(context, item)
         return
