@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import load_sample, near_duplicates, sphere_mesh
+from conftest import grid_mesh, load_sample, near_duplicates, sphere_mesh
 
 from pymeshlab_filters import engine
 from pymeshlab_filters.engine.expm import chebyshev_coefficients, chebyshev_columns, contour_nodes
@@ -306,3 +306,14 @@ def test_merged_kernel_rows_sum_to_one_and_conserve_heat(rng):
     np.testing.assert_allclose(aggregation.lift(aggregation.restrict(np.ones(kernel.n))), 1.0)
     # the diffusion and the rows agree
     np.testing.assert_allclose(kernel.diffuse(u, [10 * h2])[0], H @ u, atol=1e-8)
+
+
+def test_auto_takes_robust_where_a_face_has_no_area():
+    """Cotangents are undefined on a face of three collinear corners; ``auto`` then takes the
+    intrinsic Delaunay Laplacian, which mollifies it, and an explicit cotan names the face."""
+    vertices, faces = grid_mesh(10)
+    vertices = np.r_[vertices, [[0.5 * vertices[1, 0], 0.0, 0.0]]]
+    faces = np.r_[faces, [[0, len(vertices) - 1, 1]]]
+    assert HeatKernel(vertices, faces).kind == "robust"
+    with pytest.raises(ValueError, match=r"1 faces have zero area \(first: face"):
+        HeatKernel(vertices, faces, kind="cotan")

@@ -199,7 +199,7 @@ class HeatKernel:
             try:
                 cotan = laplacian(self.points, faces, kind="cotan") if faces is not None \
                     else cloud_laplacian(self.points, triangles, "cotan")
-            except ValueError:  # a cloud's local triangle of no area
+            except ValueError:  # a face of no area: cotangents are undefined, robust is not
                 cotan = None
             if cotan is not None:
                 self._set_operator("cotan", *cotan, stiffness_limit)
