@@ -192,8 +192,8 @@ class HeatKernel:
         elif kind == "auto":
             # a point cloud as the union of its local Delaunay triangulations; then cotangent
             # weights where they are sound (the paper's operator, cheap), intrinsic Delaunay
-            # ones where even merged they leave the spectrum wide (fans, needles, a range
-            # grid's cocircular points)
+            # ones where even merged they leave the spectrum wide (fans, needles, the slivers
+            # of a range grid's nearly collinear rows)
             triangles = None if faces is not None else cloud_triangles(self.points,
                                                                         workers=workers)
             try:
