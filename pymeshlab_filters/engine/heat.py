@@ -194,20 +194,24 @@ class HeatKernel:
             # weights where they are sound (the paper's operator, cheap), intrinsic Delaunay
             # ones where even merged they leave the spectrum wide (fans, needles, the slivers
             # of a range grid's nearly collinear rows)
-            triangles = None if faces is not None else cloud_triangles(self.points,
-                                                                        workers=workers)
+            if faces is None:
+                triangles = cloud_triangles(self.points, workers=workers)
+                faces = triangles[0]
+
+                def build(kind: str) -> tuple[sp.csr_matrix, NDArray]:
+                    return cloud_laplacian(self.points, triangles, kind)
+            else:
+                def build(kind: str) -> tuple[sp.csr_matrix, NDArray]:
+                    return laplacian(self.points, faces, kind=kind)
             try:
-                cotan = laplacian(self.points, faces, kind="cotan") if faces is not None \
-                    else cloud_laplacian(self.points, triangles, "cotan")
+                cotan = build("cotan")
             except ValueError:  # a face of no area: cotangents are undefined, robust is not
                 cotan = None
             if cotan is not None:
                 self._set_operator("cotan", *cotan, stiffness_limit)
-            h = mean_edge_length(self.points, faces if faces is not None else triangles[0])
+            h = mean_edge_length(self.points, faces)
             if cotan is None or self.bound * h * h > AUTO_COTAN_BOUND:
-                self._set_operator("robust", *(
-                    laplacian(self.points, faces, kind="robust") if faces is not None
-                    else cloud_laplacian(self.points, triangles, "robust")), stiffness_limit)
+                self._set_operator("robust", *build("robust"), stiffness_limit)
         else:
             self._set_operator(kind, *laplacian(self.points, faces, kind=kind,
                                                 workers=workers), stiffness_limit)

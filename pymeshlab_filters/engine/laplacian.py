@@ -156,11 +156,18 @@ def robust_laplacian_of(
     L : (N, N) scipy.sparse.csr_matrix
     M : (N,) float
     """
-    points = as_vertices(vertices)
     if faces is None:
-        return cloud_laplacian(points, cloud_triangles(points, workers=workers), "robust",
+        return cloud_laplacian(*_cloud(vertices, workers), "robust",
                                mollify_factor=mollify_factor)
+    points = as_vertices(vertices)
     return _robust(points, as_faces(faces, len(points)), mollify_factor)
+
+
+def _cloud(vertices: ArrayLike, workers: int | None
+           ) -> tuple[NDArray[np.float64], tuple[NDArray[np.int64], NDArray[np.int64]]]:
+    """A point cloud's points (N, 3) and its local triangles (:func:`cloud_triangles`)."""
+    points = as_vertices(vertices)
+    return points, cloud_triangles(points, workers=workers)
 
 
 def _robust(points: NDArray[np.float64], tris: NDArray[np.int64], mollify_factor: float,
@@ -197,7 +204,7 @@ def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHB
 
     Parameters
     ----------
-    points : (N, 3) float
+    points : (N, 3) float, finite (see :func:`.geometry.as_vertices`)
     n_neighbors : int
     workers : int or None
         Threads the points are shared over (None, or a cluster client: the cores this
@@ -208,7 +215,6 @@ def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHB
     faces : (T, 3) int, each triangle once, corners in increasing order
     counts : (T,) int, in how many of its corners' triangulations it is (1 to 3)
     """
-    points = as_vertices(points)
     n = len(points)
     if n < 4:
         raise ValueError(f"a point cloud Laplacian needs at least 4 points, got {n}")
@@ -524,8 +530,8 @@ def laplacian(
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
     if kind == "cotan":
-        L, M = cotan_laplacian(vertices, faces) if faces is not None else cloud_laplacian(
-            as_vertices(vertices), cloud_triangles(vertices, workers=workers), "cotan")
+        L, M = cotan_laplacian(vertices, faces) if faces is not None else \
+            cloud_laplacian(*_cloud(vertices, workers), "cotan")
     elif kind == "robust":
         L, M = robust_laplacian_of(vertices, faces, workers=workers)
     elif kind == "knn":
