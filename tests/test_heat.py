@@ -317,3 +317,24 @@ def test_auto_takes_robust_where_a_face_has_no_area():
     assert HeatKernel(vertices, faces).kind == "robust"
     with pytest.raises(ValueError, match=r"1 faces have zero area \(first: face"):
         HeatKernel(vertices, faces, kind="cotan")
+
+
+@pytest.mark.parametrize("kind", ["cotan", "robust"])
+def test_merged_operator_is_the_galerkin_product_of_its_labels(kind):
+    """The nodes' operator, carried on edge lists through the rounds, is ``Pᵀ L P`` and the
+    nodes' masses ``Pᵀ M`` for the prolongation ``P`` of the labels, where nodes of three or
+    more vertices took several rounds (cow.obj: 4 to 5)."""
+    import scipy.sparse as sp
+
+    from pymeshlab_filters.engine.coarsen import aggregate_stiff
+
+    vertices, faces, _ = load_sample("cow.obj")
+    L, M = engine.laplacian(vertices, faces, kind=kind)
+    aggregation = aggregate_stiff(L, M, vertices)
+    label = aggregation.label
+    assert np.bincount(label).max() >= 3
+    P = sp.csr_matrix((np.ones(len(label)), (np.arange(len(label)), label)))
+    galerkin = (P.T @ L @ P).tocsr()
+    assert sp.linalg.norm(aggregation.L - galerkin) < 1e-13 * sp.linalg.norm(galerkin)
+    np.testing.assert_allclose(aggregation.M, P.T @ M, rtol=1e-13)
+    assert abs(aggregation.L - aggregation.L.T).max() == 0.0

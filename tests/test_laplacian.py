@@ -245,3 +245,83 @@ def test_a_cloud_without_triangles_is_refused():
         engine.laplacian(line, None, kind="robust")
     with pytest.raises(ValueError, match="needs at least 4 points, got 3"):
         engine.HeatKernel(line[:3], None)
+
+
+TUFTED_CASES = ("cow.obj", "bunny10k_textured.obj", "bunny decimated, no quality",
+                "height field in long fans", "obtuse triangle", "obtuse strip",
+                "sphere, half the faces turned over")
+
+
+def _tufted_case(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Meshes whose intrinsic Delaunay flips differ: slivers, fans, obtuse triangles on the
+    border (flipped across the border, onto the face's own back), faces oriented both ways."""
+    from conftest import load_sample
+
+    from pymeshlab_filters import samples
+
+    if name.endswith(".obj"):
+        return load_sample(name)[:2]
+    cases = {}
+    if name == "bunny decimated, no quality":
+        sliver = samples.sliver_bunny()
+        mesh = sliver.current_mesh()
+        return mesh.vertex_matrix(), mesh.face_matrix()
+    n = 30
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    x, y = j.ravel() / (n - 1), i.ravel() / (n - 1)
+    cases["height field in long fans"] = (np.c_[x, y, 0.1 * np.sin(3 * x) * y],
+                                          samples.fan_strips(n, 10))
+    # one obtuse triangle and a strip of them: every border edge's opposite angle is 150°
+    cases["obtuse triangle"] = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 0.13, 0]]), \
+        np.array([[0, 1, 2]])
+    top, bottom = np.c_[np.arange(8), np.zeros(8), np.zeros(8)], \
+        np.c_[np.arange(7) + 0.5, np.full(7, 0.2), np.zeros(7)]
+    strip = [[k, k + 1, 8 + k] for k in range(7)] + [[k + 1, 9 + k, 8 + k] for k in range(6)]
+    cases["obtuse strip"] = np.r_[top, bottom], np.array(strip)
+    vertices, faces = sphere_mesh(3)
+    faces = faces.copy()
+    faces[::2] = faces[::2, ::-1]  # half the faces turned over
+    cases["sphere, half the faces turned over"] = vertices + 0.05 * np.sin(
+        7 * vertices[:, [1, 2, 0]]), faces
+    return cases[name]
+
+
+@pytest.mark.parametrize("case", TUFTED_CASES)
+def test_tufted_flips_give_robust_laplacians_own_matrices(case):
+    """Rounds of simultaneous flips reach robust-laplacian's (Sharp & Crane's) tufted
+    intrinsic Delaunay Laplacian: the same stiffness and mass to round-off, where the
+    mesh's own cotangent weights are far from it."""
+    import robust_laplacian
+
+    from pymeshlab_filters.engine.intrinsic import _Cover, tufted_laplacian
+
+    vertices, faces = _tufted_case(case)
+    faces = faces.astype(np.int64)
+    reference, mass = robust_laplacian.mesh_laplacian(vertices, faces, mollify_factor=1e-5)
+    L, M = tufted_laplacian(vertices, faces)
+    scale = sp.linalg.norm(reference)
+    assert sp.linalg.norm(L - reference) < 1e-12 * scale
+    np.testing.assert_allclose(M, mass.diagonal(), rtol=1e-12, atol=1e-15 * M.max())
+    assert abs(L - L.T).max() == 0.0
+    assert np.abs(np.asarray(L.sum(axis=1))).max() < 1e-12 * abs(L).max()
+    cover = _Cover(vertices, faces, 1e-5)
+    assert cover.flip_to_delaunay() > 1  # flips were needed ...
+    plain, _ = engine.laplacian(vertices, faces, kind="cotan")
+    assert sp.linalg.norm(plain - reference) > 1e-3 * scale  # ... and changed the weights
+
+
+def test_an_edge_of_three_faces_is_left_to_robust_laplacian():
+    """Three faces on one edge (a book of pages): no halfedge pairing, so robust-laplacian's
+    own tufted cover, which orders the pages by angle, builds it."""
+    import robust_laplacian
+
+    from pymeshlab_filters.engine.intrinsic import tufted_laplacian
+
+    vertices = np.array([[0.0, 0, 0], [0, 0, 1], [1, 0, 0.5], [-0.5, 0.8, 0.5],
+                         [-0.5, -0.8, 0.5]])
+    faces = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    assert tufted_laplacian(vertices, faces) is None
+    L, M = engine.laplacian(vertices, faces, kind="robust")
+    reference, mass = robust_laplacian.mesh_laplacian(vertices, faces)
+    assert abs(L - reference).max() < 1e-12 * abs(reference).max()
+    np.testing.assert_allclose(M, mass.diagonal(), rtol=1e-12)

@@ -50,19 +50,6 @@ SMALL_MASS = 0.35
 MAX_ROUNDS = 16
 
 
-def edge_stiffness(L: sp.spmatrix, M: NDArray[np.float64]
-                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
-    """Each edge's two-vertex mode ``w_ij (1/M_i + 1/M_j)``, ``w_ij = -L_ij``.
-
-    Returns
-    -------
-    i, j : (E,) int, the edges with ``i < j``
-    stiffness : (E,) float (negative for a negative weight)
-    """
-    W = -sp.triu(L, k=1).tocoo()
-    return W.row.astype(np.int64), W.col.astype(np.int64), W.data * (1 / M[W.row] + 1 / M[W.col])
-
-
 @dataclass(frozen=True)
 class Aggregation:
     """Vertices grouped into nodes, and the operator on the nodes.
@@ -154,30 +141,58 @@ def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.f
     L = sp.csr_matrix(L, dtype=np.float64)
     M = np.asarray(M, dtype=np.float64)
     label = np.arange(len(M))
-    i, j, stiffness = edge_stiffness(L, M)
+    W = -sp.triu(L, k=1).tocoo()
+    i, j, weight = W.row.astype(np.int64), W.col.astype(np.int64), W.data
+    stiffness = weight * (1 / M[i] + 1 / M[j])
     positive = stiffness[stiffness > 0]
     if positive.size == 0 or not np.isfinite(limit):
         return Aggregation(label, L, M, M)
     threshold = limit * float(np.median(positive))
     typical = float(np.median(M))
     short = SHORT_EDGE * math.sqrt(typical)
-    Lc, Mc, centers = L, M, points
+    # the nodes' graph as edges i < j with weights w = -L_ij, and the diagonal: Pᵀ L P is
+    # carried on them, an edge's weight summed where merged edges meet
+    diagonal = L.diagonal()
+    Mc, centers, merged = M, points, False
     for _ in range(MAX_ROUNDS):
-        mergeable = (np.linalg.norm(centers[i] - centers[j], axis=1) < short) | (
-            np.minimum(Mc[i], Mc[j]) < SMALL_MASS * typical)
-        stiff = np.flatnonzero((stiffness > threshold) & mergeable)
+        stiff = np.flatnonzero(stiffness > threshold)
+        stiff = stiff[(np.linalg.norm(centers[i[stiff]] - centers[j[stiff]], axis=1) < short)
+                      | (np.minimum(Mc[i[stiff]], Mc[j[stiff]]) < SMALL_MASS * typical)]
         if stiff.size == 0:
             break
-        node = _match(i, j, stiff[np.argsort(-stiffness[stiff], kind="stable")], len(Mc))
-        P = sp.csr_matrix((np.ones(len(Mc)), (np.arange(len(Mc)), node)),
-                          shape=(len(Mc), int(node.max()) + 1))
-        Lc = (P.T @ Lc @ P).tocsr()
-        Lc.eliminate_zeros()
-        centers = (P.T @ (Mc[:, None] * centers)) / (P.T @ Mc)[:, None]
-        Mc = P.T @ Mc
+        # stiffest first; ties in the order of the rows (as a sparse matrix lists them)
+        stiff = stiff[np.lexsort((j[stiff], i[stiff], -stiffness[stiff]))]
+        node = _match(i, j, stiff, len(Mc))
+        count = int(node.max()) + 1
+        mass = np.bincount(node, weights=Mc, minlength=count)
+        centers = np.stack([np.bincount(node, weights=Mc * centers[:, k], minlength=count)
+                            for k in range(3)], axis=1) / mass[:, None]
+        i, j = node[i], node[j]
+        inside = i == j
+        diagonal = np.bincount(node, weights=diagonal, minlength=count) - 2 * np.bincount(
+            i[inside], weights=weight[inside], minlength=count)
+        keep = ~inside
+        i, j, weight = i[keep], j[keep], weight[keep]
+        # only edges at a merged node can now be repeated: those are summed
+        grown = np.bincount(node, minlength=count)[i] + np.bincount(node, minlength=count)[j] > 2
+        if grown.any():
+            a, b = np.minimum(i[grown], j[grown]), np.maximum(i[grown], j[grown])
+            pairs, where = np.unique(a * count + b, return_inverse=True)
+            summed = np.bincount(where.ravel(), weights=weight[grown])
+            i = np.concatenate([i[~grown], pairs // count])
+            j = np.concatenate([j[~grown], pairs % count])
+            weight = np.concatenate([weight[~grown], summed])
+        Mc = mass
         label = node[label]
-        i, j, stiffness = edge_stiffness(Lc, Mc)
-    return Aggregation(label, Lc, Mc, M)
+        merged = True
+        stiffness = weight * (1 / Mc[i] + 1 / Mc[j])
+    if merged:
+        n = len(Mc)
+        L = sp.csr_matrix((np.concatenate([-weight, -weight, diagonal]),
+                           (np.concatenate([i, j, np.arange(n)]),
+                            np.concatenate([j, i, np.arange(n)]))), shape=(n, n))
+        L.eliminate_zeros()
+    return Aggregation(label, L, Mc, M)
 
 
 def _match(i: NDArray[np.int64], j: NDArray[np.int64], edges: NDArray[np.int64], n: int

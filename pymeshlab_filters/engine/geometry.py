@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 
@@ -155,3 +156,24 @@ def length_scales(vertices: ArrayLike, faces: ArrayLike | None = None) -> tuple[
         return edge, edge
     spacing = lattice_spacing(vertices, faces)
     return (spacing if edge > LONG_EDGES * spacing else edge), edge
+
+
+def stiffness_from_weights(rows: NDArray[np.int64], cols: NDArray[np.int64],
+                           weights: NDArray[np.float64], n: int) -> sp.csr_matrix:
+    """``D - W`` for symmetric edge weights given once per undirected pair (summed where
+    repeated; a pair of a vertex with itself adds nothing).
+
+    Parameters
+    ----------
+    rows, cols : (E,) int
+    weights : (E,) float
+    n : int, vertices
+
+    Returns
+    -------
+    L : (n, n) scipy.sparse.csr_matrix, exactly symmetric, rows summing to zero
+    """
+    w = sp.coo_matrix((weights, (rows, cols)), shape=(n, n)).tocsr()
+    w = w + w.T
+    degree = np.asarray(w.sum(axis=1)).ravel()
+    return (sp.diags(degree) - w).tocsr()

@@ -207,10 +207,12 @@ class HeatKernel:
                 cotan = build("cotan")
             except ValueError:  # a face of no area: cotangents are undefined, robust is not
                 cotan = None
-            if cotan is not None:
-                self._set_operator("cotan", *cotan, stiffness_limit)
             h = mean_edge_length(self.points, faces)
-            if cotan is None or self.bound * h * h > AUTO_COTAN_BOUND:
+            nodes = None if cotan is None else _within(*cotan, self.points, stiffness_limit,
+                                                       AUTO_COTAN_BOUND / (h * h))
+            if nodes is not None:
+                self._set_operator("cotan", *cotan, stiffness_limit, nodes)
+            else:
                 self._set_operator("robust", *build("robust"), stiffness_limit)
         else:
             self._set_operator(kind, *laplacian(self.points, faces, kind=kind,
@@ -236,9 +238,10 @@ class HeatKernel:
             state["workers"] = 1
         return state
 
-    def _set_operator(self, kind: str, L: sp.spmatrix, M: NDArray, stiffness_limit: float
-                      ) -> None:
-        """The operator, its merged nodes, symmetric form and spectral bound."""
+    def _set_operator(self, kind: str, L: sp.spmatrix, M: NDArray, stiffness_limit: float,
+                      nodes: tuple[Aggregation, sp.csr_matrix, float] | None = None) -> None:
+        """The operator, its merged nodes, symmetric form and spectral bound (``nodes``:
+        those three, where already found)."""
         self.kind = kind
         self.length_scale = _length_scale(self.points, L, M)
         if kind == "graph":
@@ -246,11 +249,14 @@ class HeatKernel:
             L = L / self.length_scale
             self.length_scale = 1.0
         self.L, self.M = L, M
-        self.aggregation: Aggregation = aggregate_stiff(L, M, self.points, stiffness_limit)
+        if nodes is None:
+            aggregation = aggregate_stiff(L, M, self.points, stiffness_limit)
+            S = symmetric_operator(aggregation.L, aggregation.M)
+            nodes = aggregation, S, largest_eigenvalue(S)
+        self.aggregation: Aggregation = nodes[0]
+        self.S, self.bound = nodes[1], nodes[2]
         self.nodes = self.aggregation.centroids(self.points)
         self.node_mass = self.aggregation.M
-        self.S = symmetric_operator(self.aggregation.L, self.node_mass)
-        self.bound = largest_eigenvalue(self.S)
         # the smallest row peaks: the absolute accuracy per time is set by them
         self._small_mass = float(np.percentile(self.node_mass, 5))
 
@@ -597,6 +603,19 @@ class HeatKernel:
         rate = np.stack([times[s] * (self.aggregation.L @ smoothed[s]) / self.node_mass[:, None]
                          for s in range(len(times))])
         return self.aggregation.lift(rate, axis=1).reshape((len(times), *u.shape))
+
+
+def _within(L: sp.spmatrix, M: NDArray, points: NDArray, stiffness_limit: float, limit: float
+            ) -> tuple[Aggregation, sp.csr_matrix, float] | None:
+    """The merged nodes, symmetric operator and spectral bound of ``(L, M)`` if the bound is
+    at most ``limit``, else None; a diagonal entry of the symmetric operator (a Rayleigh
+    quotient) over ``limit`` settles it without Lanczos."""
+    aggregation = aggregate_stiff(L, M, points, stiffness_limit)
+    S = symmetric_operator(aggregation.L, aggregation.M)
+    if S.diagonal().max() > limit:
+        return None
+    bound = largest_eigenvalue(S)
+    return (aggregation, S, bound) if bound <= limit else None
 
 
 def _length_scale(points: NDArray, L: sp.spmatrix, M: NDArray) -> float:
