@@ -249,7 +249,7 @@ def test_a_cloud_without_triangles_is_refused():
 
 TUFTED_CASES = ("cow.obj", "bunny10k_textured.obj", "bunny decimated, no quality",
                 "height field in long fans", "obtuse triangle", "obtuse strip",
-                "sphere, half the faces turned over")
+                "sphere, half the faces turned over", "Möbius strip")
 
 
 def _tufted_case(name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -278,6 +278,19 @@ def _tufted_case(name: str) -> tuple[np.ndarray, np.ndarray]:
         np.c_[np.arange(7) + 0.5, np.full(7, 0.2), np.zeros(7)]
     strip = [[k, k + 1, 8 + k] for k in range(7)] + [[k + 1, 9 + k, 8 + k] for k in range(6)]
     cases["obtuse strip"] = np.r_[top, bottom], np.array(strip)
+    # one-sided: its tufted cover is the two-sided strip; the long diagonals of its
+    # parallelograms flip
+    rows = []
+    for k in range(30):
+        for s, shift in ((-0.25, 0.0), (0.25, 0.6)):
+            a = (k + shift) * 2 * np.pi / 30
+            rows.append([(1 + s * np.cos(a / 2)) * np.cos(a), (1 + s * np.cos(a / 2)) * np.sin(a),
+                         s * np.sin(a / 2)])
+    strip = []
+    for k in range(30):
+        b0, b1 = (2 * k + 2, 2 * k + 3) if k < 29 else (1, 0)  # the half twist
+        strip += [[2 * k, b1, 2 * k + 1], [2 * k, b0, b1]]
+    cases["Möbius strip"] = np.array(rows), np.array(strip)
     vertices, faces = sphere_mesh(3)
     faces = faces.copy()
     faces[::2] = faces[::2, ::-1]  # half the faces turned over
