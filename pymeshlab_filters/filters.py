@@ -180,7 +180,10 @@ def compute_scalar_by_mahf_per_vertex(
     attributes stay, and hold every result: per scale ``<prefix>_r2_<t>``; per signal
     channel ``<prefix>_re_<channel>_<t>`` and ``_im_``; the direction of the variation
     ``<prefix>_dir_{x,y,z}_<t>`` (for ``k >= 1``). An attribute of the same name from an
-    earlier run is overwritten. pymeshlab's ``save_current_mesh`` writes quality but no custom
+    earlier run is overwritten, through a scratch attribute that stays with the mesh
+    (pymeshlab cannot remove one): for a sweep of many runs, load the mesh afresh for each
+    (on the 28k bunny the 21st run on one mesh took 2.3 times the first). pymeshlab's
+    ``save_current_mesh`` writes quality but no custom
     attribute: :func:`pymeshlab_filters.save_result` writes them, and
     :func:`pymeshlab_filters.load_result` reads them back.
     """
