@@ -338,3 +338,19 @@ def test_an_edge_of_three_faces_is_left_to_robust_laplacian():
     reference, mass = robust_laplacian.mesh_laplacian(vertices, faces)
     assert abs(L - reference).max() < 1e-12 * abs(reference).max()
     np.testing.assert_allclose(M, mass.diagonal(), rtol=1e-12)
+
+
+def test_flips_that_do_not_end_are_left_to_robust_laplacian(monkeypatch):
+    """Where the rounds run out (one allowed here, the textured bunny needs 7), the mesh goes
+    to robust-laplacian's queue instead, and the result is still its Laplacian."""
+    import robust_laplacian
+
+    from pymeshlab_filters.engine import intrinsic
+
+    vertices, faces = _tufted_case("bunny10k_textured.obj")
+    monkeypatch.setattr(intrinsic, "MAX_ROUNDS", 1)
+    assert intrinsic.tufted_laplacian(vertices, faces.astype(np.int64)) is None
+    L, M = engine.laplacian(vertices, faces, kind="robust")
+    reference, mass = robust_laplacian.mesh_laplacian(vertices, faces.astype(np.int64))
+    assert sp.linalg.norm(L - reference) < 1e-12 * sp.linalg.norm(reference)
+    np.testing.assert_allclose(M, mass.diagonal(), rtol=1e-12)

@@ -59,7 +59,10 @@ def tufted_laplacian(points: NDArray[np.float64], tris: NDArray[np.int64],
     cover = _Cover(points, tris, mollify_factor)
     if cover.nonmanifold:
         return None
-    cover.flip_to_delaunay()
+    try:
+        cover.flip_to_delaunay()
+    except RuntimeError:  # never seen; robust-laplacian's queue then has the last word
+        return None
     vertex, length = cover.vertex, cover.length.reshape(-1, 3)
     area = _area(length)
     weight = _half_weights(length, area).ravel()
