@@ -261,11 +261,11 @@ def _tufted_case(name: str) -> tuple[np.ndarray, np.ndarray]:
 
     if name.endswith(".obj"):
         return load_sample(name)[:2]
-    cases = {}
     if name == "bunny decimated, no quality":
         sliver = samples.sliver_bunny()
         mesh = sliver.current_mesh()
         return mesh.vertex_matrix(), mesh.face_matrix()
+    cases = {}
     n = 30
     i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     x, y = j.ravel() / (n - 1), i.ravel() / (n - 1)

@@ -134,9 +134,8 @@ class HeatKernel:
         ``"cotan"`` unless its spectrum, stiff edges merged, is wide (see
         :data:`AUTO_COTAN_BOUND`), then ``"robust"``; for a point cloud, both of the union of
         its local Delaunay triangulations (:func:`.laplacian.cloud_laplacian`). :attr:`kind`
-        is the one used. For
-        ``"graph"`` the operator is rescaled by its length scale, so that ``t`` is in length²
-        as for the others.
+        is the one used. For ``"graph"`` the operator is rescaled by its length scale, so
+        that ``t`` is in length² as for the others.
     method : {"auto", "exact", "chebyshev", "rational"}
         See the module documentation.
     tol : float in [0, 1)
@@ -250,8 +249,7 @@ class HeatKernel:
             self.length_scale = 1.0
         self.L, self.M = L, M
         if nodes is None:
-            aggregation = aggregate_stiff(L, M, self.points, stiffness_limit)
-            S = symmetric_operator(aggregation.L, aggregation.M)
+            aggregation, S = _merged(L, M, self.points, stiffness_limit)
             nodes = aggregation, S, largest_eigenvalue(S)
         self.aggregation: Aggregation = nodes[0]
         self.S, self.bound = nodes[1], nodes[2]
@@ -605,13 +603,19 @@ class HeatKernel:
         return self.aggregation.lift(rate, axis=1).reshape((len(times), *u.shape))
 
 
+def _merged(L: sp.spmatrix, M: NDArray, points: NDArray, stiffness_limit: float
+            ) -> tuple[Aggregation, sp.csr_matrix]:
+    """``(L, M)``'s stiff edges merged, and the nodes' symmetric operator."""
+    aggregation = aggregate_stiff(L, M, points, stiffness_limit)
+    return aggregation, symmetric_operator(aggregation.L, aggregation.M)
+
+
 def _within(L: sp.spmatrix, M: NDArray, points: NDArray, stiffness_limit: float, limit: float
             ) -> tuple[Aggregation, sp.csr_matrix, float] | None:
     """The merged nodes, symmetric operator and spectral bound of ``(L, M)`` if the bound is
     at most ``limit``, else None; a diagonal entry of the symmetric operator (a Rayleigh
     quotient) over ``limit`` settles it without Lanczos."""
-    aggregation = aggregate_stiff(L, M, points, stiffness_limit)
-    S = symmetric_operator(aggregation.L, aggregation.M)
+    aggregation, S = _merged(L, M, points, stiffness_limit)
     if S.diagonal().max() > limit:
         return None
     bound = largest_eigenvalue(S)

@@ -77,8 +77,16 @@ def _half_weights(length: NDArray[np.float64], area: NDArray[np.float64]
                   ) -> NDArray[np.float64]:
     """``(F, 3)``: each halfedge's cot of its opposite corner, over two, from the faces'
     lengths ``(F, 3)`` (halfedge ``k`` first) and areas ``(F,)``."""
-    following, opposite = np.roll(length, -1, axis=1), np.roll(length, -2, axis=1)
-    return (following**2 + opposite**2 - length**2) / (8.0 * area[:, None])
+    return _half_weight(length, np.roll(length, -1, axis=1), np.roll(length, -2, axis=1),
+                        area[:, None])
+
+
+def _half_weight(own: NDArray[np.float64], following: NDArray[np.float64],
+                 opposite: NDArray[np.float64], area: NDArray[np.float64]
+                 ) -> NDArray[np.float64]:
+    """Half the cotangent of the corner opposite a halfedge of length ``own``, from its
+    face's two other lengths (the next halfedge's first) and area; any matching shapes."""
+    return (following**2 + opposite**2 - own**2) / (8.0 * area)
 
 
 def _area(length: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -108,10 +116,10 @@ class _Cover:
         step = points[head] - points[tail]
         front = np.sqrt(np.einsum("ij,ij->i", step, step))
         # mollification (geometry-central's mollifyIntrinsic): over the mesh's edges, each once
-        delta = mollify_factor * float(front[order[starts]].mean()) if len(starts) else 0.0
+        delta = mollify_factor * float(front[order[starts]].mean())
         per_face = front.reshape(-1, 3)
-        epsilon = max(0.0, float((2 * per_face.max(axis=1) - per_face.sum(axis=1)).max()
-                                 + delta)) if count else 0.0
+        epsilon = max(0.0, float((2 * per_face.max(axis=1) - per_face.sum(axis=1)).max())
+                      + delta)
         front = front + epsilon
         # the back of face f is (v0, v2, v1): its halfedge 2 - k runs along front k, reversed
         halfedges = np.arange(3 * count)
@@ -133,7 +141,8 @@ class _Cover:
         self.length = np.empty(6 * count)
         self.length[:3 * count] = front
         self.length[back] = front
-        self._faces = 2 * count
+        # a map of halfedges, the identity between uses (where _flip moves them; the first
+        # entry of each edge in flip_to_delaunay's next check)
         self._where = np.arange(6 * count)
 
     def _weights(self, h: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -144,8 +153,8 @@ class _Cover:
             own = self.length[side]
             following = self.length[base + (side + 1) % 3]
             opposite = self.length[base + (side + 2) % 3]
-            area = _area(np.stack([own, following, opposite], axis=1))
-            total += (following**2 + opposite**2 - own**2) / (8.0 * area)
+            total += _half_weight(own, following, opposite,
+                                  _area(np.stack([own, following, opposite], axis=1)))
         return total
 
     def flip_to_delaunay(self) -> int:
@@ -155,7 +164,7 @@ class _Cover:
         length = self.length.reshape(-1, 3)
         half = _half_weights(length, _area(length)).ravel()
         weight = half[check] + half[self.twin[check]]
-        best = np.full(self._faces, -1, np.int64)
+        best = np.full(len(self.vertex), -1, np.int64)
         for rounds in range(MAX_ROUNDS):
             if rounds:
                 weight = self._weights(check)

@@ -169,6 +169,8 @@ def _robust(points: NDArray[np.float64], tris: NDArray[np.int64], mollify_factor
     ``share``; symmetrized exactly, rows summing to zero. A mesh whose edges have at most two
     faces gets it from :func:`.intrinsic.tufted_laplacian` (the same matrices, to round-off,
     in a third of the time on 24k vertices); any other from robust-laplacian itself."""
+    # a point cloud's stack (share 1/3) repeats triangles: edges of three or more faces,
+    # which tufted_laplacian leaves to robust-laplacian after sorting every edge
     found = tufted_laplacian(points, tris, mollify_factor) if share == 1.0 else None
     if found is None:
         import robust_laplacian
@@ -513,9 +515,8 @@ def laplacian(
         ``"cotan"``: cotangent weights, barycentric mass. ``"robust"``: Sharp & Crane's
         intrinsic Delaunay cotangent Laplacian (:func:`robust_laplacian_of`). A point
         cloud's are those of its local Delaunay triangles (:func:`cloud_laplacian`).
-        ``"knn"``: Gaussian
-        k-nearest-neighbour weights (point clouds, or a mesh's vertices). ``"graph"``:
-        ``D - W`` with unit weights and unit mass.
+        ``"knn"``: Gaussian k-nearest-neighbour weights (point clouds, or a mesh's
+        vertices). ``"graph"``: ``D - W`` with unit weights and unit mass.
     workers : int or None
         Threads a point cloud's local triangulations are shared over (see
         :func:`cloud_triangles`); None: the cores this process may use.
