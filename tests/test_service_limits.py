@@ -314,9 +314,11 @@ def test_a_killed_or_stopped_service_leaves_no_process_behind(server, how):
     while httpx.get(f"{base}/v1/jobs/{job['job_id']}", timeout=10).json()["state"] != "running":
         assert time.monotonic() < deadline
         time.sleep(0.1)
-    below = _descendants(process.pid)
-    # fork server, resource tracker, an upload checker, the computation and its workers
-    assert len(below) >= 4, below
+    # fork server, resource tracker, an upload checker, the computation and its workers: the
+    # job is marked running just before its process is forked, so the tree is awaited
+    while len(below := _descendants(process.pid)) < 4:
+        assert time.monotonic() < deadline, below
+        time.sleep(0.05)
     process.send_signal(how)
     process.wait(timeout=30)
     deadline = time.monotonic() + 10
