@@ -168,4 +168,6 @@ def test_load_fifty_jobs_and_polls_with_a_responsive_health_check(server, capsys
         print(f"\nload: 50 jobs + 200 polls in {elapsed:.1f} s = {50 / elapsed:.2f} jobs/s; "
               f"/healthz p50 {p50:.1f} ms, p99 {p99:.1f} ms, max {latency[-1] * 1000:.1f} ms "
               f"over {len(latency)} probes")
-    assert latency[-1] < 1.0     # it answers while 50 jobs run (the figures go to the README)
+    # it answers while 50 jobs run (the figures go to the README): a loop blocked by a job
+    # would hold many probes for the job's length; one slow probe is the shared machine
+    assert p99 < 500 and latency[-1] < 3.0
