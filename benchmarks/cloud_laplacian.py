@@ -1,7 +1,7 @@
 """Point-cloud Laplacians: robust-laplacian's ``point_cloud_laplacian`` against this project's
 (the union of exact local Delaunay triangulations, ``engine.laplacian.cloud_triangles``,
-then its cotangent weights or robust-laplacian's intrinsic Delaunay Laplacian of those
-triangles, ``cloud_laplacian``).
+then its cotangent weights, the same without the triangles' caps, or robust-laplacian's
+intrinsic Delaunay Laplacian of those triangles, ``cloud_laplacian``).
 
     python benchmarks/cloud_laplacian.py        # about a minute
 
@@ -93,12 +93,19 @@ def main() -> int:
         robust, robust_seconds = best_of_three(
             lambda points=points, triangles=triangles: operators.cloud_laplacian(
                 points, triangles, "robust"))
-        # auto: the triangles, their cotangent weights, and where those leave the spectrum
-        # wide robust-laplacian's of the same triangles
-        auto_seconds = seconds + cotan_seconds + (robust_seconds if kernel.kind == "robust"
-                                                  else 0.0)
+        # auto: the triangles, their cotangent weights, where those leave the spectrum wide
+        # the same without the caps, and where those do too robust-laplacian's of them all
+        capless_seconds = 0.0
+        if kernel.caps_dropped or kernel.kind == "robust":
+            _, capless_seconds = best_of_three(
+                lambda points=points, triangles=triangles: operators.cloud_laplacian(
+                    points, operators.without_caps(points, triangles), "cotan"))
+        auto_seconds = seconds + cotan_seconds + capless_seconds + (
+            robust_seconds if kernel.kind == "robust" else 0.0)
+        took = kernel.kind + (f", {kernel.caps_dropped:,} caps dropped"
+                              if kernel.caps_dropped else "")
         rows = [("robust-laplacian's", (theirs, np.asarray(their_mass.diagonal())), baseline),
-                (f"auto (took {kernel.kind})", (kernel.L, kernel.M), auto_seconds),
+                (f"auto (took {took})", (kernel.L, kernel.M), auto_seconds),
                 ("cotan of the local triangles", cotan, seconds + cotan_seconds),
                 ("robust of the local triangles", robust, seconds + robust_seconds)]
         for label, (L, M), took in rows:

@@ -1,12 +1,12 @@
 """Good and poor meshes and point clouds: time, estimate and memory of the whole filter.
 
-    python benchmarks/poor.py                 # the table of the README (about 10 minutes)
+    python benchmarks/poor.py                 # the table of the README (about 13 minutes)
     python benchmarks/poor.py --before        # also the previous default (cotan, no merging)
     python benchmarks/poor.py --large         # also the 1.34M-vertex subdivided face scan
 
 Every case runs in a fresh process: the product's load and clean, the cost estimate printed
 before a run, then ``compute_scalar_by_mahf_per_vertex`` of the normal field at t = 10 h²
-(k = 1, two worker processes), then the Laguerre variant (best of three runs: they take
+(k = 1, two worker processes), then the Laguerre variant (best of five runs: they take
 a second or two), then MeshLab's scale-dependent
 quadric fitting (SDQF) with the kernel's support radius as its scale, in a process of its
 own that is stopped after ``--timeout`` seconds. Times per vertex are given as ratios to the
@@ -39,10 +39,10 @@ preprocess(ms, min_component_faces=0)
 params = RunParams(signal="normals", t=t, t_unit=unit)
 cost = estimate(ms, params, workers=2)
 figures = compute_scalar_by_mahf_per_vertex(ms, signal="normals", t=t, t_unit=unit, workers=2)
-# the best of three: a run of a second or two is mostly the shared machine's noise
+# the best of five: a run of a second or two is mostly the shared machine's noise
 laguerre = min((compute_scalar_by_mahf_per_vertex(ms, signal="normals", t=t, t_unit=unit,
                                                   variant="laguerre", workers=2)
-                for _ in range(3)), key=lambda figures: figures["seconds"])
+                for _ in range(5)), key=lambda figures: figures["seconds"])
 lag_cost = estimate(ms, params.model_copy(update={"variant": "laguerre"}), workers=2)
 mesh = ms.current_mesh()
 kernel = engine.HeatKernel(mesh.vertex_matrix(), mesh.face_matrix() if mesh.face_number()
@@ -116,6 +116,20 @@ def make_inputs(folder: Path, large: bool) -> list[tuple[str, Path, float, str]]
     out.add_mesh(pymeshlab.Mesh(points, v_normals_matrix=normals))
     out.save_current_mesh(str(folder / "stepped_cloud.ply"))
     cases.append(("cloud, density steps 4x (68k)", folder / "stepped_cloud.ply"))
+    # two meshes' vertices with their normals, as a scanner's cloud would come
+    for name, description in [("bunny.obj", "cloud, the bunny's vertices (28k)"),
+                              ("rangemaps/face000.ply", "cloud, the face scan's vertices (85k)")]:
+        source = pymeshlab.MeshSet()
+        source.load_new_mesh(str(samples.bundled_mesh(name)))
+        source.meshing_remove_unreferenced_vertices()
+        source.compute_normal_per_vertex()
+        mesh = source.current_mesh()
+        out = pymeshlab.MeshSet()
+        out.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(),
+                                    v_normals_matrix=mesh.vertex_normal_matrix()))
+        path = folder / f"{Path(name).stem}_cloud.ply"
+        out.save_current_mesh(str(path))
+        cases.append((description, path))
     cases.append(("face scan (86k)", samples.bundled_mesh("rangemaps/face000.ply")))
     if large:
         scan = pymeshlab.MeshSet()

@@ -148,7 +148,8 @@ def compute_scalar_by_mahf_per_vertex(
     beta : float >= 0, the weight of ``R²_N`` in the fusion
     laplacian : {"auto", "cotan", "robust", "knn", "graph"}; "auto" is cotan unless its
         spectrum is wide (fans, needles, slivers), then robust (intrinsic Delaunay); a point
-        cloud's on its local Delaunay triangles
+        cloud's on its local Delaunay triangles, and between the two cotan again without
+        the flat caps where the cloud ends
     method : {"auto", "exact", "chebyshev", "rational"}, how kernel rows are computed
     variant : {"paper", "laguerre"}
     tol : float, kernel truncation relative to each row's maximum

@@ -354,3 +354,25 @@ def test_flips_that_do_not_end_are_left_to_robust_laplacian(monkeypatch):
     reference, mass = robust_laplacian.mesh_laplacian(vertices, faces.astype(np.int64))
     assert sp.linalg.norm(L - reference) < 1e-12 * sp.linalg.norm(reference)
     np.testing.assert_allclose(M, mass.diagonal(), rtol=1e-12)
+
+
+def test_without_caps_drops_the_flat_triangles_a_point_can_do_without():
+    """Caps are triangles with an angle over 150°; one goes unless a corner has no other."""
+    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    points = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0],    # a square's corners
+                       [0.5, 1.1, 0],                                   # a cap on its top
+                       [1.5, 0.5, 0], [1.9, 0.85, 0],                   # a cap with point 6
+                       [0.5, 0.5, 0], [0.5, 1.6, 0]])                   # centre, above
+    faces = np.array([[0, 1, 7], [1, 3, 7], [2, 3, 7], [0, 2, 7],
+                      [2, 3, 4],      # 2-4-3: 157° at 4, every corner held elsewhere: dropped
+                      [1, 3, 5],      # 90° at 5: kept
+                      [1, 5, 6],      # 176° at 5, but point 6 has no other triangle: kept
+                      [0, 7, 7],      # a side of no length: dropped
+                      [2, 4, 8]])     # holds point 4 too
+    counts = np.arange(1, 10) % 3 + 1
+    kept, kept_counts = module.without_caps(points, (faces, counts))
+    np.testing.assert_array_equal(kept, faces[[0, 1, 2, 3, 5, 6, 8]])
+    np.testing.assert_array_equal(kept_counts, counts[[0, 1, 2, 3, 5, 6, 8]])
+    # at 160° the top cap (157°) stays; without the other triangle at 4 it stays too
+    assert len(module.without_caps(points, (faces, counts), max_angle=160.0)[0]) == 8
+    assert len(module.without_caps(points, (faces[:8], counts[:8]))[0]) == 7

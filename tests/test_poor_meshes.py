@@ -10,6 +10,8 @@ relative L2 ≤ 0.08, correlation ≥ 0.985.
 
 from __future__ import annotations
 
+import importlib
+
 import igl  # libigl (a test extra): the independent closest-point reference
 import numpy as np
 import pymeshlab
@@ -177,3 +179,44 @@ def test_a_point_cloud_whose_density_steps_gives_the_mesh_r2(rng):
     r2 = engine.squared_modulus(solver.response(normals, good["t"]))
     error, correlation = _agreement(r2, _at(good, points))
     assert error <= 0.08 and correlation >= 0.985, (error, correlation)
+
+
+def _border_distance(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Each vertex's distance to the nearest vertex on the mesh's border."""
+    from scipy.spatial import cKDTree
+
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]),
+                    axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    border = np.unique(unique[counts == 1])
+    return cKDTree(vertices[border]).query(vertices)[0]
+
+
+def test_a_range_scans_vertices_as_a_cloud_give_the_scans_r2_without_its_caps():
+    """The face scan's vertices as a cloud: where the scan ends, the local triangulations'
+    hulls leave flat caps whose cotangent weights put the spectrum's top at 27,000 / h², so
+    ``auto`` took the intrinsic Delaunay Laplacian of the stacked triangles (2 s, 1.1 GB).
+    Without the caps the cotangent weights hold (bound under 30 / h²), and away from the
+    border the Laguerre R² is the scan mesh's."""
+    vertices, faces, normals = load_sample("rangemaps/face000.ply")
+    h = engine.mean_edge_length(vertices, faces)
+    t = 10 * h * h
+    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    triangles = module.cloud_triangles(vertices)
+    cloud_h2 = engine.mean_edge_length(vertices, triangles[0]) ** 2
+    solver = engine.MahfSolver(vertices, None, normals)
+    kernel = solver.kernel
+    assert kernel.kind == "cotan" and kernel.bound * cloud_h2 <= 30
+    assert 1000 < kernel.caps_dropped < 0.01 * len(triangles[0])
+    with_caps = engine.HeatKernel(vertices, None, kind="cotan")
+    assert with_caps.bound * cloud_h2 > 1000
+    assert with_caps.M.sum() == pytest.approx(kernel.M.sum(), rel=0.01)
+    r2 = engine.squared_modulus(solver.responses({"n": normals}, t, 1,
+                                                 variant="laguerre")["n", t, 1])
+    mesh = engine.MahfSolver(vertices, faces, normals)
+    reference = engine.squared_modulus(mesh.responses({"n": normals}, t, 1,
+                                                      variant="laguerre")["n", t, 1])
+    inside = _border_distance(vertices, faces) > 2 * np.sqrt(2 * t)
+    assert inside.mean() > 0.5
+    error, correlation = _agreement(r2[inside], reference[inside])
+    assert error <= 0.02 and correlation >= 0.999, (error, correlation)

@@ -54,7 +54,7 @@ from .expm import (
     symmetric_operator,
 )
 from .geometry import as_vertices, mean_edge_length
-from .laplacian import KINDS, cloud_laplacian, cloud_triangles, laplacian
+from .laplacian import KINDS, cloud_laplacian, cloud_triangles, laplacian, without_caps
 from .parallel import default_workers, is_client, map_patches
 from .patches import Patch, hop_levels, make_patch, spatial_clusters
 
@@ -83,7 +83,8 @@ CLUSTER_SIZES = {"chebyshev": 64, "rational": 128, "exact": 256}
 # The Laplacians a kernel takes: "auto" is cotan unless its merged spectrum's top passes
 # AUTO_COTAN_BOUND / h² (clean meshes: 8.8 to 17.3; the bundled textured bunny 122, the cow
 # 79, a plane in long fans 5,134), then robust; a point cloud the same, of the union of its
-# local Delaunay triangulations (laplacian.cloud_laplacian).
+# local Delaunay triangulations (laplacian.cloud_laplacian), with cotan tried again without
+# the triangles' caps before robust (the face scan's vertices: 27,208 -> 25.2).
 LAPLACIANS = ("auto", *KINDS)
 AUTO_COTAN_BOUND = 30.0
 
@@ -133,9 +134,11 @@ class HeatKernel:
         See :func:`pymeshlab_filters.engine.laplacian`; ``"auto"`` (the default) is
         ``"cotan"`` unless its spectrum, stiff edges merged, is wide (see
         :data:`AUTO_COTAN_BOUND`), then ``"robust"``; for a point cloud, both of the union of
-        its local Delaunay triangulations (:func:`.laplacian.cloud_laplacian`). :attr:`kind`
-        is the one used. For ``"graph"`` the operator is rescaled by its length scale, so
-        that ``t`` is in length² as for the others.
+        its local Delaunay triangulations (:func:`.laplacian.cloud_laplacian`), and between
+        the two the cotangent weights of those triangles without their caps
+        (:func:`.laplacian.without_caps`; :attr:`caps_dropped` says how many went).
+        :attr:`kind` is the one used. For ``"graph"`` the operator is rescaled by its length
+        scale, so that ``t`` is in length² as for the others.
     method : {"auto", "exact", "chebyshev", "rational"}
         See the module documentation.
     tol : float in [0, 1)
@@ -162,6 +165,9 @@ class HeatKernel:
     bound : float, an upper bound of the spectrum of ``S``
     length_scale : float, length² per unit of ``t`` of the given operator (1 for the metric
         kinds; the graph kind is rescaled by it)
+    kind : str, the Laplacian used
+    caps_dropped : int, a point cloud's local triangles ``auto`` left out as caps (0 for the
+        others)
     """
 
     def __init__(self, vertices: ArrayLike, faces: ArrayLike | None = None, *,
@@ -179,6 +185,7 @@ class HeatKernel:
         if kind not in LAPLACIANS:
             raise ValueError(f"kind must be one of {', '.join(LAPLACIANS)}; got {kind!r}")
         self.points = as_vertices(vertices)
+        self.caps_dropped = 0
         if operator is not None:
             L, M = operator
             L = sp.csr_matrix(L, dtype=np.float64)
@@ -190,10 +197,12 @@ class HeatKernel:
             self._set_operator("given", L, M, stiffness_limit)
         elif kind == "auto":
             # a point cloud as the union of its local Delaunay triangulations; then cotangent
-            # weights where they are sound (the paper's operator, cheap), intrinsic Delaunay
-            # ones where even merged they leave the spectrum wide (fans, needles, the slivers
-            # of a range grid's nearly collinear rows)
-            if faces is None:
+            # weights where they are sound (the paper's operator, cheap), for a cloud then
+            # without the flat caps where it ends (a range grid's border rows), and intrinsic
+            # Delaunay ones where even merged they leave the spectrum wide (fans, needles,
+            # points in near-coincident pairs)
+            cloud = faces is None
+            if cloud:
                 triangles = cloud_triangles(self.points, workers=workers)
                 faces = triangles[0]
 
@@ -202,13 +211,19 @@ class HeatKernel:
             else:
                 def build(kind: str) -> tuple[sp.csr_matrix, NDArray]:
                     return laplacian(self.points, faces, kind=kind)
-            try:
-                cotan = build("cotan")
-            except ValueError:  # a face of no area: cotangents are undefined, robust is not
-                cotan = None
             h = mean_edge_length(self.points, faces)
-            nodes = None if cotan is None else _within(*cotan, self.points, stiffness_limit,
-                                                       AUTO_COTAN_BOUND / (h * h))
+            limit = AUTO_COTAN_BOUND / (h * h)
+            nodes, cotan = _cotan_within(lambda: build("cotan"), self.points, stiffness_limit,
+                                         limit)
+            if nodes is None and cloud:
+                # the caps along a cloud's border or crease: cotan without them, if it holds
+                capless = without_caps(self.points, triangles)
+                if len(capless[0]) < len(faces):
+                    nodes, cotan = _cotan_within(
+                        lambda: cloud_laplacian(self.points, capless, "cotan"), self.points,
+                        stiffness_limit, limit)
+                    if nodes is not None:
+                        self.caps_dropped = len(faces) - len(capless[0])
             if nodes is not None:
                 self._set_operator("cotan", *cotan, stiffness_limit, nodes)
             else:
@@ -608,6 +623,20 @@ def _merged(L: sp.spmatrix, M: NDArray, points: NDArray, stiffness_limit: float
     """``(L, M)``'s stiff edges merged, and the nodes' symmetric operator."""
     aggregation = aggregate_stiff(L, M, points, stiffness_limit)
     return aggregation, symmetric_operator(aggregation.L, aggregation.M)
+
+
+def _cotan_within(build: Callable[[], tuple[sp.csr_matrix, NDArray]], points: NDArray,
+                  stiffness_limit: float, limit: float
+                  ) -> tuple[tuple[Aggregation, sp.csr_matrix, float] | None,
+                             tuple[sp.csr_matrix, NDArray] | None]:
+    """``auto``'s trial: the cotangent operator ``build()`` gives and, if its merged spectrum
+    is within ``limit`` (:func:`_within`), its nodes; None for both where it has a face of no
+    area (cotangents are undefined there, the intrinsic Delaunay Laplacian is not)."""
+    try:
+        cotan = build()
+    except ValueError:
+        return None, None
+    return _within(*cotan, points, stiffness_limit, limit), cotan
 
 
 def _within(L: sp.spmatrix, M: NDArray, points: NDArray, stiffness_limit: float, limit: float

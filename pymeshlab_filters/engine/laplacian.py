@@ -29,6 +29,9 @@ CLOUD_NEIGHBORS = 30
 CLOUD_CHUNK = 5000
 # The nearest neighbours a point's local triangulation is tried on first (see _local_delaunay)
 CLOUD_HULL_FIRST = 16
+# A cloud's local triangle with an angle over this (degrees) is a cap (see without_caps): the
+# face scan's vertices have 1,554 of 174,085, every one with a corner on the scan's border
+CLOUD_CAP_ANGLE = 150.0
 
 
 def face_areas(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -249,6 +252,44 @@ def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHB
             f"{int(bare.sum())} points have no local triangle (first: point "
             f"{int(np.flatnonzero(bare)[0])}): their neighbours are on one line")
     return faces, counts
+
+
+def without_caps(points: NDArray[np.float64],
+                 triangles: tuple[NDArray[np.int64], NDArray[np.int64]],
+                 max_angle: float = CLOUD_CAP_ANGLE
+                 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """A cloud's local triangles (:func:`cloud_triangles`) without its caps: those with an
+    angle over ``max_angle`` degrees, but for any a point would otherwise be left without.
+
+    A point's local Delaunay triangulation ends at the hull of its neighbours. Where the
+    cloud ends (a scan's border, a crease's other side), nearly collinear neighbours along
+    the hull make flat triangles that no surface mesh of the samples would hold, with
+    cotangent weights that blow up (two angles under ``180 - max_angle`` degrees). Their
+    area is small, so dropping them leaves the operator consistent where the surface is
+    sampled.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    triangles : ``(faces, counts)``, (T, 3) int and (T,) int
+    max_angle : float, degrees
+
+    Returns
+    -------
+    faces : (T', 3) int, counts : (T',) int, a subset of ``triangles`` in their order
+    """
+    faces, counts = triangles
+    corners = points[faces]
+    sides = np.roll(corners, -1, axis=1) - corners          # corner i to corner i + 1
+    before = -np.roll(sides, 1, axis=1)                     # corner i to corner i - 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cosine = (sides * before).sum(axis=2) / np.sqrt(
+            (sides * sides).sum(axis=2) * (before * before).sum(axis=2))
+    # a side of no length (NaN) is a cap too
+    cap = ~(cosine.min(axis=1) >= np.cos(np.radians(max_angle)))
+    bare = np.bincount(faces[~cap].ravel(), minlength=len(points)) == 0
+    keep = ~cap | bare[faces].any(axis=1)
+    return faces[keep], counts[keep]
 
 
 def _local_delaunay(context: tuple[NDArray[np.float64], cKDTree, int],
