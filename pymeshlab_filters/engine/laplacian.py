@@ -279,14 +279,10 @@ def without_caps(points: NDArray[np.float64],
     faces : (T', 3) int, counts : (T',) int, a subset of ``triangles`` in their order
     """
     faces, counts = triangles
-    corners = points[faces]
-    sides = np.roll(corners, -1, axis=1) - corners          # corner i to corner i + 1
-    before = -np.roll(sides, 1, axis=1)                     # corner i to corner i - 1
     with np.errstate(invalid="ignore", divide="ignore"):
-        cosine = (sides * before).sum(axis=2) / np.sqrt(
-            (sides * sides).sum(axis=2) * (before * before).sum(axis=2))
-    # a side of no length (NaN) is a cap too
-    cap = ~(cosine.min(axis=1) >= np.cos(np.radians(max_angle)))
+        cot = corner_cotangents(points, faces)
+    # an angle over max_angle is a cotangent under its; no area (NaN, -inf) is a cap too
+    cap = ~(cot.min(axis=1) >= 1.0 / np.tan(np.radians(max_angle)))
     bare = np.bincount(faces[~cap].ravel(), minlength=len(points)) == 0
     keep = ~cap | bare[faces].any(axis=1)
     return faces[keep], counts[keep]
