@@ -59,8 +59,8 @@ class RunParams(BaseModel):
     method: Literal[METHODS] = Field(  # type: ignore[valid-type]
         "auto", description="how the heat kernel is computed")
     variant: Literal[VARIANTS] = Field(  # type: ignore[valid-type]
-        "paper", description="paper: heat kernel × exp(ikθ); laguerre: × (ρ e^{iθ})^k, "
-                             "linear time")
+        "paper", description="paper: heat kernel × exp(ikθ); laguerre: × (ρ/σ e^{iθ})^k "
+                             "(σ = sqrt(2t): no length unit), linear time")
     filter: Literal[FILTERS] = Field(  # type: ignore[valid-type]
         "mahf", description="mahf, or mhw (the isotropic Mexican-hat baseline)")
     tol: float = Field(DEFAULT_TOL, ge=1e-8, le=0.1,

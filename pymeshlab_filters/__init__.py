@@ -16,13 +16,13 @@ from .filters import (
     compute_selection_by_mahf_features_per_vertex,
     register,
 )
-from .io import TextureWarning, load_mesh, load_result, read_points, save_result
+from .io import LoadWarning, TextureWarning, load_mesh, load_result, read_points, save_result
 from .pipeline import MahfWarning
 from .preprocess import preprocess
 
 register()
 
-__all__ = ["MahfWarning", "TextureWarning", "compute_scalar_by_mahf_per_vertex",
+__all__ = ["LoadWarning", "MahfWarning", "TextureWarning", "compute_scalar_by_mahf_per_vertex",
            "compute_scalar_by_mhw_per_vertex", "compute_selection_by_mahf_features_per_vertex",
            "engine", "load_mesh", "load_result",
            "preprocess", "read_points", "save_result"]

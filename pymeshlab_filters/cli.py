@@ -25,6 +25,63 @@ from .render import VIEWS, render
 from .samples import DEFAULT_MESH, bundled_mesh
 
 
+class UsageError(ValueError):
+    """A command line that cannot run as given (exit status 2), found before any work."""
+
+
+def textures_written(source: Path, folder: Path) -> list[Path]:
+    """The texture files a result of ``source`` written into ``folder`` will carry: each
+    texture the mesh names, as a PNG (a PNG keeps its name; another format is converted, its
+    name's white space made ``_``), as :func:`pymeshlab_filters.io.read_textures` names them."""
+    from .io import texture_references
+
+    if source.suffix.lower() not in (".obj", ".ply") or not source.is_file():
+        return []
+    names = []
+    for name, _, _ in texture_references(source):
+        png = name if name.lower().endswith(".png") else \
+            re.sub(r"\s+", "_", Path(name).stem) + ".png"
+        names.append(folder / png)
+    return names
+
+
+def check_writes(source: Path, written: list[Path], force: bool) -> None:
+    """Before any work: every file the run will write has a supported kind, is not one of
+    its input's files (the mesh, its MTL and textures: never, even with ``--force``), and
+    does not exist unless ``force``.
+
+    Raises
+    ------
+    UsageError
+        Naming the file and what to do.
+    """
+    from .io import texture_references
+
+    inputs = {source.resolve()}
+    if source.suffix.lower() in (".obj", ".ply") and source.is_file():
+        inputs |= {found.resolve() for _, _, found in texture_references(source) if found}
+        if source.suffix.lower() == ".obj":
+            inputs |= {p.resolve() for p in source.parent.glob("*") if p.suffix.lower() ==
+                       ".mtl"}
+    for path in written:
+        if path.resolve() in inputs:
+            raise UsageError(f"{path} is one of the input's files; the result would replace "
+                             "it: write into another folder (-o)")
+        if path.exists() and not force:
+            raise UsageError(f"{path} exists; --force overwrites it (or -o names another "
+                             "file or folder)")
+
+
+def check_output_kinds(output: Path, picture: Path | None) -> None:
+    """UsageError unless ``output`` is .ply, .obj or .glb and ``picture`` a .png."""
+    if output.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise UsageError(f"-o {output}: unsupported output format "
+                         f"{output.suffix or output.name!r}; use "
+                         + ", ".join(OUTPUT_SUFFIXES))
+    if picture is not None and picture.suffix.lower() != ".png":
+        raise UsageError(f"--png {picture}: pictures are written as .png")
+
+
 def add_run_options(p: argparse.ArgumentParser) -> None:
     """One option per field of :class:`mahf.params.RunParams`: its name with dashes, its
     type, choices, default and description (the model is the only definition)."""
@@ -100,6 +157,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the kernel's patches on the Dask cluster whose scheduler is at "
                         "ADDRESS (tcp://host:8786; needs the 'dask' extra)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite existing output files (never the input's own files)")
     return p
 
 
@@ -251,7 +310,9 @@ def filter_command(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         print(f"mahf: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
         return 2
-    workers = executor(args)
+    if args.workers is not None and args.scheduler:
+        raise UsageError("--workers and --scheduler exclude each other: a cluster has its own "
+                         "workers")
     sources = inputs(args.input) if args.input else [bundled_mesh()]
     batch = len(sources) > 1 or any(Path(p).is_dir() or (glob.has_magic(p) and not
                                                           Path(p).exists())
@@ -268,7 +329,7 @@ def filter_command(args: argparse.Namespace) -> int:
                   "folder", file=sys.stderr)
             return 2
         folder.mkdir(parents=True, exist_ok=True)
-        return batch_command(sources, folder, suffix, params, args, workers)
+        return batch_command(sources, folder, suffix, params, args, executor(args))
     source = sources[0]
     if args.output and (Path(args.output).is_dir() or args.output.endswith(("/", os.sep))):
         Path(args.output).mkdir(parents=True, exist_ok=True)
@@ -277,6 +338,17 @@ def filter_command(args: argparse.Namespace) -> int:
         output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_mahf{suffix}"
     picture = None if args.no_png else (Path(args.png) if args.png else
                                         output.with_suffix(".png"))
+    # everything the run will write, checked before the mesh is read
+    check_output_kinds(output, picture)
+    from .pipeline import lines_path
+
+    written = [output, *([picture] if picture else []),
+               *([lines_path(output)] if params.features else []),
+               *([] if output.suffix.lower() == ".glb" else
+                 textures_written(source, output.parent))]
+    check_writes(source, written, args.force)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    workers = executor(args)
     progress = ProgressBar(not args.quiet, sys.stderr.isatty())
     try:
         figures = filter_one(source, output, picture, params, args, progress, workers)
@@ -328,6 +400,12 @@ def batch_command(sources: list[Path], folder: Path, suffix: str, params: RunPar
         progress = ProgressBar(not args.quiet, sys.stderr.isatty())
         started = time.perf_counter()
         try:
+            from .pipeline import lines_path
+
+            check_writes(source, [output, *([picture] if picture else []),
+                                  *([lines_path(output)] if params.features else []),
+                                  *([] if suffix == ".glb" else
+                                    textures_written(source, folder))], args.force)
             figures = filter_one(source, output, picture, params, args, progress, workers)
         except KeyboardInterrupt:
             raise
@@ -390,14 +468,26 @@ def features_command(argv: list[str]) -> int:
     p.add_argument("--view", choices=tuple(VIEWS), default="auto", help="picture view")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary line")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite existing output files (never the input's own files)")
     args = p.parse_args(argv)
     if any(not t > 0 for t in args.t):
         print("mahf features: error: --t: every t must be positive", file=sys.stderr)
         return 2
     source = Path(args.input)
+    if not source.is_file():
+        raise FileNotFoundError(f"no such file: {source}")
     output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_features.ply"
     lines_path = Path(args.lines) if args.lines else output.with_name(
         f"{output.stem}_lines.ply")
+    picture = None if args.no_png else output.with_suffix(".png")
+    check_output_kinds(output, picture)
+    if lines_path.suffix.lower() not in (".ply", ".obj"):
+        raise UsageError(f"--lines {lines_path}: lines are written as .ply or .obj")
+    check_writes(source, [output, lines_path, *([picture] if picture else []),
+                          *([] if output.suffix.lower() == ".glb" else
+                            textures_written(source, output.parent))], args.force)
+    output.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     ms = load_mesh(source)
     preprocess(ms)
@@ -408,9 +498,7 @@ def features_command(argv: list[str]) -> int:
     save_result(ms, output, figures, colors=False)
     lines = [np.asarray(line) for line in figures["lines"]]
     save_lines(lines_path, mesh.vertex_matrix(), lines)
-    picture = None
-    if not args.no_png:
-        picture = output.with_suffix(".png")
+    if picture is not None:
         label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
         faces = mesh.face_matrix() if mesh.face_number() else None
         render(mesh.vertex_matrix(), faces, 0.12 + 0.88 * label, picture, colormap="Reds",
@@ -452,6 +540,9 @@ def main(argv: list[str] | None = None) -> int:
             return filter_command(args)
     except SystemExit as stop:  # argparse's usage errors and --help
         return int(stop.code or 0)
+    except UsageError as error:
+        print(f"mahf: error: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("mahf: interrupted", file=sys.stderr)
         return 130

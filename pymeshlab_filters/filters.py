@@ -21,34 +21,19 @@ from . import engine
 from .attributes import set_vertex_attribute, set_vertex_colors
 from .engine.features import MIN_LENGTH, sharp_features
 from .engine.parallel import Workers, cluster
-from .signals import SIGNALS, vertex_signal
+from .signals import SIGNALS, tangent_normals, vertex_signal
 
 T_UNITS = ("edge", "absolute")
 Progress = Callable[[int, int], None]
 
 
 def mesh_arrays(mesh: pymeshlab.Mesh) -> tuple[NDArray, NDArray | None, NDArray]:
-    """Vertices, faces (None for a point cloud) and tangent-frame normals of a pymeshlab mesh.
-
-    Where the angle-weighted normals of a vertex cancel (two faces folded back on each other
-    along an edge), the vertex takes the normal of its largest face, so that it has a tangent
-    plane; the ``normals`` signal itself is left as pymeshlab computed it.
-    """
+    """Vertices ``(N, 3)``, faces ``(F, 3)`` (None for a point cloud) and tangent-frame
+    normals ``(N, 3)`` of a pymeshlab mesh (see :func:`~pymeshlab_filters.signals.
+    tangent_normals`: any length; a vertex whose normals cancel takes its largest face's)."""
     vertices = mesh.vertex_matrix().copy()
     faces = mesh.face_matrix().copy() if mesh.face_number() > 0 else None
-    normals = mesh.vertex_normal_matrix().copy()
-    length = np.linalg.norm(normals, axis=1)
-    weak = ~(length > 1e-12)
-    if weak.any() and faces is not None:
-        corners = vertices[faces]
-        face_normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        area = np.linalg.norm(face_normal, axis=1)
-        order = np.argsort(area)  # larger faces written last win
-        best = np.zeros_like(normals)
-        for corner in range(3):
-            best[faces[order, corner]] = face_normal[order]
-        normals[weak] = best[weak]
-    return vertices, faces, normals
+    return vertices, faces, tangent_normals(mesh)
 
 
 def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
@@ -343,7 +328,7 @@ def compute_selection_by_mahf_features_per_vertex(
                    for t_abs in times])
     directions = np.array([engine.direction(responses["normals", float(t_abs), 1], solver.e1,
                                             solver.e2, 1) for t_abs in times])
-    found = sharp_features(vertices, r2, directions, normals=normals, min_length=min_length)
+    found = sharp_features(vertices, r2, directions, normals=signal, min_length=min_length)
     attributes = {f"{prefix}_feature": found.label.astype(float),
                   f"{prefix}_ridge": found.ridge.astype(float),
                   f"{prefix}_corner": found.corner.astype(float),

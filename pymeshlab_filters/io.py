@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from mahf.formats import (
     CLOUD_SUFFIXES,
     INPUT_SUFFIXES,
+    MESH_SUFFIXES,
     OUTPUT_SUFFIXES,
     TEXTURE_FORMATS,
     TEXTURE_NAMES,
@@ -43,7 +44,12 @@ _KNOWN_PLY = {"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "alpha", 
 PLACEHOLDER = "dummy.png"
 
 
-class TextureWarning(UserWarning):
+class LoadWarning(UserWarning):
+    """What reading a file changed or could not use, for the run's report: normals that
+    were not unit length (normalised), a texture missing (:class:`TextureWarning`)."""
+
+
+class TextureWarning(LoadWarning):
     """A texture the mesh names is missing or unreadable (the mesh is read without it), or
     one of several is read. ``reason`` says what, without the consequence."""
 
@@ -52,7 +58,45 @@ class TextureWarning(UserWarning):
         self.reason = reason
 
 
-def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
+def check_input(path: Path) -> None:
+    """The service's input checks (:mod:`mahf.rewrite`) on a local mesh file, before
+    pymeshlab reads it: face indices in range (pymeshlab aborts the process on one out of
+    range), PLY list counts in bounds and bodies as long as their headers say, counts that
+    match, control characters, overlong lines, ASCII numbers. References are not checked
+    here (a missing texture is a warning). A text file that does not end with a line break
+    may be cut short: a :class:`LoadWarning` says so.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and what is wrong with it.
+    """
+    from mahf.errors import UploadError
+    from mahf.rewrite import REWRITERS, Limits, LocalReferences
+
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        return
+    try:
+        REWRITERS[suffix](path, None, LocalReferences(), Limits())
+    except UploadError as error:
+        raise ValueError(f"{path.name}: {error.detail}") from None
+    size = path.stat().st_size
+    if suffix in (".obj", ".off") or (suffix == ".stl" and size != 84 + 50 * _stl_count(path)):
+        with open(path, "rb") as handle:
+            handle.seek(max(0, size - 1))
+            if handle.read(1) not in (b"\n", b""):
+                warnings.warn(LoadWarning(f"{path.name} does not end with a line break: it "
+                                          "may be cut short"), stacklevel=3)
+
+
+def _stl_count(path: Path) -> int:
+    with open(path, "rb") as handle:
+        head = handle.read(84)
+    return int.from_bytes(head[80:84], "little") if len(head) == 84 else -1
+
+
+def load_mesh(path: str | Path, *, check: bool = True) -> pymeshlab.MeshSet:
     """Load a mesh (PLY, OBJ with its MTL and texture, STL, OFF) or a text point cloud (XYZ,
     PTS) into a new MeshSet.
 
@@ -63,7 +107,9 @@ def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
     properties (which pymeshlab skips) become custom scalar attributes under their own names,
     so a result written by :func:`save_result` opens with its attributes. A point cloud's
     normals are the file's if it has them (else zero: :func:`pymeshlab_filters.preprocess`
-    estimates them), its colours and PTS intensity are kept (see :func:`read_points`).
+    estimates them), its colours and PTS intensity are kept (see :func:`read_points`). A
+    mesh file is first checked as the service checks uploads (:func:`check_input`; ``check``
+    False skips it for a file already checked).
 
     Raises
     ------
@@ -84,6 +130,8 @@ def load_mesh(path: str | Path) -> pymeshlab.MeshSet:
     if suffix not in INPUT_SUFFIXES:
         raise ValueError(f"unsupported input format {path.suffix or path.name!r}: use "
                          + ", ".join(INPUT_SUFFIXES))
+    if check:
+        check_input(path)
     ms = pymeshlab.MeshSet()
     if suffix in CLOUD_SUFFIXES and not _binary_points(path):
         points = read_points(path)
@@ -253,6 +301,20 @@ def _unit_rows(block: NDArray) -> bool:
     return bool(np.median(np.abs(np.linalg.norm(block, axis=1) - 1.0)) < 0.05)
 
 
+def _normalised(block: NDArray, name: str, columns: str) -> NDArray:
+    """Columns that are neither unit normals nor colours, as normals scaled to unit length
+    (MeshLab writes its area- or angle-weighted normals, 2π long inside a mesh, to XYZ),
+    with a :class:`LoadWarning` saying so. ValueError where a row is zero."""
+    length = np.linalg.norm(block, axis=1)
+    if not (length > 0).all():
+        raise ValueError(f"{name}: columns {columns} are neither normals (row "
+                         f"{int(np.flatnonzero(~(length > 0))[0]) + 1} is zero) nor colours")
+    warnings.warn(LoadWarning(f"{name}: columns {columns} are normals of length "
+                              f"{length.min():.3g} to {length.max():.3g}, normalised to unit "
+                              "length"), stacklevel=3)
+    return np.ascontiguousarray(block / length[:, None])
+
+
 def _colors(block: NDArray) -> NDArray | None:
     if block.min() < 0:
         return None
@@ -309,11 +371,15 @@ def read_points(path: str | Path) -> Points:
             return Points(points, normals=np.ascontiguousarray(block))
         if (colors := _colors(block)) is not None:
             return Points(points, colors=colors)
-        raise ValueError(f"{path.name}: columns 4-6 are neither unit normals nor colours")
+        return Points(points, normals=_normalised(block, path.name, "4-6"))
     if columns == 9:
         for normals, colours in ((data[:, 3:6], data[:, 6:9]), (data[:, 6:9], data[:, 3:6])):
             if _unit_rows(normals) and (colors := _colors(colours)) is not None:
                 return Points(points, normals=np.ascontiguousarray(normals), colors=colors)
+        # normals of any length (MeshLab's export) beside colours
+        if (colors := _colors(data[:, 6:9])) is not None and _colors(data[:, 3:6]) is None:
+            return Points(points, normals=_normalised(data[:, 3:6], path.name, "4-6"),
+                          colors=colors)
         raise ValueError(f"{path.name}: of its 9 columns, 3 must be unit normals and 3 colours")
     raise ValueError(f"{path.name} has {columns} columns; expected x y z, optionally with "
                      "nx ny nz and r g b (or a PTS: x y z intensity [r g b])")

@@ -24,7 +24,15 @@ from .filters import (
     compute_scalar_by_mhw_per_vertex,
     compute_selection_by_mahf_features_per_vertex,
 )
-from .io import PLACEHOLDER, TextureWarning, has_colors, load_mesh, save_lines, save_result
+from .io import (
+    PLACEHOLDER,
+    LoadWarning,
+    TextureWarning,
+    has_colors,
+    load_mesh,
+    save_lines,
+    save_result,
+)
 from .preprocess import preprocess
 
 
@@ -182,6 +190,8 @@ class Prepared:
     notes: list[str]
     # the reasons of the texture warnings ("texture 'x.jpg' (named by m.mtl) is not beside …")
     textures: list[str]
+    # each note's warning class (LoadWarning or TextureWarning from reading, else MahfWarning)
+    kinds: list[type[Warning]] = field(default_factory=list)
 
 
 @contextlib.contextmanager
@@ -210,16 +220,17 @@ def heartbeat(report: Stage, stage: str, expected: float, every: float | None = 
 
 
 def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = None,
-            workers: Workers = None) -> Prepared:
+            workers: Workers = None, checked: bool = False) -> Prepared:
     """Load (texture warnings collected, not shown), clean, choose the signal and estimate
-    the cost; see :func:`run`."""
+    the cost; see :func:`run`. ``checked``: the input was already checked (the service's
+    uploads), :func:`~pymeshlab_filters.io.check_input` is not run again."""
     report = stage or (lambda name, fraction: None)
     size = Path(input_path).stat().st_size if Path(input_path).is_file() else 0
     with warnings.catch_warnings(record=True) as caught, \
             heartbeat(report, "load", size / LOAD_BYTES_PER_SECOND):
-        warnings.simplefilter("always", TextureWarning)
-        ms = load_mesh(input_path)
-    found = [w.message for w in caught if issubclass(w.category, TextureWarning)]
+        warnings.simplefilter("always", LoadWarning)
+        ms = load_mesh(input_path, check=not checked)
+    found = [w.message for w in caught if issubclass(w.category, LoadWarning)]
     with heartbeat(report, "clean", CLEAN_SECONDS_PER_VERTEX *
                    ms.current_mesh().vertex_number()):
         cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
@@ -237,13 +248,17 @@ def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = 
                      f"kernel's 2σ disc covers about {100 * cost.coverage:.0f}% of the "
                      "surface, so R² describes the whole shape more than its local "
                      "variation; a smaller t is local")
+    kinds = [type(message) for message in found]
+    kinds += [MahfWarning] * (len(notes) - len(kinds))
     return Prepared(ms, cleaning, signal, cost, notes,
-                    [getattr(message, "reason", str(message)) for message in found])
+                    [message.reason for message in found if isinstance(message, TextureWarning)],
+                    kinds)
 
 
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         stage: Stage | None = None, budget: Callable[[Estimate], None] | None = None,
-        workers: Workers = None) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
+        workers: Workers = None, checked: bool = False
+        ) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
     """Load, clean, compute normals, filter and save; returns the MeshSet and the figures.
 
     ``stage(name, fraction)`` is told the progress: a stage name from :data:`STAGES` and the
@@ -254,12 +269,11 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     """
     report = stage or (lambda name, fraction: None)
     started = time.perf_counter()
-    ready = prepare(input_path, params, stage=report, workers=workers)
+    ready = prepare(input_path, params, stage=report, workers=workers, checked=checked)
     ms, cost, signal, notes, textures = (ready.ms, ready.cost, ready.signal, ready.notes,
                                          ready.textures)
-    for number, note in enumerate(notes):
-        warnings.warn(note, TextureWarning if number < len(textures) else MahfWarning,
-                      stacklevel=2)
+    for note, kind in zip(notes, ready.kinds, strict=True):
+        warnings.warn(note, kind, stacklevel=2)
     if budget is not None:
         budget(cost)
     found = None

@@ -137,18 +137,65 @@ def custom_attribute(mesh: pymeshlab.Mesh, name: str) -> NDArray[np.float64]:
     return np.asarray(values, dtype=np.float64).copy()
 
 
+def tangent_normals(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
+    """The mesh's vertex normals ``(N, 3)``, as pymeshlab holds them (any length: its loaded
+    normals are area- or angle-weighted, 2π long inside), where the angle-weighted normals of
+    a vertex cancel (two faces folded back on each other along an edge) the normal of its
+    largest face, so that every vertex of a surface has a tangent plane."""
+    normals = mesh.vertex_normal_matrix().copy()
+    if normals.shape[0] != mesh.vertex_number():
+        raise ValueError("the mesh has no vertex normals")
+    weak = ~(np.linalg.norm(normals, axis=1) > 1e-12)
+    if weak.any() and mesh.face_number() > 0:
+        vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
+        corners = vertices[faces]
+        face_normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        order = np.argsort(np.linalg.norm(face_normal, axis=1))  # larger faces written last
+        best = np.zeros_like(normals)
+        for corner in range(3):
+            best[faces[order, corner]] = face_normal[order]
+        normals[weak] = best[weak]
+    return normals
+
+
+def unit_normals(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
+    """The normal *signal*: :func:`tangent_normals` scaled to unit length ``(N, 3)``.
+
+    R² of the normal field is only meaningful for unit normals (R² of normals 2π long is
+    about 40 times too large), so every route normalises them here.
+
+    Raises
+    ------
+    ValueError
+        Where a vertex has no normal at all (a point cloud without normals).
+    """
+    normals = tangent_normals(mesh)
+    length = np.linalg.norm(normals, axis=1)
+    zero = ~(length > 1e-300)
+    if zero.any() and mesh.face_number() > 0:
+        alone = np.ones(len(normals), dtype=bool)
+        alone[mesh.face_matrix().ravel()] = False
+        if alone[zero].all():
+            raise ValueError(f"{int(zero.sum())} vertices belong to no face (first: vertex "
+                             f"{int(np.flatnonzero(zero)[0])}), so they have no normal: remove "
+                             "them first (ms.meshing_remove_unreferenced_vertices())")
+    if zero.any():
+        raise ValueError(f"{int(zero.sum())} vertices have no normal (first: vertex "
+                         f"{int(np.flatnonzero(zero)[0])}); compute vertex normals first "
+                         "(ms.compute_normal_per_vertex(), or for a point cloud "
+                         "ms.compute_normal_for_point_clouds())")
+    return normals / length[:, None]
+
+
 def vertex_signal(mesh: pymeshlab.Mesh, name: str) -> NDArray[np.float64]:
     """The per-vertex signal ``name`` (not ``"fusion"``, which combines two responses).
 
     Returns
     -------
-    signal : (N, 3) for ``"normals"``, (N,) otherwise
+    signal : (N, 3) for ``"normals"`` (unit length, see :func:`unit_normals`), (N,) otherwise
     """
     if name == "normals":
-        normals = mesh.vertex_normal_matrix()
-        if normals.shape[0] != mesh.vertex_number():
-            raise ValueError("the mesh has no vertex normals")
-        return normals.copy()
+        return unit_normals(mesh)
     if name == "luminance":
         return luminance(mesh)
     if name == "quality":

@@ -18,11 +18,13 @@ from fastapi_offline import FastAPIOffline
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from . import problems
+from .checks import Checks
 from .config import Settings
 from .dispatcher import Dispatcher
 from .routers import filter as filter_router
 from .routers import health, jobs, page
-from .runner import Runner, checker_pool
+from .runner import Runner
+from .security import BrowserGuard, default_hosts
 from .store import JobStore
 from .uploads import UploadError
 
@@ -94,13 +96,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         dispatcher.start()
-        # processes that check and rewrite uploads, beside the API process's event loop
-        app.state.checker_context = runner.context
-        app.state.checkers = checker_pool(settings.workers, runner.context)
+        # upload checks in processes of their own, beside the API process's event loop
+        app.state.checks = Checks(settings, runner.context)
         try:
             yield
         finally:
-            app.state.checkers.shutdown(wait=False, cancel_futures=True)
             dispatcher.stop()
             if on_cluster is not None:
                 on_cluster.close()
@@ -122,4 +122,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # multipart overhead on top of the files themselves
     app.add_middleware(RequestLimits, limit=settings.max_upload_bytes + (1 << 20),
                        idle=settings.body_timeout_s)
+    if settings.cors_origins:
+        from starlette.middleware.cors import CORSMiddleware
+
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
+                           allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"],
+                           expose_headers=["Location", "X-MAHF-T", "X-MAHF-Sigma",
+                                           "X-MAHF-Vertices", "X-MAHF-Seconds",
+                                           "X-MAHF-Signal", "X-MAHF-Method",
+                                           "X-MAHF-Cleaning", "X-MAHF-Warnings"])
+    # outermost: a foreign Host or a cross-origin write is refused before its body is read
+    app.add_middleware(BrowserGuard, hosts=settings.allowed_hosts or default_hosts(None),
+                       origins=settings.cors_origins, page=page.STATIC / "index.html")
     return app

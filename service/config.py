@@ -42,6 +42,10 @@ class Settings(BaseSettings):
                              "fair share of the cores beside other programs)")
     max_data_bytes: int = Field(20 * 2**30, ge=1, description="disk the jobs may hold in "
                                 "all; new work is refused with 507 when it is reached")
+    store_wait_s: float = Field(10.0, gt=0, description="how long a write waits for the job "
+                                "store's lock (held by another process) before 503")
+    min_free_bytes: int = Field(16 * 2**20, ge=0, description="free disk below which "
+                                "/healthz reports the store full (503)")
     header_timeout_s: float = Field(10.0, gt=0, description="time to send a request's "
                                     "headers before the connection is closed")
     body_timeout_s: float = Field(20.0, gt=0, description="longest pause while a request "
@@ -49,5 +53,18 @@ class Settings(BaseSettings):
     scheduler: str | None = Field(None, description="address of a Dask scheduler "
                                   "(tcp://host:8786): jobs run on its workers (at most as "
                                   "many at once as it has worker threads)")
+    check_time_limit_s: float = Field(300.0, gt=0, description="wall time of checking and "
+                                      "rewriting one upload (413 beyond)")
+    check_memory_mb: int = Field(2048, ge=768, description="address space of one upload "
+                                 "check (decoding its textures included)")
+    small_check_bytes: int = Field(4 * 2**20, ge=0, description="uploads of at most this "
+                                   "many bytes (unpacked) are checked in a lane of their own, "
+                                   "never behind large ones")
+    allowed_hosts: list[str] | None = Field(None, description="Host header values served "
+                                            "(JSON list; '*' for any); default: the bound "
+                                            "address, localhost, 127.0.0.1 and ::1")
+    cors_origins: list[str] = Field([], description="origins whose pages may call the API "
+                                    "(JSON list); default none: a cross-origin write is "
+                                    "refused with 403")
     public_url: str | None = Field(None, description="absolute base URL for result links "
                                    "(default: links relative to the service's root)")

@@ -18,12 +18,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, help="computations at once (default 2)")
     parser.add_argument("--log-level", default="info")
     args = parser.parse_args(argv)
+    import os
+
     import uvicorn
 
     from .app import create_app
     from .config import Settings
+    from .security import default_hosts
 
-    overrides = {}
+    overrides: dict = {}
+    if "MAHF_ALLOWED_HOSTS" not in os.environ:
+        overrides["allowed_hosts"] = default_hosts(args.host)
+        if args.host in ("0.0.0.0", "::"):
+            print("mahf-service: note: bound to every address, answering for localhost only; "
+                  "set MAHF_ALLOWED_HOSTS to the names clients use", file=sys.stderr)
     if args.data_dir:
         overrides["data_dir"] = args.data_dir
     if args.workers:

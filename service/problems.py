@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import sqlite3
 from http import HTTPStatus
 
 from fastapi import FastAPI, Request
@@ -56,6 +57,13 @@ def install(app: FastAPI) -> None:
                                 "or read-only); retry later", {"Retry-After": "60"})
         log.exception("unexpected OS error")
         return problem(500, "internal error")
+
+    @app.exception_handler(sqlite3.Error)
+    async def store_error(request: Request, error: sqlite3.Error) -> JSONResponse:
+        # locked by another process past the store's timeout, or its disk full
+        log.error("job store error: %s", error)
+        return problem(503, "the job store cannot be written right now (it is locked or its "
+                            "disk is full); retry later", {"Retry-After": "30"})
 
     @app.exception_handler(Exception)
     async def internal(request: Request, error: Exception) -> JSONResponse:

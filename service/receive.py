@@ -41,9 +41,10 @@ class Body:
 class _Parts:
     """python-multipart callbacks that write file parts into the folder as they come."""
 
-    def __init__(self, body: Body, settings: Settings) -> None:
+    def __init__(self, body: Body, settings: Settings, limit: int) -> None:
         self.body = body
         self.settings = settings
+        self.limit = limit
         self.header_name = bytearray()
         self.header_value = bytearray()
         self.headers: dict[bytes, bytes] = {}
@@ -114,9 +115,10 @@ class _Parts:
         if self.target is None:
             return
         self.body.size += size
-        if self.body.size > self.settings.max_upload_bytes:
-            raise UploadError(413, "the upload is larger than the service takes "
-                                   f"({self.settings.max_upload_bytes} bytes)")
+        if self.body.size > self.limit:
+            raise UploadError(413, f"the upload is larger than this route takes ({self.limit} "
+                                   "bytes)" + (": POST it to /v1/jobs" if self.limit <
+                                               self.settings.max_upload_bytes else ""))
         self.target.write(data[start:end])
 
     def part_end(self) -> None:
@@ -131,8 +133,10 @@ class _Parts:
             self.target = None
 
 
-async def receive_body(request: Request, folder: Path, settings: Settings) -> Body:
-    """Stream a ``multipart/form-data`` body into ``folder`` (created here, must not exist).
+async def receive_body(request: Request, folder: Path, settings: Settings,
+                       max_bytes: int | None = None) -> Body:
+    """Stream a ``multipart/form-data`` body into ``folder`` (created here, must not exist),
+    its files at most ``max_bytes`` (default ``max_upload_bytes``) in all.
 
     Raises
     ------
@@ -146,7 +150,9 @@ async def receive_body(request: Request, folder: Path, settings: Settings) -> Bo
                                "parameters as 'params'")
     folder.mkdir(parents=True, exist_ok=False)
     body = Body(folder)
-    parts = _Parts(body, settings)
+    limit = settings.max_upload_bytes if max_bytes is None else \
+        min(max_bytes, settings.max_upload_bytes)
+    parts = _Parts(body, settings, limit)
     parser = MultipartParser(boundary, parts.callbacks())
     try:
         async for chunk in request.stream():

@@ -14,13 +14,12 @@ import os
 import signal
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .config import Settings
-from .worker import compute, process_start, read_status, service_process, watch_parent
+from .worker import compute, process_start, read_status, service_process
 
 SLOT_POLL_S = 0.05
 
@@ -30,16 +29,9 @@ def _context() -> multiprocessing.context.BaseContext:
     if "forkserver" in multiprocessing.get_all_start_methods():
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(["pymeshlab_filters.pipeline", "service.worker",
-                                        "service.uploads"])
+                                        "service.checks", "PIL.Image"])
         return context
     return multiprocessing.get_context("spawn")
-
-
-def checker_pool(workers: int, context: multiprocessing.context.BaseContext
-                 ) -> ProcessPoolExecutor:
-    """Processes that check and rewrite uploads; each ends when the service process does."""
-    return ProcessPoolExecutor(workers, mp_context=context, initializer=watch_parent,
-                               initargs=(service_process(),))
 
 
 def stop_orphan(pid: int | None, start: int | None) -> bool:

@@ -42,7 +42,11 @@ class Cluster(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"] = "ok"
+    status: Literal["ok", "degraded"] = Field("ok", description="degraded (with 503) while "
+                                               "the job store cannot be written")
+    store: Literal["ok", "full", "locked", "unwritable"] = Field(
+        "ok", description="whether a job's row can be written now: its disk full (under "
+        "MAHF_MIN_FREE_BYTES free), its lock held by another process, or not writable")
     version: str
     queued: int
     running: int

@@ -32,6 +32,7 @@ CREATE TABLE IF NOT EXISTS jobs (
 # columns added after the first release, for databases made before them
 ADDED = {"pid_start": "INTEGER", "bytes": "INTEGER NOT NULL DEFAULT 0"}
 ACTIVE = ("queued", "running")
+PROGRESS_WAIT_S = 0.2
 FINISHED = ("done", "failed", "cancelled")
 
 
@@ -40,7 +41,9 @@ def write_progress(database: str, job_id: str, stage: str, fraction: float,
     """A running job's stage and fraction, from its worker process (advisory: a failed write
     is ignored). Returns the connection, for the next call to reuse."""
     # the worker's heartbeat thread may write while its main thread reads a mesh
-    connection = connection or sqlite3.connect(database, timeout=5, check_same_thread=False)
+    # a short wait: a progress line is not worth stalling the computation for a locked store
+    connection = connection or sqlite3.connect(database, timeout=PROGRESS_WAIT_S,
+                                               check_same_thread=False)
     with contextlib.suppress(sqlite3.Error), connection:
         connection.execute(
             "UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "
@@ -60,7 +63,8 @@ class JobStore:
         self.database = str(self.root / "jobs.sqlite")
         self.lock = threading.Lock()
         self.local = threading.local()
-        self.connection = sqlite3.connect(self.database, check_same_thread=False, timeout=10)
+        self.connection = sqlite3.connect(self.database, check_same_thread=False,
+                                          timeout=settings.store_wait_s)
         self.connection.row_factory = sqlite3.Row
         with self.lock, self.connection:
             self.connection.execute("PRAGMA journal_mode=WAL")
@@ -158,6 +162,46 @@ class JobStore:
             shutil.rmtree(self.folder(job_id), ignore_errors=True)
         return removed
 
+    def folder_size(self, job_id: str) -> int:
+        """Bytes under a job's folder now."""
+        return _tree_size(self.folder(job_id))
+
+    def has_room(self) -> bool:
+        """Whether the data disk has ``min_free_bytes`` free now (one statvfs call)."""
+        try:
+            return shutil.disk_usage(self.root).free >= self.settings.min_free_bytes
+        except OSError:
+            return False
+
+    def writable(self) -> str:
+        """``"ok"`` if a row can be written now, else what stops it: ``"full"`` (the disk has
+        less than ``min_free_bytes`` free, or SQLite says so), ``"locked"`` (another process
+        holds the write lock), ``"unwritable"``. Probed at most once a second (the last
+        answer is kept meanwhile)."""
+        last = getattr(self, "_writable", None)
+        if last is not None and time.monotonic() - last[0] < 1.0:
+            return last[1]
+        answer = self._probe_write()
+        self._writable = (time.monotonic(), answer)
+        return answer
+
+    def _probe_write(self) -> str:
+        if not self.has_room():
+            return "full"
+        try:
+            with contextlib.closing(sqlite3.connect(self.database, timeout=0.5)) as probe, \
+                    probe:
+                probe.execute("CREATE TABLE IF NOT EXISTS probe (id INTEGER PRIMARY KEY, "
+                              "at REAL)")
+                probe.execute("INSERT OR REPLACE INTO probe VALUES (1, ?)", (time.time(),))
+        except sqlite3.OperationalError as error:
+            text = str(error)
+            return "locked" if "locked" in text else "full" if "full" in text else \
+                "unwritable"
+        except sqlite3.Error:
+            return "unwritable"
+        return "ok"
+
     def drop_input(self, job_id: str) -> None:
         """A finished job keeps its result only; its row's size follows."""
         folder = self.folder(job_id)
@@ -172,6 +216,23 @@ class JobStore:
             f"SELECT id FROM jobs WHERE state IN ({marks}) AND finished IS NOT NULL AND "
             "finished < ?", (*FINISHED, cutoff)).fetchall()
         return sum(self.delete_finished(row["id"]) for row in rows)
+
+
+    def sweep_orphans(self, min_age_s: float = 0.0) -> int:
+        """Remove job folders that have no row (left by a crash between a job's folder and
+        its row), at least ``min_age_s`` old; returns how many."""
+        removed = 0
+        now = time.time()
+        for path in (self.root / "jobs").iterdir():
+            try:
+                young = now - path.stat().st_mtime < min_age_s
+            except FileNotFoundError:
+                continue
+            if young or self.get(path.name) is not None:
+                continue
+            shutil.rmtree(path, ignore_errors=True)
+            removed += 1
+        return removed
 
 
 def _tree_size(folder: Path) -> int:

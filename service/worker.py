@@ -9,6 +9,7 @@ job store when it has a job id. Reading and cleaning the mesh has its own short 
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import resource
@@ -24,6 +25,10 @@ from typing import Any
 from .store import write_progress
 
 STATUS_FILE = "status.json"
+# how a computation ends when the service's disk is full (EX_TEMPFAIL): the job is queued
+# again, not failed, as the client's input is not at fault
+DISK_FULL_EXIT = 75
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 # how often a fork server's child checks that the service process is still there
 PARENT_POLL_S = 0.5
 
@@ -190,7 +195,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
                     "'laguerre'")
 
         if output_format == ESTIMATE:
-            ready = prepare(source, options, stage=progress, workers=workers)
+            ready = prepare(source, options, stage=progress, workers=workers, checked=True)
             answer = estimate_of(ready.cost, ready.notes)
             try:  # what a job would be told
                 check_support(ready.cost)
@@ -202,7 +207,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
             # the PLY is the result of record (the page views it); another format beside it
             ply = work / "result.ply"
             ms, figures = run(source, ply, options, stage=progress, budget=budget,
-                              workers=workers)
+                              workers=workers, checked=True)
             result = ply
             if output_format == "obj":
                 # the OBJ with its MTL and texture is written into a folder to zip
@@ -229,12 +234,23 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
         status = {"ok": False, "status": 413, "detail": str(error)}
     except (ValueError, FileNotFoundError) as error:
         status = {"ok": False, "status": 422, "detail": str(error)}
+    except OSError as error:
+        if error.errno in DISK_FULL:   # the service's disk, not the client's input
+            os._exit(DISK_FULL_EXIT)
+        traceback.print_exc()
+        status = {"ok": False, "status": 500,
+                  "detail": f"internal error ({type(error).__name__})"}
     except Exception as error:  # a bug: log it for the operator, tell the client little
         traceback.print_exc()
         status = {"ok": False, "status": 500,
                   "detail": f"internal error ({type(error).__name__})"}
     signal.setitimer(signal.ITIMER_REAL, 0)
-    write_status(work, status)
+    try:
+        write_status(work, status)
+    except OSError as error:
+        if error.errno in DISK_FULL:
+            os._exit(DISK_FULL_EXIT)
+        raise
 
 
 def read_status(folder: Path) -> dict[str, Any] | None:

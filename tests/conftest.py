@@ -76,16 +76,23 @@ def small_sphere() -> tuple[np.ndarray, np.ndarray]:
     return sphere_mesh(3)
 
 
+def LocalClient(app, **options):  # noqa: N802 (a TestClient, named as one)
+    """A TestClient that sends ``Host: localhost``: the service answers loopback names only
+    (``MAHF_ALLOWED_HOSTS``), not TestClient's own ``testserver``."""
+    from fastapi.testclient import TestClient
+
+    return TestClient(app, base_url="http://localhost", **options)
+
+
 @pytest.fixture
 def client(tmp_path):
     """The service in-process (TestClient), with its data dir as ``client.data_dir``."""
-    from fastapi.testclient import TestClient
 
     from service.app import create_app
     from service.config import Settings
 
     settings = Settings(data_dir=tmp_path / "data", workers=2, sync_time_limit_s=300)
-    with TestClient(create_app(settings)) as test_client:
+    with LocalClient(create_app(settings)) as test_client:
         test_client.data_dir = settings.data_dir
         yield test_client
 

@@ -73,7 +73,6 @@ def test_a_parameter_out_of_its_limits_is_a_usage_error(sphere_obj, capsys, args
     (["missing.ply"], "mahf: error: no such file: missing.ply"),
     (["{empty}"], "mahf: error: {empty} is a folder with no mesh or point cloud in it"),
     (["{mesh}", "--signal", "nope"], "mahf: error: unknown signal 'nope'"),
-    (["{mesh}", "-o", "out.stl"], "mahf: error: unsupported output format '.stl'"),
     (["{bad}"], "mahf: error: could not read broken.ply"),
     (["{mesh}", "--signal", "luminance"],
      "mahf: error: signal 'luminance' needs a texture or vertex colours that vary"),

@@ -27,12 +27,13 @@ def plane():
 
 def direct_chf(vertices, mass, image, rows, t, k, laguerre=False):
     """Circular harmonic filter of image processing by a direct 2-D sum: Gaussian radial
-    profile of variance 2t per axis (times rho^k for Laguerre–Gauss), weights = vertex areas."""
+    profile of variance 2t per axis (times (rho / sigma)^k, sigma = sqrt(2t), for
+    Laguerre–Gauss), weights = vertex areas."""
     d = vertices[None, :, :2] - vertices[rows, None, :2]
     gauss = np.exp(-(d**2).sum(-1) / (4 * t)) / (4 * np.pi * t) * mass[None, :]
     z = d[..., 0] + 1j * d[..., 1]
     if laguerre:
-        harmonic = z**k
+        harmonic = (z / np.sqrt(2 * t))**k
     else:
         harmonic = np.exp(1j * k * np.angle(z))
         if k:
@@ -50,7 +51,8 @@ def interior(vertices: np.ndarray, margin: float) -> np.ndarray:
                                             (2, "laguerre")])
 def test_plane_equals_the_image_filter(plane, k, variant):
     """Paper variant: the circular harmonic filter with a Gaussian profile of variance 2t;
-    Laguerre variant: the Laguerre–Gauss one (rho^k times the Gaussian). Direct 2-D sums."""
+    Laguerre variant: the Laguerre–Gauss one ((rho / sigma)^k times the Gaussian). Direct 2-D
+    sums."""
     vertices, faces, normals, image = plane
     t = 5.0
     _, mass = engine.laplacian(vertices, faces)
@@ -170,7 +172,8 @@ def test_laguerre_matches_explicit_operator(bumpy):
     offsets = np.array([complex(*(vertices[j] - vertices[i]) @ np.c_[solver.e1[i], solver.e2[i]])
                         for i, j in zip(H.row, H.col, strict=True)])
     for k in range(1, 9):
-        terms = H.data * offsets**k * signal[H.col]
+        # the profile (rho / sigma)^k, sigma = sqrt(2 t): no length unit
+        terms = H.data * (offsets / np.sqrt(2 * t))**k * signal[H.col]
         explicit = np.bincount(H.row, terms.real, len(vertices)) + 1j * np.bincount(
             H.row, terms.imag, len(vertices))
         fast = solver.response(signal, t, k=k, variant="laguerre")
@@ -240,12 +243,13 @@ def test_laguerre_is_invariant_to_frames_motion_and_scale(bumpy, rng):
         moved = np.abs(engine.mahf((vertices @ rot.T) * scale + shift, faces, normals @ rot.T,
                                    signal, t * scale**2, k=k, variant="laguerre"))
         np.testing.assert_allclose(framed, base, rtol=1e-8, atol=1e-12 * base.max())
-        # rho^k scales with the mesh: |r| gains scale**k
-        np.testing.assert_allclose(moved, base * scale**k, rtol=1e-6, atol=1e-9 * moved.max())
+        # (rho / sigma)^k has no unit: the scaled mesh at the scaled t gives the same |r|
+        np.testing.assert_allclose(moved, base, rtol=1e-6, atol=1e-9 * moved.max())
 
 
-def test_laguerre_order_one_is_2t_times_the_tangential_gradient_on_a_plane():
-    """On a plane, sum_j H_ij (p_j - p_i) s_j = 2t grad(H s) (a Gaussian's derivative)."""
+def test_laguerre_order_one_is_sigma_times_the_tangential_gradient_on_a_plane():
+    """On a plane, sum_j H_ij (p_j - p_i) s_j = 2t grad(H s) (a Gaussian's derivative), so
+    with the profile over sigma = sqrt(2 t) the response is sigma grad(H s)."""
     vertices, faces = grid_mesh(61, lattice="square")
     x, y = vertices[:, 0], vertices[:, 1]
     image = np.sin(0.3 * x + 0.2 * y) + np.exp(-((x - 25) ** 2 + (y - 35) ** 2) / 30)
@@ -255,7 +259,7 @@ def test_laguerre_order_one_is_2t_times_the_tangential_gradient_on_a_plane():
     smooth = engine.HeatKernel(vertices, faces).diffuse(image, [t])[0].reshape(61, 61)
     gy, gx = np.gradient(smooth)       # vertex (i, j) is at x = j, y = i
     inside = (slice(18, 43), slice(18, 43))
-    expected = (2 * t * (gx + 1j * gy))[inside]
+    expected = (np.sqrt(2 * t) * (gx + 1j * gy))[inside]
     frame = MahfSolver(vertices, faces, normals)
     # the response is in the tangent frame (e1, e2) = (x, y) up to a rotation fixed per vertex
     rotation_ = (frame.e1[:, 0] + 1j * frame.e1[:, 1]).reshape(61, 61)[inside]
@@ -281,7 +285,7 @@ def test_laguerre_accuracy_on_a_scan_for_the_orders_it_states():
     offsets = engine.frames.tangent_offsets(vertices, rows, block.cols, solver.e1, solver.e2)
     out = solver.responses({"s": signal}, t, [1, 2, 3], variant="laguerre")
     for k in (1, 2, 3):
-        explicit = (block.values[0] * offsets**k) @ signal[block.cols]
+        explicit = (block.values[0] * (offsets / np.sqrt(2 * t))**k) @ signal[block.cols]
         assert np.abs(out["s", t, k][rows] - explicit).max() < 1e-4 * np.abs(explicit).max()
 
 

@@ -49,7 +49,11 @@ def browser():
 
 @pytest.fixture
 def page(browser, service):
-    context = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+    # Playwright's string predicates (wait_for_function) are evaluated by the page, which its
+    # Content-Security-Policy forbids: these tests bypass it; test_the_page_works_under_its_
+    # content_security_policy runs the page with it
+    context = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True,
+                                  bypass_csp=True)
     outside: list[str] = []
 
     def only_loopback(route):  # the page must need nothing from elsewhere
@@ -68,6 +72,44 @@ def page(browser, service):
     yield tab
     context.close()
     assert errors == [] and outside == [], (errors, outside)
+
+
+@pytest.mark.parametrize("path,ready", [("/docs", ".swagger-ui .info"),
+                                        ("/redoc", "redoc .api-content")])
+def test_the_api_documentation_asks_nothing_of_another_host(browser, service, path, ready):
+    """Swagger UI and ReDoc come from the package; ReDoc's logo, which it asked of a CDN, is
+    blocked by the documentation's Content-Security-Policy before any request is made."""
+    context = browser.new_context()
+    outside: list[str] = []
+    context.route("**/*", lambda route: route.continue_() if route.request.url.startswith(
+        service) else (outside.append(route.request.url), route.abort()))
+    tab = context.new_page()
+    tab.goto(service + path)
+    tab.wait_for_selector(ready, timeout=30_000)
+    tab.wait_for_timeout(500)
+    context.close()
+    assert outside == []
+
+
+def test_the_page_works_under_its_content_security_policy(browser, service):
+    """With its policy enforced (own scripts, the import map by hash, no eval, no inline
+    style, connections to the service only), the page loads its modules and three.js, runs a
+    job and draws it, and the browser reports no violation."""
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    tab = context.new_page()
+    problems: list[str] = []
+    tab.on("console", lambda message: problems.append(message.text)
+           if message.type == "error" or "Content Security Policy" in message.text else None)
+    tab.on("pageerror", lambda error: problems.append(str(error)))
+    tab.goto(service + "/")
+    tab.wait_for_selector("#param-t")
+    run_bunny(tab)
+    tab.wait_for_selector("#job-list li[data-state=done]", timeout=120_000)
+    tab.wait_for_selector("#view-status:has-text('5051 vertices')", timeout=60_000)
+    share, colours = coloured(canvas_pixels(tab))
+    context.close()
+    assert problems == []
+    assert share > 0.15 and colours > 50, (share, colours)
 
 
 def canvas_pixels(page) -> np.ndarray:

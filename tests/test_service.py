@@ -19,8 +19,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from conftest import SAMPLES, sphere_mesh
-from fastapi.testclient import TestClient
+from conftest import SAMPLES, LocalClient, sphere_mesh
 from plyfile import PlyData
 
 from service.app import create_app
@@ -191,14 +190,14 @@ def test_a_failed_job_says_why(client):
 
 def test_sync_size_limit_points_at_jobs(tmp_path):
     settings = Settings(data_dir=tmp_path / "d", sync_max_vertices=100)
-    with TestClient(create_app(settings)) as small:
+    with LocalClient(create_app(settings)) as small:
         detail = problem_of(small.post("/v1/filter", files=[("files", ("b.obj", sphere_obj()))]),
                             413)
     assert "/v1/jobs" in detail
 
 
 def test_support_cap_refuses_with_a_suggestion(tmp_path):
-    with TestClient(create_app(Settings(data_dir=tmp_path / "d", max_support=300))) as capped:
+    with LocalClient(create_app(Settings(data_dir=tmp_path / "d", max_support=300))) as capped:
         detail = problem_of(capped.post("/v1/filter", files=[("files", ("b.obj", sphere_obj()))],
                                         data={"params": json.dumps({"t": [50]})}), 422)
         assert "kernel entries per vertex (limit 300)" in detail and "laguerre" in detail
@@ -237,8 +236,9 @@ HOSTILE = {
                                                 links=("x.png",))))], 400, "is a link"),
     "zip in zip": ([("files", ("a.zip", zip_of({"m.obj": OBJ, "in.zip": zip_of({})})))], 400,
                    "itself a zip"),
+    # /v1/filter's own limit, from the archive's directory before a byte is inflated
     "zip bomb": ([("files", ("a.zip", zip_of({"m.obj": b"\n" * 60_000_000})))], 413,
-                 "expands more than"),
+                 "the zip expands to 60000000 bytes, more than this route takes (20971520"),
     "many members": ([("files", ("a.zip", zip_of({f"d/{i}.mtl": b"" for i in range(40)})))],
                      413, "holds more than"),
     "not a zip": ([("files", ("a.zip", b"PK\x03\x04 nothing"))], 400, "not a readable zip"),
@@ -325,7 +325,7 @@ def test_bad_params_are_422(client, params, message):
 
 
 def test_body_over_the_limit_is_413(tmp_path):
-    with TestClient(create_app(Settings(data_dir=tmp_path / "d", max_upload_bytes=1000))) as c:
+    with LocalClient(create_app(Settings(data_dir=tmp_path / "d", max_upload_bytes=1000))) as c:
         problem_of(c.post("/v1/filter", files=[("files", ("m.obj", OBJ))]), 413)
 
 
@@ -468,8 +468,10 @@ MALFORMED_ANSWER = {
     "empty obj": (400, "the OBJ has no vertices"),
     "random ply": (400, "the PLY has no valid header"),
     "random obj": (400, "OBJ line 1 has a control character"),
-    "ascii ply with nan": (422, "a point cloud needs at least 2 points"),
-    "negative list length": (422, "Bad vertex index in face"),
+    # refused by the upload check now, before pymeshlab reads them
+    "ascii ply with nan": (400, "PLY line 11: a 'vertex' record is not 3 numbers"),
+    "negative list length": (400, "PLY element 'face' has a list of -1 entries (0 to 256 "
+                                  "allowed)"),
     "all faces degenerate": (422, "a point cloud Laplacian needs at least 4 points, got 3"),
     "collinear faces only": (422, "nothing is left of the mesh after cleaning"),
     "a single vertex": (422, "a point cloud needs at least 2 points"),
@@ -524,7 +526,7 @@ def test_odd_but_valid_uploads_are_filtered(client, name, data):
 
 def test_a_synchronous_request_over_its_time_budget_is_refused_up_front(tmp_path):
     settings = Settings(data_dir=tmp_path / "d", sync_time_limit_s=5)
-    with TestClient(create_app(settings)) as client:
+    with LocalClient(create_app(settings)) as client:
         started = time.monotonic()
         response = client.post("/v1/filter", files=[("files", (
             "bunny.obj", (SAMPLES / "bunny.obj").read_bytes()))],
@@ -536,7 +538,7 @@ def test_a_synchronous_request_over_its_time_budget_is_refused_up_front(tmp_path
 
 def test_results_expire_after_their_time_to_live(tmp_path):
     settings = Settings(data_dir=tmp_path / "d", result_ttl_s=60)
-    with TestClient(create_app(settings)) as client:
+    with LocalClient(create_app(settings)) as client:
         job = client.post("/v1/jobs", files=[("files", ("ball.obj", OBJ))],
                           data={"params": '{"t": [3]}'}).json()
         assert wait_done(client, job["job_id"])["state"] == "done"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SAMPLES, start_dask, stop_processes
+from conftest import SAMPLES, LocalClient, start_dask, stop_processes
 from fastapi.testclient import TestClient
 from plyfile import PlyData
 from test_service import wait_done
@@ -51,7 +51,7 @@ def expected(tmp_path_factory) -> np.ndarray:
 
 
 def service(tmp_path: Path, address: str) -> TestClient:
-    return TestClient(create_app(Settings(data_dir=tmp_path / "data", workers=2,
+    return LocalClient(create_app(Settings(data_dir=tmp_path / "data", workers=2,
                                           scheduler=address)))
 
 

@@ -16,8 +16,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import SAMPLES
-from fastapi.testclient import TestClient
+from conftest import SAMPLES, LocalClient
 from test_service import free_port, problem_of, sphere_obj, start_service, stop_service
 
 from service import receive
@@ -83,7 +82,7 @@ def test_full_or_read_only_disk_is_503_and_leaves_nothing(tmp_path, monkeypatch,
     def broken(*args, **kwargs):
         raise OSError(code, os.strerror(code))
 
-    with TestClient(create_app(Settings(data_dir=tmp_path / "d"))) as client:
+    with LocalClient(create_app(Settings(data_dir=tmp_path / "d"))) as client:
         before = client.post("/v1/jobs", files=[("files", ("ball.obj", sphere_obj()))]).json()
         monkeypatch.setattr(receive, "open", broken, raising=False)
         for path in ("/v1/filter", "/v1/jobs"):
@@ -105,7 +104,7 @@ def test_a_client_that_disconnects_mid_upload_leaves_nothing(server):
             f"filename=\"big.obj\"\r\nContent-Type: application/octet-stream\r\n\r\n").encode()
     with socket.create_connection(("127.0.0.1", port)) as connection:
         connection.sendall(
-            f"POST /v1/filter HTTP/1.1\r\nHost: x\r\nContent-Type: multipart/form-data; "
+            f"POST /v1/filter HTTP/1.1\r\nHost: localhost\r\nContent-Type: multipart/form-data; "
             f"boundary={boundary}\r\nContent-Length: 50000000\r\n\r\n".encode() + head
             + b"v 0 0 0\n" * 100000)
     time.sleep(1.0)

@@ -21,8 +21,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import SAMPLES
-from fastapi.testclient import TestClient
+from conftest import SAMPLES, LocalClient
 from test_service import (
     OBJ,
     free_port,
@@ -63,8 +62,12 @@ BOUNDED = {
         "m.ply", b"ply\nformat binary_little_endian 1.0\nelement e 1000\n"
         b"element vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
         b"end_header\n" + bytes(36), 400, "element 'e' has no properties"),
-    "a million mtllib lines": ("m.obj", b"mtllib m.obj\n" * 1_000_000 + OBJ, 400,
-                               "more than 16 'mtllib' statements"),
+    "a million mtllib lines": ("m.obj", b"mtllib m.mtl\n" * 1_000_000 + OBJ, 400,
+                               "m.obj refers to material library 'm.mtl', which is not in "
+                               "the upload"),
+    "mtllib naming the mesh": ("m.obj", b"mtllib m.obj\n" * 1_000_000 + OBJ, 400,
+                               "m.obj uses 'm.obj' as a material library; that must be a "
+                               "material library (.mtl)"),
     "a 19 MiB face line": ("m.obj", OBJ + b"f" + b" 1" * (19 << 19) + b"\n", 400,
                            "is longer than 8192 bytes"),
     "a long line without a newline": ("m.obj", OBJ + b"#" * (1 << 20), 400,
@@ -84,7 +87,7 @@ def test_tiny_or_repetitive_inputs_are_refused_before_any_loading(client, case):
 
 def test_loading_has_its_own_short_time_limit(tmp_path):
     settings = Settings(data_dir=tmp_path / "d", load_time_limit_s=0.05)
-    with TestClient(create_app(settings)) as client:
+    with LocalClient(create_app(settings)) as client:
         job = client.post("/v1/jobs", files=[("files", ("bunny.obj", (
             SAMPLES / "bunny.obj").read_bytes()))]).json()
         done = wait_done(client, job["job_id"])
@@ -303,7 +306,7 @@ def _descendants(pid: int) -> dict[int, int | None]:
 
 @pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM], ids=["killed", "stopped"])
 def test_a_killed_or_stopped_service_leaves_no_process_behind(server, how):
-    """Computations and upload checkers are the fork server's children, and the fork server
+    """Computations and upload checks are the fork server's children, and the fork server
     lives while any of them does: a killed (or even a cleanly stopped) service left its fork
     server, an upload checker and the resource tracker running. They end with it now."""
     base, process, _ = server
@@ -314,9 +317,10 @@ def test_a_killed_or_stopped_service_leaves_no_process_behind(server, how):
     while httpx.get(f"{base}/v1/jobs/{job['job_id']}", timeout=10).json()["state"] != "running":
         assert time.monotonic() < deadline
         time.sleep(0.1)
-    # fork server, resource tracker, an upload checker, the computation and its workers: the
-    # job is marked running just before its process is forked, so the tree is awaited
-    while len(below := _descendants(process.pid)) < 4:
+    # fork server, resource tracker, the computation and its workers (each upload check is a
+    # process that ends with its check): the job is marked running just before its process
+    # is forked, so the tree is awaited
+    while len(below := _descendants(process.pid)) < 3:
         assert time.monotonic() < deadline, below
         time.sleep(0.05)
     process.send_signal(how)
@@ -335,14 +339,14 @@ def test_slow_clients_are_cut_off(server):
     port = int(base.rsplit(":", 1)[1])
     # partial headers: closed by the server after the header timeout
     with socket.create_connection(("127.0.0.1", port)) as partial:
-        partial.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
+        partial.sendall(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n")
         partial.settimeout(10)
         started = time.monotonic()
         assert partial.recv(100) == b""
         assert 0.8 < time.monotonic() - started < 5
     # a body shorter than its Content-Length: 408 after the body timeout
     with socket.create_connection(("127.0.0.1", port)) as stalled:
-        stalled.sendall(b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Length: 1000\r\n"
+        stalled.sendall(b"POST /v1/jobs HTTP/1.1\r\nHost: localhost\r\nContent-Length: 1000\r\n"
                         b"Content-Type: multipart/form-data; boundary=B\r\n\r\n--B\r\n")
         stalled.settimeout(10)
         answer = b""
@@ -372,8 +376,10 @@ def test_a_chunked_body_over_the_limit_is_413(server):
 def test_links_never_echo_the_host_header(tmp_path):
     for public, prefix in ((None, "/v1/jobs/"), ("https://mahf.example/api",
                                                  "https://mahf.example/api/v1/jobs/")):
-        settings = Settings(data_dir=tmp_path / f"d{bool(public)}", public_url=public)
-        with TestClient(create_app(settings)) as client:
+        # any Host served (MAHF_ALLOWED_HOSTS=["*"]), as behind a proxy that rewrites it
+        settings = Settings(data_dir=tmp_path / f"d{bool(public)}", public_url=public,
+                            allowed_hosts=["*"])
+        with LocalClient(create_app(settings)) as client:
             response = client.post("/v1/jobs", files=[("files", ("ball.obj", OBJ))],
                                    headers={"Host": "attacker.example"})
             assert response.status_code == 202
@@ -385,7 +391,7 @@ def test_links_never_echo_the_host_header(tmp_path):
 def test_finished_jobs_keep_only_their_result_and_a_full_store_refuses_with_507(tmp_path):
     settings = Settings(data_dir=tmp_path / "d", max_upload_bytes=200_000,
                         max_data_bytes=600_000)
-    with TestClient(create_app(settings)) as client:
+    with LocalClient(create_app(settings)) as client:
         job = client.post("/v1/jobs", files=[("files", ("ball.obj", OBJ))]).json()
         assert wait_done(client, job["job_id"])["state"] == "done"
         folder = client.app.state.store.folder(job["job_id"])
@@ -405,7 +411,7 @@ def test_finished_jobs_keep_only_their_result_and_a_full_store_refuses_with_507(
 
 def test_a_synchronous_run_cut_at_its_limit_says_use_jobs(tmp_path):
     settings = Settings(data_dir=tmp_path / "d", sync_time_limit_s=0.05)
-    with TestClient(create_app(settings)) as client:
+    with LocalClient(create_app(settings)) as client:
         response = client.post("/v1/filter", files=[("files", ("ball.obj", OBJ))],
                                data={"params": '{"variant": "laguerre", "t": 3}'})
         detail = problem_of(response, 504)
@@ -438,22 +444,3 @@ def test_several_jobs_states_at_once(client):
     problem_of(client.get("/v1/jobs", params={"ids": "../etc"}), 422)
 
 
-def test_a_dead_upload_checker_costs_one_503_not_the_service(client):
-    import os
-    import signal
-
-    from conftest import sphere_mesh
-
-    vertices, faces = sphere_mesh(2)
-    obj = ("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
-           + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)).encode()
-    assert client.post("/v1/filter", files=[("files", ("a.obj", obj))]).status_code == 200
-    checkers = client.app.state.checkers
-    for pid in list(checkers._processes):   # as the kernel's OOM killer would
-        os.kill(pid, signal.SIGKILL)
-    time.sleep(0.5)
-    failed = client.post("/v1/filter", files=[("files", ("a.obj", obj))])
-    assert "the upload checker stopped" in failed.json()["detail"]
-    assert failed.status_code == 503
-    assert client.app.state.checkers is not checkers
-    assert client.post("/v1/filter", files=[("files", ("a.obj", obj))]).status_code == 200

@@ -31,6 +31,9 @@ except ImportError:  # pragma: no cover
     _csr_matvecs = None
 
 RATIONAL_NODES = 12
+# the highest Chebyshev degree whose coefficients are computed (a run at t = 10 h² needs
+# tens; every variant's estimate refuses far lower degrees as too slow)
+EXACT_DEGREE_LIMIT = 200_000
 
 
 def symmetric_operator(L: sp.spmatrix, M: NDArray[np.float64]) -> sp.csr_matrix:
@@ -90,8 +93,10 @@ def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
     accuracy = np.broadcast_to(np.asarray(accuracy, dtype=np.float64), times.shape)
     a = times * bound / 2.0
     # |c_m| ~ exp(-m^2 / 2a) / sqrt(2 pi a) while m < a, faster after: this degree is enough.
-    top = int(math.sqrt(2.0 * float(a.max()) * math.log(1.0 / float(accuracy.min()) + 1.0))) + 12
-    top = min(top, int(float(a.max())) + 60)
+    top = _top_degree(times, bound, float(accuracy.min()))
+    if top > EXACT_DEGREE_LIMIT:
+        raise ValueError(f"a Chebyshev expansion of degree {top} is beyond what is computed "
+                         f"(limit {EXACT_DEGREE_LIMIT}): use a smaller t")
     m = np.arange(top + 1)
     coeffs = 2.0 * ive(m[None, :], a[:, None]) * np.where(m % 2 == 0, 1.0, -1.0)
     coeffs[:, 0] /= 2.0
@@ -102,9 +107,26 @@ def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
     return coeffs[:, : degree + 1]
 
 
+def _top_degree(times: NDArray[np.float64], bound: float, accuracy: float) -> int:
+    """The degree :func:`chebyshev_coefficients` searches up to (an upper bound of the one
+    it returns)."""
+    a = float(np.max(times)) * bound / 2.0
+    top = int(math.sqrt(2.0 * a * math.log(1.0 / accuracy + 1.0))) + 12
+    return min(top, int(a) + 60)
+
+
 def chebyshev_degree(times: NDArray[np.float64], bound: float,
                      accuracy: float | ArrayLike) -> int:
-    """Degree the Chebyshev method needs for ``times`` with spectral bound ``bound``."""
+    """Degree the Chebyshev method needs for ``times`` with spectral bound ``bound``.
+
+    Past :data:`EXACT_DEGREE_LIMIT` the search's upper bound is returned without computing a
+    coefficient (about 3 % above the exact degree there): such a degree is only ever an
+    estimate's, to be refused, and its coefficients alone would take gigabytes."""
+    times = np.asarray(times, dtype=np.float64)
+    least = float(np.min(np.asarray(accuracy, dtype=np.float64)))
+    top = _top_degree(times, bound, least)
+    if top > EXACT_DEGREE_LIMIT:
+        return top
     return chebyshev_coefficients(times, bound, accuracy).shape[1] - 1
 
 

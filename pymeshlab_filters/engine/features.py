@@ -79,8 +79,10 @@ def otsu(values: NDArray[np.float64]) -> float:
     n = x.size
     if n < 8 or x[-1] == x[0]:
         return float(x[-1]) if n else 0.0
-    total = np.cumsum(x)
     split = np.arange(n // 2, n - 4)
+    if split.size == 0:  # 8 or 9 values: no split above the median leaves 4 above it
+        return float(x[-1])
+    total = np.cumsum(x)
     w0 = (split + 1) / n
     m0 = total[split] / (split + 1)
     m1 = (total[-1] - total[split]) / (n - split - 1)

@@ -3,10 +3,11 @@
 The order-``k`` filter of a per-vertex signal ``s`` at vertex ``i`` is
 
     r_i = sum_j H_t[i, j] exp(1j k theta_ij) s_j          (variant="paper")
-    r_i = sum_j H_t[i, j] (rho_ij exp(1j theta_ij))^k s_j  (variant="laguerre")
+    r_i = sum_j H_t[i, j] (rho_ij / sigma exp(1j theta_ij))^k s_j  (variant="laguerre")
 
 with ``theta_ij`` the azimuth of ``p_j`` in vertex ``i``'s tangent frame and ``rho_ij`` its
-tangent-plane distance. The pair ``j = i`` has no azimuth and contributes only for ``k = 0``.
+tangent-plane distance, ``sigma = sqrt(2 t)`` (so that the Laguerre profile has no length
+unit). The pair ``j = i`` has no azimuth and contributes only for ``k = 0``.
 ``R² = |r|²`` (summed over channels) does not depend on the frame.
 """
 
@@ -315,7 +316,7 @@ class MahfSolver:
                                        progress=progress)
         diffused = diffused.reshape(len(times), self.n, len(exponents), stacked.shape[1])
         return _laguerre_combine(q, scale, self.e1 + 1j * self.e2, diffused, exponents,
-                                 orders), used
+                                 orders, times), used
 
     def _laguerre_patches(self, stacked: NDArray, times: NDArray, orders: list[int],
                           method: str, progress: Callable[[int, int], None] | None = None
@@ -415,9 +416,11 @@ def _monomial_fields(q: NDArray, stacked: NDArray, exponents: list) -> NDArray:
 
 
 def _laguerre_combine(q: NDArray, scale: float, axis: NDArray, diffused: NDArray,
-                      exponents: list, orders: list[int]) -> NDArray:
+                      exponents: list, orders: list[int], t_values: NDArray) -> NDArray:
     """The responses ``(T, K, N, C)`` from the diffused monomial fields ``(T, N, E, C)``:
-    ``((p_j - p_i)·a_i)^k`` expanded with ``a_i = e1_i + 1j e2_i``."""
+    ``((p_j - p_i)·a_i / sigma)^k`` expanded with ``a_i = e1_i + 1j e2_i``, ``sigma =
+    sqrt(2 t)`` per time: the profile carries no length unit (a mesh in millimetres or in
+    metres has the same R²)."""
     index = {e: i for i, e in enumerate(exponents)}
     c = (q * axis).sum(axis=1)  # q_i · a_i
     times, n, _, channels = diffused.shape
@@ -429,6 +432,8 @@ def _laguerre_combine(q: NDArray, scale: float, axis: NDArray, diffused: NDArray
                 coef = factorial(m) / (factorial(e[0]) * factorial(e[1]) * factorial(e[2]))
                 weight = outer * coef * np.prod(axis ** np.array(e), axis=1)
                 result[:, a] += weight[None, :, None] * diffused[:, :, index[e], :]
+        result[:, a] *= ((2.0 * np.asarray(t_values, dtype=np.float64)) ** (-order / 2.0)
+                         )[:, None, None]
     return result
 
 
@@ -464,7 +469,7 @@ def _laguerre_patch(context: tuple[MahfSolver, NDArray, list[int]],
     mine = np.flatnonzero(keep)
     return vertices[mine], _laguerre_combine(
         q[mine], scale, solver.e1[vertices[mine]] + 1j * solver.e2[vertices[mine]], diffused,
-        exponents, orders)
+        exponents, orders, times)
 
 
 def _diffuse_patch(solver: MahfSolver, stacked: NDArray, orders: list[int], patch: Any,

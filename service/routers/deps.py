@@ -3,14 +3,12 @@ OpenAPI description, and turning a request into a checked upload folder."""
 
 from __future__ import annotations
 
-import asyncio
 import shutil
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, Request
 from pydantic import ValidationError
 
 from mahf.formats import INPUT_SUFFIXES, TEXTURE_NAMES
@@ -19,10 +17,10 @@ from mahf.params import ServiceParams
 from ..config import Settings
 from ..dispatcher import Dispatcher
 from ..receive import parse_json_object, receive_body
-from ..runner import Runner, checker_pool
+from ..runner import Runner
 from ..schemas import Problem
 from ..store import JobStore
-from ..uploads import Upload, UploadError, check_upload
+from ..uploads import Upload, UploadError
 
 
 def get_settings(request: Request) -> Settings:
@@ -93,28 +91,18 @@ def check_room(store: JobStore, settings: Settings) -> None:
                                "delete finished jobs")
 
 
-async def receive(request: Request, folder: Path, settings: Settings) -> Received:
-    """Stream the body into ``folder/input``, then check and rewrite it in a checker process
-    (pure-Python line rewriting would otherwise hold the API process's interpreter)."""
+async def receive(request: Request, folder: Path, settings: Settings,
+                  max_bytes: int | None = None) -> Received:
+    """Stream the body into ``folder/input``, then check and rebuild it in a check process
+    of its own (:mod:`service.checks`). ``max_bytes`` is the route's own limit on the upload,
+    applied as the body arrives and to a zip's declared contents before they are inflated.
+    ``folder`` is removed if anything fails."""
     try:
-        body = await receive_body(request, folder / "input", settings)
+        body = await receive_body(request, folder / "input", settings, max_bytes)
         params = parse_params(body.params)
-
-        loop = asyncio.get_running_loop()
-        checkers = request.app.state.checkers
-        try:
-            upload = await loop.run_in_executor(checkers, check_upload, body.folder, settings,
-                                                body.size, body.zipped)
-        except BrokenProcessPool:
-            # a checker died (killed, out of memory): a fresh pool serves the next uploads
-            if request.app.state.checkers is checkers:
-                request.app.state.checkers = checker_pool(
-                    settings.workers, request.app.state.checker_context)
-                checkers.shutdown(wait=False, cancel_futures=True)
-            raise HTTPException(503, "the upload checker stopped while reading this upload; "
-                                     "send it again") from None
+        upload = await request.app.state.checks.check(body.folder, body.size, body.zipped,
+                                                      max_bytes)
         return Received(upload, params)
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise
-

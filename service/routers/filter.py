@@ -68,7 +68,7 @@ async def filter_mesh(request: Request, settings: SettingsDep, store: StoreDep,
     413 (before) or 504 (after): use ``/v1/jobs``.
     """
     folder = store.scratch()
-    received = await receive(request, folder, settings)
+    received = await receive(request, folder, settings, settings.sync_max_bytes)
     try:
         upload, options = received.upload, received.params
         if upload.size > settings.sync_max_bytes or upload.vertices > settings.sync_max_vertices:

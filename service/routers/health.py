@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 
 from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
 
 from ..schemas import Cluster, Health
 from .deps import StoreDep
@@ -12,8 +13,10 @@ from .deps import StoreDep
 router = APIRouter(tags=["health"])
 
 
-@router.get("/healthz", response_model=Health, summary="Liveness, queue depth and cluster")
-async def healthz(request: Request, store: StoreDep) -> Health:
+@router.get("/healthz", response_model=Health, summary="Liveness, queue depth and cluster",
+            responses={503: {"model": Health, "description": "the job store cannot be "
+                             "written (disk full, locked, read-only)"}})
+async def healthz(request: Request, store: StoreDep):
     # one indexed read on the event loop's own connection: no thread pool in the way
     counts = store.counts()
     cluster = None
@@ -25,5 +28,11 @@ async def healthz(request: Request, store: StoreDep) -> Health:
             cluster = Cluster(scheduler=scheduler, reachable=True, threads=threads)
         except (TimeoutError, ValueError, OSError):
             cluster = Cluster(scheduler=scheduler, reachable=False, threads=0)
-    return Health(version=request.app.version, queued=counts.get("queued", 0),
-                  running=counts.get("running", 0), cluster=cluster)
+    try:   # a real write, in a thread: its lock wait is short, but not the loop's to take
+        writable = await asyncio.wait_for(asyncio.to_thread(store.writable), 3.0)
+    except TimeoutError:
+        writable = "locked"
+    health = Health(status="ok" if writable == "ok" else "degraded", store=writable,
+                    version=request.app.version, queued=counts.get("queued", 0),
+                    running=counts.get("running", 0), cluster=cluster)
+    return JSONResponse(health.model_dump(), status_code=200 if writable == "ok" else 503)

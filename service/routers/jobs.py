@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import re
+import shutil
 from datetime import datetime, timezone
 from typing import Literal
 
@@ -55,12 +56,22 @@ async def create_job(request: Request, settings: SettingsDep, store: StoreDep):
     """Store and check the upload, queue it, and answer 202 with the job's status."""
     await asyncio.to_thread(check_room, store, settings)
     job_id = store.new_id()
+    # received and checked in a scratch folder, which becomes the job's once it has its row:
+    # no job folder exists without a row but for a crash in between, which recovery sweeps
+    scratch = store.scratch()
+    received = await receive(request, scratch, settings)
     folder = store.folder(job_id)
-    received = await receive(request, folder, settings)
-    # writes wait for the store's lock: in a thread, never on the event loop
-    await asyncio.to_thread(store.create, job_id, received.upload.mesh.name,
-                            received.params.run_params().model_dump(), received.params.format,
-                            received.upload.size)
+    try:
+        upload = received.upload
+        await asyncio.to_thread(scratch.rename, folder)
+        # writes wait for the store's lock: in a thread, never on the event loop
+        await asyncio.to_thread(store.create, job_id, upload.mesh.name,
+                                received.params.run_params().model_dump(),
+                                received.params.format, upload.size)
+    except BaseException:
+        shutil.rmtree(scratch, ignore_errors=True)
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
     status = status_of(settings, await asyncio.to_thread(store.get, job_id))
     return JSONResponse(status.model_dump(), status_code=202,
                         headers={"Location": link(settings, f"/v1/jobs/{job_id}")})

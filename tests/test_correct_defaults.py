@@ -1,0 +1,230 @@
+"""Correct by default in every route (issue 25): the normal signal is unit length whatever
+pymeshlab loaded, and MeshLab's own XYZ export (normals 2π long) is read."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pymeshlab
+import pytest
+from conftest import SAMPLES
+
+import pymeshlab_filters  # noqa: F401  (binds the filters on MeshSet)
+from pymeshlab_filters.io import LoadWarning, read_points
+
+
+def loaded(name: str) -> pymeshlab.MeshSet:
+    """A bundled mesh as ``ms.load_new_mesh`` leaves it: pymeshlab's own normals, 2π long at
+    interior vertices."""
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(SAMPLES / name))
+    return ms
+
+
+def quality_with_normals(ms: pymeshlab.MeshSet, normals: np.ndarray) -> np.ndarray:
+    mesh = ms.current_mesh()
+    copy = pymeshlab.MeshSet()
+    copy.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(), mesh.face_matrix(),
+                                 v_normals_matrix=normals))
+    copy.compute_scalar_by_mahf_per_vertex(t=[5, 10], workers=1)
+    return copy.current_mesh().vertex_scalar_array().copy()
+
+
+def test_the_pymeshlab_filter_normalises_the_loaded_normals():
+    """``ms.load_new_mesh(...)`` then the filter: the normals pymeshlab loaded (0.53 to 6.28
+    long on the textured bunny) give the R² of unit normals, to round-off. With the raw
+    normals R² came out about 40 times too large."""
+    ms = loaded("bunny10k_textured.obj")
+    raw = ms.current_mesh().vertex_normal_matrix().copy()
+    length = np.linalg.norm(raw, axis=1)
+    assert length.min() < 0.6 and length.max() > 6.2
+    direct = ms.current_mesh()
+    ms.compute_scalar_by_mahf_per_vertex(t=[5, 10], workers=1)
+    q_loaded = direct.vertex_scalar_array().copy()
+    q_unit = quality_with_normals(ms, raw / length[:, None])
+    np.testing.assert_allclose(q_loaded, q_unit, rtol=1e-9, atol=1e-12 * q_unit.max())
+    # any other lengths, per vertex: the same R²
+    scaled = raw / length[:, None] * np.random.default_rng(3).uniform(0.05, 7, len(raw))[:, None]
+    np.testing.assert_allclose(quality_with_normals(ms, scaled), q_unit, rtol=1e-9,
+                               atol=1e-12 * q_unit.max())
+    assert q_unit.max() < 1.0   # R² of unit normals: |r| is at most the kernel's mass
+
+
+def test_the_selection_filter_takes_unit_normals_too():
+    ms = loaded("bunny10k_textured.obj")
+    raw = ms.current_mesh().vertex_normal_matrix().copy()
+    first = ms.compute_selection_by_mahf_features_per_vertex(workers=1)
+    unit = pymeshlab.MeshSet()
+    mesh = ms.current_mesh()
+    unit.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(), mesh.face_matrix(),
+                                 v_normals_matrix=raw / np.linalg.norm(raw, axis=1)[:, None]))
+    second = unit.compute_selection_by_mahf_features_per_vertex(workers=1)
+    assert first["features"] == second["features"] > 0
+    np.testing.assert_array_equal(mesh.vertex_selection_array(),
+                                  unit.current_mesh().vertex_selection_array())
+
+
+def test_vertices_without_faces_are_named_as_the_reason():
+    ms = loaded("airplane.obj")   # 1,617 vertices that no face uses
+    with pytest.raises(ValueError, match=r"^1617 vertices belong to no face \(first: vertex "
+                                         r"5400\), so they have no normal: remove them first "
+                                         r"\(ms.meshing_remove_unreferenced_vertices\(\)\)$"):
+        ms.compute_scalar_by_mahf_per_vertex(t=[10], workers=1)
+
+
+@pytest.fixture
+def meshlab_xyz(tmp_path):
+    """MeshLab's own XYZ export of the bundled cow: its normals in columns 4-6, 0.28 to 6.28
+    long."""
+    ms = loaded("cow.obj")
+    path = tmp_path / "cow.xyz"
+    ms.save_current_mesh(str(path))
+    lengths = np.linalg.norm(np.loadtxt(path)[:, 3:6], axis=1)
+    assert lengths.min() < 0.3 and lengths.max() > 6.2
+    return path
+
+
+def test_meshlabs_xyz_export_is_read_with_its_normals_normalised(meshlab_xyz):
+    with pytest.warns(LoadWarning, match=r"^cow.xyz: columns 4-6 are normals of length "
+                                         r"0.281 to 6.28, normalised to unit length$"):
+        points = read_points(meshlab_xyz)
+    data = np.loadtxt(meshlab_xyz)
+    assert points.colors is None
+    np.testing.assert_allclose(np.linalg.norm(points.normals, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(points.normals * np.linalg.norm(data[:, 3:6], axis=1)[:, None],
+                               data[:, 3:6], atol=1e-12)
+
+
+def test_the_command_line_reads_meshlabs_xyz_and_says_so(meshlab_xyz, tmp_path, capsys):
+    from pymeshlab_filters.cli import main
+
+    assert main([str(meshlab_xyz), "-o", str(tmp_path / "out.ply"), "--no-png"]) == 0
+    err = capsys.readouterr().err
+    assert "mahf: warning: cow.xyz: columns 4-6 are normals of length 0.281 to 6.28, " \
+           "normalised to unit length" in err
+
+
+def test_the_service_reads_meshlabs_xyz_and_says_so(client, meshlab_xyz):
+    answer = client.post("/v1/filter", files=[("files", ("cow.xyz", meshlab_xyz.read_bytes()))])
+    assert answer.status_code == 200, answer.text[:300]
+    assert "cow.xyz: columns 4-6 are normals of length 0.281 to 6.28, normalised to unit " \
+           "length" in json.loads(answer.headers["x-mahf-warnings"])
+
+
+# -- 4. work checked before it starts; 5. the service's input checks; 6. nothing overwritten
+
+def sphere_obj_text() -> str:
+    from conftest import sphere_mesh
+
+    vertices, faces = sphere_mesh(3)
+    return ("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
+            + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+
+
+@pytest.mark.parametrize("args,message", [
+    (["-o", "x.stl"], "mahf: error: -o x.stl: unsupported output format '.stl'; use .ply, "
+                      ".obj, .glb"),
+    (["--png", "p.jpg"], "mahf: error: --png p.jpg: pictures are written as .png"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"],
+     "mahf: error: --workers and --scheduler exclude each other: a cluster has its own "
+     "workers"),
+])
+def test_outputs_and_options_are_checked_before_the_mesh_is_read(tmp_path, capsys, monkeypatch,
+                                                                  args, message):
+    """The input is not even a mesh: had it been read first, the error would be about it
+    (``mahf igea.ply -o x.stl`` filtered for 60 s before refusing the format)."""
+    from pymeshlab_filters.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "junk.obj").write_text("this is no mesh\n")
+    assert main(["junk.obj", *args]) == 2
+    assert capsys.readouterr().err.strip() == message
+
+
+def test_an_out_of_range_obj_index_is_one_line_not_an_abort(tmp_path):
+    """pymeshlab aborts the process (free(): corrupted unsorted chunks, exit 134) on this
+    file; the service's check now runs first on the command line too."""
+    import subprocess
+    import sys
+
+    (tmp_path / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")
+    done = subprocess.run([sys.executable, "-m", "pymeshlab_filters.cli", "bad.obj",
+                           "--no-png"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 1
+    assert done.stderr == "mahf: error: bad.obj: OBJ line 3: face index 3 is out of range " \
+                          "(1..2)\n"
+
+
+def test_a_file_cut_short_is_warned_about(tmp_path, capsys):
+    from pymeshlab_filters.cli import main
+
+    text = sphere_obj_text()
+    cut = text[: text.index("\nf ") - 3]     # inside the last vertex's last number
+    (tmp_path / "cut.obj").write_text(cut)
+    assert main([str(tmp_path / "cut.obj"), "-o", str(tmp_path / "o.ply"), "--no-png",
+                 "-q"]) == 0
+    assert "mahf: warning: cut.obj does not end with a line break: it may be cut short" in \
+        capsys.readouterr().err
+
+
+def test_nothing_is_overwritten_without_force_and_no_input_ever(tmp_path, capsys, monkeypatch):
+    """Run twice: the second run refuses (x.stl, x.off and x.ply all wrote x_mahf.ply); with
+    --force it overwrites. Run beside the bunny's files, the texture it writes would replace
+    the input's texture: refused, even with --force."""
+    import shutil
+
+    from pymeshlab_filters.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "x.obj").write_text(sphere_obj_text())
+    assert main(["x.obj", "--no-png", "-q"]) == 0
+    capsys.readouterr()
+    before = (tmp_path / "x_mahf.ply").read_bytes()
+    assert main(["x.obj", "--no-png", "-q"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"mahf: error: {tmp_path / 'x_mahf.ply'} exists; --force overwrites it (or -o names "
+        "another file or folder)")
+    assert (tmp_path / "x_mahf.ply").read_bytes() == before
+    assert main(["x.obj", "--no-png", "-q", "--force"]) == 0
+    for name in ("bunny10k_textured.obj", "bunny10k_textured.mtl", "TextureDouble_A.png"):
+        shutil.copy(SAMPLES / name, tmp_path / name)
+    texture = (tmp_path / "TextureDouble_A.png").read_bytes()
+    for extra in ([], ["--force"]):
+        capsys.readouterr()
+        assert main(["bunny10k_textured.obj", "--no-png", "-q", *extra]) == 2
+        assert capsys.readouterr().err.strip() == (
+            f"mahf: error: {tmp_path / 'TextureDouble_A.png'} is one of the input's files; the "
+            "result would replace it: write into another folder (-o)")
+    assert (tmp_path / "TextureDouble_A.png").read_bytes() == texture
+    assert main(["bunny10k_textured.obj", "--no-png", "-q", "-o", "out/"]) == 0
+    assert (tmp_path / "out" / "TextureDouble_A.png").is_file()
+
+
+# -- 8. the Laguerre variant carries no length unit -------------------------------------------
+
+@pytest.mark.parametrize("variant", ["paper", "laguerre"])
+def test_r2_is_the_same_in_millimetres_and_in_metres(variant):
+    """The bunny as loaded and scaled by 1000, t in h² (the default unit): the same R². The
+    Laguerre profile rho^k once made its maximum 1e6 times smaller on a millimetre scan."""
+    ms = loaded("bunny10k_textured.obj")
+    mesh = ms.current_mesh()
+    qualities = []
+    for scale in (1.0, 1000.0):
+        copy = pymeshlab.MeshSet()
+        copy.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix() * scale, mesh.face_matrix(),
+                                     v_normals_matrix=mesh.vertex_normal_matrix()))
+        copy.compute_scalar_by_mahf_per_vertex(t=[10], variant=variant, workers=1)
+        qualities.append(copy.current_mesh().vertex_scalar_array().copy())
+    np.testing.assert_allclose(qualities[1], qualities[0], rtol=1e-6,
+                               atol=1e-9 * qualities[0].max())
+
+
+def test_the_two_variants_are_on_one_scale():
+    ms = loaded("bunny10k_textured.obj")
+    top = {}
+    for variant in ("paper", "laguerre"):
+        ms.compute_scalar_by_mahf_per_vertex(t=[10], variant=variant, workers=1)
+        top[variant] = float(np.percentile(ms.current_mesh().vertex_scalar_array(), 99))
+    assert 0.1 < top["laguerre"] / top["paper"] < 10, top
