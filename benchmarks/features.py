@@ -114,7 +114,11 @@ def main() -> None:
         pictures(args.pictures)
     files = sorted(args.bench.glob("*.ply"))
     if not files:
-        raise SystemExit(f"no PLY in {args.bench}")
+        # the sample is the project's shared benchmark data, beside a clone, not in it
+        print(f"skipped: no PLY in {args.bench}. The 7 PCEDNet clouds with sharp-edge ground "
+              "truth come from the shared benchmark data (../shared/bench/pced-default beside "
+              "the repository, CC BY 3.0); pass --bench FOLDER where they are.")
+        return
     header = f"{'model':24} {'':9} {'precision':>9} {'recall':>7} {'MCC':>6} {'Dice':>6}"
     print(header)
     ours, plain, costs = [], [], []

@@ -271,9 +271,33 @@ def title_of(source: Path, figures: dict, params: RunParams) -> str:
     return ", ".join(parts)
 
 
+def scale_text(figures: dict, number: int, t_unit: str) -> str:
+    """Scale ``number`` of a run in the user's unit and the mesh's: ``t = 10 h² = 1.536
+    (σ = 1.753)``, or ``t = 1.536 (σ = 1.753)`` for ``--t-unit absolute``."""
+    t, sigma = figures["t"][number], figures["sigma"][number]
+    if t_unit == "edge":
+        return f"t = {figures['t_edge'][number]:.4g} h² = {t:.4g} (σ = {sigma:.4g})"
+    return f"t = {t:.4g} (σ = {sigma:.4g})"
+
+
+def scale_values(mesh, figures: dict, params: RunParams) -> list[tuple[Any, str]]:
+    """The per-scale R² (or w²) of the scales after the first, with their titles."""
+    from .filters import _label
+
+    kind = "r2" if figures["filter"] == "mahf" else "w2"
+    prefix = "mahf" if figures["filter"] == "mahf" else "mhw"
+    out = []
+    for number in range(1, len(params.t)):
+        name = f"{prefix}_{kind}_{_label(float(params.t[number]))}"
+        out.append((mesh.vertex_custom_scalar_attribute_array(name),
+                    scale_text(figures, number, params.t_unit)))
+    return out
+
+
 def filter_one(source: Path, output: Path, picture: Path | None, params: RunParams,
                args: argparse.Namespace, progress: ProgressBar, workers: Any) -> dict:
-    """One input: run, save, render; returns the figures."""
+    """One input: run, save, render (a panel per scale, and the labels with ``--features``);
+    returns the figures."""
     def show(cost) -> None:
         if not args.quiet and cost.seconds > 5:
             progress.write(f"mahf: {cost.describe()}")
@@ -283,20 +307,52 @@ def filter_one(source: Path, output: Path, picture: Path | None, params: RunPara
         progress("save", 0.5)
         mesh = ms.current_mesh()
         faces = mesh.face_matrix() if mesh.face_number() else None
-        render(mesh.vertex_matrix(), faces, mesh.vertex_scalar_array(), picture,
+        first = [(mesh.vertex_scalar_array(), scale_text(figures, 0, params.t_unit))]
+        panels = first[1:] + scale_values(mesh, figures, params)
+        lines = [np.asarray(line) for line in figures["lines"]] if "lines" in figures else None
+        render(mesh.vertex_matrix(), faces, first[0][0], picture,
                title=title_of(source, figures, params),
                label="R²" if figures["filter"] == "mahf" else "w²", view=args.view,
-               normals=mesh.vertex_normal_matrix())
+               normals=mesh.vertex_normal_matrix(),
+               panels=panels or None, panel_title=first[0][1])
+        if lines is not None:
+            label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
+            features = picture.with_name(picture.stem + "_features.png")
+            render(mesh.vertex_matrix(), faces, label, features, colormap=feature_colors(),
+                   title=f"{source.name}: {int(label.sum())} feature vertices, {len(lines)} "
+                         "lines", view=args.view, normals=mesh.vertex_normal_matrix(),
+                   lines=lines, categories=FEATURE_CATEGORIES)
+            figures["features_png"] = features.name
+    figures.pop("lines", None)   # in the lines file; too long for the report
     return figures
 
 
-def summary(source: Path, figures: dict) -> str:
-    return (f"{figures['filter']} of {figures['signal']} on {source.name}: "
-            f"{figures['vertices']} vertices, t = "
-            + ", ".join(f"{t:.4g}" for t in figures["t"])
-            + " (sigma " + ", ".join(f"{s:.4g}" for s in figures["sigma"]) + "), "
-            + (f"method {figures['method']}, " if figures.get("method") else "")
-            + f"{figures['total_seconds']:.1f} s")
+def feature_colors():
+    """The feature pictures' colours: a grey surface, red features (black lines)."""
+    from matplotlib.colors import ListedColormap
+
+    return ListedColormap(["#d4d4d4", "#d42a2a"], name="mahf-features")
+
+
+# the feature pictures: a legend of the two labels and their counts, not a colour bar
+FEATURE_CATEGORIES = {0.0: "surface", 1.0: "sharp feature"}
+
+
+def summary(source: Path, figures: dict, t_unit: str = "edge") -> str:
+    """The run's one line: filter, signal, vertices, the scales in both units, the method,
+    the normals' source, the features' counts, the seconds."""
+    scales = "; ".join(scale_text(figures, n, t_unit) for n in range(len(figures["t"])))
+    normals = [c["step"] for c in figures.get("cleaning", []) if "normals" in c["step"]]
+    parts = [f"{figures['filter']} of {figures['signal']} on {source.name}: "
+             f"{figures['vertices']} vertices, {scales}"]
+    if figures.get("method"):
+        parts.append(f"method {figures['method']}")
+    if normals:
+        parts.append(normals[-1])
+    if "features" in figures:
+        parts.append(f"{figures['features']} feature vertices, {figures['feature_lines']} "
+                     "lines")
+    return ", ".join(parts) + f", {figures['total_seconds']:.1f} s"
 
 
 def filter_command(args: argparse.Namespace) -> int:
@@ -359,7 +415,7 @@ def filter_command(args: argparse.Namespace) -> int:
                           "png": str(picture) if picture else None}, indent=2))
         return 0
     if not args.quiet:
-        print(summary(source, figures))
+        print(summary(source, figures, params.t_unit))
     print(output)
     if figures.get("lines_file"):
         print(output.parent / figures["lines_file"])
@@ -367,6 +423,8 @@ def filter_command(args: argparse.Namespace) -> int:
         print(texture)
     if picture:
         print(picture)
+        if figures.get("features_png"):
+            print(picture.with_name(figures["features_png"]))
     return 0
 
 
@@ -501,11 +559,11 @@ def features_command(argv: list[str]) -> int:
     if picture is not None:
         label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
         faces = mesh.face_matrix() if mesh.face_number() else None
-        render(mesh.vertex_matrix(), faces, 0.12 + 0.88 * label, picture, colormap="Reds",
-               percentiles=(0.0, 100.0), label="sharp feature (red), lines (black)",
+        render(mesh.vertex_matrix(), faces, label, picture, colormap=feature_colors(),
                title=f"{source.name}: {figures['features']} feature vertices, {len(lines)} "
                      f"lines, t = {', '.join(f'{t:g}' for t in args.t)} h²",
-               view=args.view, normals=mesh.vertex_normal_matrix(), lines=lines)
+               view=args.view, normals=mesh.vertex_normal_matrix(), lines=lines,
+               categories=FEATURE_CATEGORIES)
     figures["total_seconds"] = time.perf_counter() - started
     if args.json:
         print(json.dumps({**{k: v for k, v in figures.items() if k != "lines"},

@@ -304,7 +304,7 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         lines = lines_path(output_path)
         save_lines(lines, ms.current_mesh().vertex_matrix(), found["lines"])
         figures.update(features=found["features"], feature_lines=len(found["lines"]),
-                       lines_file=lines.name)
+                       lines_file=lines.name, lines=found["lines"])
     save_result(ms, output_path, figures["attributes"], colors=params.colors)
     report("save", 1.0)
     figures["cleaning"] = ready.cleaning

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -116,10 +117,12 @@ def _with_line_quads(points: NDArray, tris: NDArray, colours: NDArray, lines: li
 
 
 def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path: str | Path, *,
-           title: str = "", label: str = "", view: str = "auto", colormap: str = "viridis",
+           title: str = "", label: str = "", view: str = "auto", colormap: Any = "viridis",
            percentiles: tuple[float, float] = (1.0, 99.0), symmetric: bool = False,
            range_of: ArrayLike | None = None, normals: ArrayLike | None = None,
-           lines: list[NDArray] | None = None, size: float = 6.0, dpi: int = 120) -> Path:
+           lines: list[NDArray] | None = None, size: float = 6.0, dpi: int = 120,
+           panels: list[tuple[ArrayLike, str]] | None = None, panel_title: str = "",
+           categories: dict[float, str] | None = None) -> Path:
     """Render a mesh (or point cloud) coloured by ``values`` to a PNG with a colour bar.
 
     Triangles are drawn back to front (painter's algorithm) with Gouraud shading: colours and
@@ -136,6 +139,7 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
     values : (N,) float, per-vertex value
     path : output PNG
     view : one of :data:`VIEWS` (``"auto"``: chosen from the shape, see :func:`view_matrix`)
+    colormap : a matplotlib colormap or its name
     percentiles : colour range, robust to outliers
     symmetric : colour range symmetric about zero (signed signals)
     range_of : (N,) bool, optional, the vertices whose values set the colour range (say, away
@@ -144,15 +148,16 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
         cloud without them is unlit)
     lines : list of (L,) int arrays, optional, polylines through vertices drawn on top (where
         their vertices' normals face the camera)
+    panels : list of ``((N,) values, subtitle)``, optional: more panels beside the first (one
+        per scale, say), in one view, each with its own colour bar; ``panel_title`` is the
+        first panel's subtitle, ``title`` then the figure's
+    categories : ``{value: name}``, optional: ``values`` are labels (0/1 features): a legend
+        of the categories' colours instead of a colour bar
     """
     import matplotlib
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
-    from matplotlib import colormaps
-    from matplotlib.collections import TriMesh
-    from matplotlib.colors import Normalize
-    from matplotlib.tri import Triangulation
 
     vertices = np.asarray(vertices, dtype=float)
     tris = np.asarray(faces) if faces is not None and len(faces) else None
@@ -160,31 +165,63 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
         normals = vertex_normals(vertices, tris)
     normals = None if normals is None else np.asarray(normals, dtype=float)
     rotation = view_matrix(view, vertices, normals)
+    shown = [(np.asarray(values, dtype=float), panel_title if panels else "")] + \
+        [(np.asarray(v, dtype=float), t) for v, t in (panels or [])]
+    figure, axes_list = plt.subplots(1, len(shown), figsize=(size * len(shown), size), dpi=dpi,
+                                     squeeze=False)
+    for number, (panel_values, subtitle) in enumerate(shown):
+        _panel(figure, axes_list[0, number], vertices, tris, panel_values, rotation, normals,
+               lines=lines if number == 0 else None, label=label, colormap=colormap,
+               percentiles=percentiles, symmetric=symmetric, range_of=range_of, size=size,
+               dpi=dpi, subtitle=subtitle or (title if len(shown) == 1 else ""),
+               categories=categories if number == 0 else None)
+    if title and len(shown) > 1:
+        figure.suptitle(title, fontsize=11)
+    path = Path(path)
+    figure.savefig(path, bbox_inches="tight", facecolor="white")
+    plt.close(figure)
+    return path
+
+
+def _panel(figure, axes, vertices: NDArray, tris: NDArray | None, values: NDArray,
+           rotation: NDArray, normals: NDArray | None, *, lines, label: str, colormap: Any,
+           percentiles: tuple[float, float], symmetric: bool, range_of, size: float, dpi: int,
+           subtitle: str, categories: dict[float, str] | None) -> None:
+    """One panel of :func:`render`: the shaded surface or discs, the lines, the colour bar
+    (or the categories' legend)."""
+    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+    from matplotlib.collections import TriMesh
+    from matplotlib.colors import Normalize
+    from matplotlib.patches import Patch
+    from matplotlib.tri import Triangulation
+
     points = vertices @ rotation.T
-    values = np.asarray(values, dtype=float)
     ranged = values if range_of is None else values[np.asarray(range_of, dtype=bool)]
-    low, high = colour_range(ranged if ranged.size else values, percentiles)
+    if categories:
+        low, high = min(categories), max(categories)
+    else:
+        low, high = colour_range(ranged if ranged.size else values, percentiles)
     if symmetric:
         bound = max(abs(low), abs(high))
         low, high = -bound, bound
     norm = Normalize(low, high)
-    cmap = colormaps[colormap]
+    cmap = colormaps[colormap] if isinstance(colormap, str) else colormap
     shade = np.ones(len(points))
     if normals is not None:
         shade = 0.3 + 0.7 * np.abs((normals @ rotation.T)[:, 2])
     colours = cmap(norm(values))
     colours[:, :3] *= shade[:, None]
-    figure, axes = plt.subplots(figsize=(size, size), dpi=dpi)
     span = np.ptp(points[:, :2], axis=0).max() * 0.53
     centre = (points[:, :2].min(axis=0) + points[:, :2].max(axis=0)) / 2
     if tris is not None:
-        drawn, drawn_colours = points, colours
+        drawn, drawn_tris, drawn_colours = points, tris, colours
         if lines:  # as thin dark quads sorted with the triangles: hidden where they are behind
-            drawn, tris, drawn_colours = _with_line_quads(points, tris, colours, lines,
-                                                          width=1.4 * 2 * span / (0.8 * size * dpi))
+            drawn, drawn_tris, drawn_colours = _with_line_quads(
+                points, tris, colours, lines, width=1.4 * 2 * span / (0.8 * size * dpi))
             lines = None
-        order = np.argsort(drawn[tris][:, :, 2].mean(axis=1))
-        surface = TriMesh(Triangulation(drawn[:, 0], drawn[:, 1], tris[order]))
+        order = np.argsort(drawn[drawn_tris][:, :, 2].mean(axis=1))
+        surface = TriMesh(Triangulation(drawn[:, 0], drawn[:, 1], drawn_tris[order]))
         surface.set_facecolor(drawn_colours)
         surface.set_antialiased(False)
         axes.add_collection(surface)
@@ -199,28 +236,29 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
     facing = np.ones(len(points), bool) if normals is None else \
         (normals @ rotation.T)[:, 2] > -0.2
     for line in lines or []:
-        shown = np.where(facing[line[:-1]] & facing[line[1:]], 0.0, np.nan)
-        if np.isnan(shown).all():
+        visible = np.where(facing[line[:-1]] & facing[line[1:]], 0.0, np.nan)
+        if np.isnan(visible).all():
             continue
         segments = np.stack([points[line[:-1], :2], points[line[1:], :2],
                              np.full((len(line) - 1, 2), np.nan)], axis=1).reshape(-1, 2)
-        keep = np.repeat(~np.isnan(shown), 3)
+        keep = np.repeat(~np.isnan(visible), 3)
         axes.plot(segments[keep, 0], segments[keep, 1], color="black", linewidth=1.2)
     axes.set_xlim(centre[0] - span, centre[0] + span)
     axes.set_ylim(centre[1] - span, centre[1] + span)
     axes.set_aspect("equal")
     axes.axis("off")
-    if title:
-        axes.set_title(title, fontsize=10)
+    if subtitle:
+        axes.set_title(subtitle, fontsize=10)
+    if categories:
+        handles = [Patch(color=cmap(norm(value)), label=f"{name} "
+                         f"({int(np.isclose(values, value).sum())})")
+                   for value, name in sorted(categories.items())]
+        axes.legend(handles=handles, loc="lower right", fontsize=9, frameon=False)
+        return
     above, below = bool((values > high).any()), bool((values < low).any())
     extend = {(True, True): "both", (True, False): "max", (False, True): "min"}.get(
         (above, below), "neither")
-    label = bar_label(label, values, low, high, percentiles)
     mappable = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     bar = figure.colorbar(mappable, ax=axes, fraction=0.04, pad=0.02, extend=extend)
-    bar.set_label(label, fontsize=9)
+    bar.set_label(bar_label(label, values, low, high, percentiles), fontsize=9)
     bar.ax.tick_params(labelsize=8)
-    path = Path(path)
-    figure.savefig(path, bbox_inches="tight", facecolor="white")
-    plt.close(figure)
-    return path

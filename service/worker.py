@@ -208,6 +208,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
             ply = work / "result.ply"
             ms, figures = run(source, ply, options, stage=progress, budget=budget,
                               workers=workers, checked=True)
+            figures.pop("lines", None)   # in the lines file (result?format=lines)
             result = ply
             if output_format == "obj":
                 # the OBJ with its MTL and texture is written into a folder to zip

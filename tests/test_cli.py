@@ -73,7 +73,9 @@ def test_a_parameter_out_of_its_limits_is_a_usage_error(sphere_obj, capsys, args
     (["missing.ply"], "mahf: error: no such file: missing.ply"),
     (["{empty}"], "mahf: error: {empty} is a folder with no mesh or point cloud in it"),
     (["{mesh}", "--signal", "nope"], "mahf: error: unknown signal 'nope'"),
-    (["{bad}"], "mahf: error: could not read broken.ply"),
+    # the service's input check, before pymeshlab reads it
+    (["{bad}"], "mahf: error: broken.ply: the PLY header declares 99999999 vertices and 0 faces "
+                "but the file is too short to hold them"),
     (["{mesh}", "--signal", "luminance"],
      "mahf: error: signal 'luminance' needs a texture or vertex colours that vary"),
 ])
@@ -225,9 +227,9 @@ def test_progress_moves_while_pymeshlab_reads_a_large_file(tmp_path, monkeypatch
     calls = []
     real_load = pipeline.load_mesh
 
-    def load(source):
+    def load(source, **options):
         calls.append(("reader starts", clock.monotonic()))
-        ms = real_load(source)
+        ms = real_load(source, **options)
         calls.append(("reader ends", clock.monotonic()))
         return ms
 

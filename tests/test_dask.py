@@ -101,7 +101,7 @@ def test_the_command_runs_on_a_scheduler(scheduler, tmp_path, capsys):
     a, b = (PlyData.read(str(tmp_path / name))["vertex"]["quality"]
             for name in ("local.ply", "cluster.ply"))
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
-    assert main([str(source), "--scheduler", address, "--workers", "2"]) == 1
+    assert main([str(source), "--scheduler", address, "--workers", "2"]) == 2   # usage
     assert capsys.readouterr().err.strip() == (
         "mahf: error: --workers and --scheduler exclude each other: a cluster has its own "
         "workers")

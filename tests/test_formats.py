@@ -4,6 +4,7 @@ pictures that say what they show."""
 from __future__ import annotations
 
 import json
+import re
 import struct
 from pathlib import Path
 
@@ -299,12 +300,14 @@ def test_the_bundled_binary_pts_is_read_by_pymeshlab():
 @pytest.mark.parametrize(("text", "message"), [
     ("1 2\n3 4\n", "c.xyz has 2 columns; expected x y z, optionally with nx ny nz and r g b"),
     ("1 2 3\n4 5 x\n", "c.xyz is not a table of numbers"),
-    ("1 2 3 4 5 -6\n", "c.xyz: columns 4-6 are neither unit normals nor colours"),
+    # neither colours nor normals: a zero row (a row of any other length is a normal, scaled)
+    ("1 2 3 4 5 -6\n1 2 3 0 0 0\n", "c.xyz: columns 4-6 are neither normals (row 2 is zero) "
+                                    "nor colours"),
     ("# only a comment\n", "c.xyz has no points"),
 ])
 def test_bad_point_clouds_name_what_is_wrong(tmp_path, text, message):
     (tmp_path / "c.xyz").write_text(text)
-    with pytest.raises(ValueError, match="^" + message.replace("(", r"\(")):
+    with pytest.raises(ValueError, match="^" + re.escape(message)):
         read_points(tmp_path / "c.xyz")
 
 
