@@ -470,6 +470,8 @@ def batch_command(sources: list[Path], folder: Path, suffix: str, params: RunPar
         except Exception as error:  # one bad file does not stop the batch
             reason = str(error) if isinstance(error, (ValueError, OSError)) else \
                 f"internal error ({type(error).__name__}): {error}"
+            # the row names the file already: a reason that starts with its name drops it
+            reason = reason.removeprefix(f"{source.name}: ")
             progress.close()
             print(f"mahf: error: {source}: {reason}", file=sys.stderr)
             rows.append((str(source), "", f"{time.perf_counter() - started:.1f}",

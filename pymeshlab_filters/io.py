@@ -54,7 +54,7 @@ class TextureWarning(LoadWarning):
     one of several is read. ``reason`` says what, without the consequence."""
 
     def __init__(self, reason: str, consequence: str = "the mesh is read without it") -> None:
-        super().__init__(f"{reason}; {consequence}")
+        super().__init__(f"{reason}; {consequence}" if consequence else reason)
         self.reason = reason
 
 
@@ -145,6 +145,8 @@ def load_mesh(path: str | Path, *, check: bool = True) -> pymeshlab.MeshSet:
         raise ValueError(f"could not read {path.name}: {pymeshlab_reason(error, path)}") from None
     if ms.current_mesh().vertex_number() == 0:
         raise ValueError(f"{path.name} has no vertices")
+    if suffix == ".obj":
+        _warn_missing_libraries(path)
     if suffix in (".obj", ".ply"):
         read_textures(ms, path)
     if suffix == ".ply":
@@ -152,6 +154,18 @@ def load_mesh(path: str | Path, *, check: bool = True) -> pymeshlab.MeshSet:
             if len(values) == ms.current_mesh().vertex_number():
                 ms.current_mesh().add_vertex_custom_scalar_attribute(values, name)
     return ms
+
+
+def _warn_missing_libraries(path: Path) -> None:
+    """A :class:`TextureWarning` for each material library an OBJ names that is not beside
+    it (pymeshlab goes on without a word: no materials, no texture)."""
+    present = {p.name for p in path.parent.iterdir()}
+    for rest in _lines(path, b"mtllib") if path.stat().st_size else []:
+        for library in mtllib_names(rest, present):
+            if _find(path.parent, library) is None:
+                warnings.warn(TextureWarning(
+                    f"material library {library!r} (named by {path.name}) is not beside it",
+                    "the mesh is read without its materials and textures"), stacklevel=3)
 
 
 def _binary_points(path: Path) -> bool:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import inspect
 import threading
 import time
@@ -92,6 +93,21 @@ CLOUD_SETUP_PER_POINT = 7e-6
 CLOUD_ROBUST_PER_POINT = 1.6e-5
 
 
+# below this share of a core the estimate says the machine is loaded; the share is measured
+# only over set-ups this long (shorter ones are too noisy to tell)
+LOADED_SHARE = 0.8
+SHARE_MIN_SECONDS = 0.3
+MIN_SHARE = 0.02
+
+
+def cpu_share(cpu_seconds: float, wall_seconds: float) -> float:
+    """The share of a core a single-threaded stretch of work got: its CPU time over its wall
+    time, in ``[MIN_SHARE, 1]``; 1 for stretches under :data:`SHARE_MIN_SECONDS`."""
+    if wall_seconds < SHARE_MIN_SECONDS:
+        return 1.0
+    return float(min(1.0, max(MIN_SHARE, cpu_seconds / wall_seconds)))
+
+
 @dataclass
 class Estimate:
     """What a run will cost, from the mesh's size, the kernel's support, its method and
@@ -109,13 +125,18 @@ class Estimate:
     # the length t_unit="edge" squares (engine.length_unit), and the mean edge length
     h: float = 0.0
     mean_edge: float = 0.0
+    # the share of a core this process got while it loaded and set up (CPU time over wall
+    # time): ``seconds`` is divided by it, so a loaded machine's estimate is a loaded one
+    cpu_share: float = 1.0
 
     def describe(self) -> str:
+        loaded = f" (this process gets {100 * self.cpu_share:.0f}% of a core now)" \
+            if self.cpu_share < LOADED_SHARE else ""
         if not self.support:
             return f"{self.vertices} vertices by whole-signal diffusion: roughly " \
-                   f"{self.seconds:.0f} s"
+                   f"{self.seconds:.0f} s{loaded}"
         text = (f"about {self.support:.0f} kernel entries per vertex over {self.vertices} "
-                f"vertices ({self.method}): roughly {self.seconds:.0f} s")
+                f"vertices ({self.method}): roughly {self.seconds:.0f} s{loaded}")
         if self.seconds > 60:
             text += "; the Laguerre variant or a smaller t is faster"
         return text
@@ -226,6 +247,7 @@ def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = 
     uploads), :func:`~pymeshlab_filters.io.check_input` is not run again."""
     report = stage or (lambda name, fraction: None)
     size = Path(input_path).stat().st_size if Path(input_path).is_file() else 0
+    cpu_started, wall_started = time.process_time(), time.perf_counter()
     with warnings.catch_warnings(record=True) as caught, \
             heartbeat(report, "load", size / LOAD_BYTES_PER_SECOND):
         warnings.simplefilter("always", LoadWarning)
@@ -237,12 +259,23 @@ def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = 
                               repair_non_manifold=params.repair_non_manifold)
     signal = params.signal or default_signal(ms.current_mesh())
     cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
+    # a loaded machine: the set-up got this share of a core, and so will the filter
+    share = cpu_share(time.process_time() - cpu_started, time.perf_counter() - wall_started)
+    cost = dataclasses.replace(cost, seconds=cost.seconds / share, cpu_share=share)
     notes = [str(message) for message in found]
     if params.t_unit == "edge" and cost.h < cost.mean_edge:
         notes.append(f"long edges: the mean edge ({cost.mean_edge:.4g}) is "
                      f"{cost.mean_edge / cost.h:.1f} times the vertices' spacing, so t is in "
                      f"units of the spacing, h = {cost.h:.4g}, as on the same samples well "
                      "triangulated")
+    if ms.current_mesh().face_number() == 0:
+        defaults = RunParams()
+        unused = [f"--{name.replace('_', '-')}" for name in ("min_component_faces",
+                                                              "repair_non_manifold")
+                  if getattr(params, name) != getattr(defaults, name)]
+        if unused:
+            notes.append(f"{' and '.join(unused)} act on a mesh's faces: a point cloud has "
+                         "none, so they change nothing here")
     if cost.coverage > WIDE_KERNEL:
         notes.append(f"t = {max(params.t):g}{' h²' if params.t_unit == 'edge' else ''}: the "
                      f"kernel's 2σ disc covers about {100 * cost.coverage:.0f}% of the "
@@ -273,7 +306,9 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     ms, cost, signal, notes, textures = (ready.ms, ready.cost, ready.signal, ready.notes,
                                          ready.textures)
     for note, kind in zip(notes, ready.kinds, strict=True):
-        warnings.warn(note, kind, stacklevel=2)
+        # the note is the warning's whole text already (a TextureWarning adds no consequence)
+        warnings.warn(kind(note, "") if issubclass(kind, TextureWarning) else kind(note),
+                      stacklevel=2)
     if budget is not None:
         budget(cost)
     found = None
@@ -308,7 +343,8 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
     save_result(ms, output_path, figures["attributes"], colors=params.colors)
     report("save", 1.0)
     figures["cleaning"] = ready.cleaning
-    figures["estimate"] = {"support": cost.support, "seconds": cost.seconds}
+    figures["estimate"] = {"support": cost.support, "seconds": cost.seconds,
+                           "cpu_share": cost.cpu_share}
     figures["faces"] = ms.current_mesh().face_number()
     figures["warnings"] = notes
     figures["textures"] = [name for name in ms.current_mesh().textures() if name != PLACEHOLDER]

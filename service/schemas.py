@@ -72,7 +72,11 @@ class Estimate(BaseModel):
     vertices: int
     faces: int
     support: float = Field(description="kernel entries per vertex (0: whole-signal diffusion)")
-    seconds: float = Field(description="expected seconds of computing on this service")
+    seconds: float = Field(description="expected seconds of computing on this service, at the "
+                                       "share of a core it gets now")
+    cpu_share: float = Field(1.0, description="the share of a core the computation got while "
+                                              "it loaded the mesh (under 1: a loaded machine; "
+                                              "seconds allow for it)")
     method: str = Field(description="how the kernel rows are computed: chebyshev, rational, "
                                     "exact, or diffusion")
     degree: int = Field(description="Chebyshev degree (steps) the spectrum needs")

@@ -78,10 +78,13 @@ class TooLongError(ValueError):
     """The estimate is over a synchronous request's time limit (413: use /v1/jobs)."""
 
 
-def estimate_of(cost: Any, notes: list[str]) -> dict[str, Any]:
-    """An :class:`~pymeshlab_filters.pipeline.Estimate` as the JSON ``/v1/estimate`` answers."""
-    return {"vertices": cost.vertices, "support": cost.support, "seconds": cost.seconds,
-            "method": cost.method, "degree": cost.degree, "coverage": cost.coverage,
+def estimate_of(cost: Any, notes: list[str], faces: int) -> dict[str, Any]:
+    """An :class:`~pymeshlab_filters.pipeline.Estimate` as the JSON ``/v1/estimate`` answers;
+    ``faces``: the faces of the mesh as loaded and cleaned (a PLY's triangle strips are
+    faces only once read)."""
+    return {"vertices": cost.vertices, "faces": faces, "support": cost.support,
+            "seconds": cost.seconds, "method": cost.method, "degree": cost.degree,
+            "coverage": cost.coverage, "cpu_share": cost.cpu_share,
             "summary": cost.describe(), "warnings": notes}
 
 
@@ -196,7 +199,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
 
         if output_format == ESTIMATE:
             ready = prepare(source, options, stage=progress, workers=workers, checked=True)
-            answer = estimate_of(ready.cost, ready.notes)
+            answer = estimate_of(ready.cost, ready.notes, ready.ms.current_mesh().face_number())
             try:  # what a job would be told
                 check_support(ready.cost)
                 answer["refusal"] = None

@@ -228,3 +228,119 @@ def test_the_two_variants_are_on_one_scale():
         ms.compute_scalar_by_mahf_per_vertex(t=[10], variant=variant, workers=1)
         top[variant] = float(np.percentile(ms.current_mesh().vertex_scalar_array(), 99))
     assert 0.1 < top["laguerre"] / top["paper"] < 10, top
+
+
+# -- 7. reports -------------------------------------------------------------------------------
+
+def test_a_missing_texture_is_warned_once_and_a_missing_library_at_all(tmp_path, capsys):
+    from pymeshlab_filters.cli import main
+
+    (tmp_path / "m.mtl").write_text("newmtl a\nmap_Kd gone.png\n")
+    lines = sphere_obj_text().splitlines()
+    faces = ["f " + " ".join(f"{i}/1" for i in line.split()[1:]) for line in lines
+             if line.startswith("f ")]
+    vertices = [line for line in lines if line.startswith("v ")]
+    (tmp_path / "a.obj").write_text("\n".join(["mtllib m.mtl", "usemtl a", *vertices, "vt 0 0",
+                                               *faces]) + "\n")
+    assert main([str(tmp_path / "a.obj"), "-o", str(tmp_path / "a_out.ply"), "--no-png", "-q",
+                 "--signal", "normals"]) == 0
+    err = capsys.readouterr().err
+    # the consequence was said twice ("…read without it; the mesh is read without it")
+    assert err.strip() == ("mahf: warning: texture 'gone.png' (named by m.mtl) is not beside "
+                           "a.obj; the mesh is read without it")
+    (tmp_path / "b.obj").write_text("mtllib nowhere.mtl\n" + sphere_obj_text())
+    assert main([str(tmp_path / "b.obj"), "-o", str(tmp_path / "b_out.ply"), "--no-png",
+                 "-q"]) == 0
+    err = capsys.readouterr().err
+    assert err.strip() == ("mahf: warning: material library 'nowhere.mtl' (named by b.obj) is "
+                           "not beside it; the mesh is read without its materials and textures")
+
+
+def test_a_batch_names_a_failing_file_once(tmp_path, capsys):
+    from pymeshlab_filters.cli import main
+
+    folder = tmp_path / "in"
+    folder.mkdir()
+    (folder / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")
+    (folder / "good.obj").write_text(sphere_obj_text())
+    assert main([str(folder), "-o", str(tmp_path / "out"), "--no-png", "-q"]) == 1
+    captured = capsys.readouterr()
+    assert f"mahf: error: {folder / 'bad.obj'}: OBJ line 3: face index 3 is out of range " \
+           "(1..2)\n" in captured.err
+    assert "failed: OBJ line 3: face index 3 is out of range (1..2)" in captured.out
+    assert captured.out.count("bad.obj") == 1
+
+
+def test_the_estimate_counts_the_faces_a_job_reads(client):
+    """Triangle strips are faces once pymeshlab reads them: /v1/estimate said 0."""
+    ply = (b"ply\nformat ascii 1.0\nelement vertex 6\nproperty float x\nproperty float y\n"
+           b"property float z\nelement tristrips 1\nproperty list int int vertex_indices\n"
+           b"end_header\n0 0 0\n1 0 0\n0 1 0\n1 1 0.2\n0 2 0\n1 2 0.1\n6 0 1 2 3 4 5\n")
+    answer = client.post("/v1/estimate", files=[("files", ("s.ply", ply))],
+                         data={"params": json.dumps({"signal": "normals"})})
+    assert answer.status_code == 200, answer.text[:300]
+    assert answer.json()["faces"] == 4
+
+
+def test_mesh_options_on_a_point_cloud_are_said_to_change_nothing(tmp_path, capsys):
+    from pymeshlab_filters.cli import main
+
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(400, 3))
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    np.savetxt(tmp_path / "c.xyz", np.c_[points, points])
+    assert main([str(tmp_path / "c.xyz"), "-o", str(tmp_path / "c.ply"), "--no-png", "-q",
+                 "--min-component-faces", "10", "--no-repair-non-manifold"]) == 0
+    assert "mahf: warning: --min-component-faces and --repair-non-manifold act on a mesh's " \
+           "faces: a point cloud has none, so they change nothing here" in capsys.readouterr().err
+
+
+# -- 9. an estimate on a loaded machine is a loaded one ---------------------------------------
+
+ESTIMATE_CHILD = """
+import json, os, sys
+os.sched_setaffinity(0, {0})
+from mahf.params import RunParams
+from pymeshlab_filters.pipeline import prepare
+ready = prepare(sys.argv[1], RunParams(t=[10]), workers=1)
+print(json.dumps({"seconds": ready.cost.seconds, "share": ready.cost.cpu_share,
+                  "summary": ready.cost.describe()}))
+"""
+
+
+@pytest.mark.slow
+def test_the_estimate_allows_for_the_share_of_a_core_the_run_gets():
+    """The same set-up pinned to one core, alone and then beside three busy loops on that
+    core: the share measured while loading falls to about a quarter, and the estimate grows
+    by its inverse (it was 5 times short on a loaded machine: 15 s said, 72 s taken)."""
+    import os
+    import subprocess
+    import sys
+
+    if 0 not in os.sched_getaffinity(0):
+        pytest.skip("core 0 is not this process's to pin to")
+    mesh = str(SAMPLES / "bunny.obj")
+
+    def estimate() -> dict:
+        out = subprocess.run([sys.executable, "-c", ESTIMATE_CHILD, mesh], capture_output=True,
+                             text=True, timeout=300, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    alone = estimate()
+    busy = [subprocess.Popen([sys.executable, "-c", "import os, time\n"
+                              "os.sched_setaffinity(0, {0})\nend = time.time() + 120\n"
+                              "while time.time() < end: pass\n"]) for _ in range(3)]
+    try:
+        loaded = estimate()
+    finally:
+        for process in busy:
+            process.kill()
+            process.wait()
+    assert alone["share"] > 0.6, alone
+    assert loaded["share"] < 0.45, loaded
+    # the model's seconds divided by the share: the ratio follows the shares
+    ratio = (loaded["seconds"] * loaded["share"]) / (alone["seconds"] * alone["share"])
+    assert 0.9 < ratio < 1.1, (alone, loaded)
+    assert loaded["seconds"] > 1.5 * alone["seconds"]
+    assert f"(this process gets {100 * loaded['share']:.0f}% of a core now)" in \
+        loaded["summary"]

@@ -105,6 +105,6 @@ async def estimate_mesh(request: Request, settings: SettingsDep, store: StoreDep
                                    settings.sync_time_limit_s)
         if not outcome.ok or outcome.estimate is None:
             return problem(outcome.status, outcome.detail)
-        return Estimate(**outcome.estimate, faces=received.upload.faces)
+        return Estimate(**outcome.estimate)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
