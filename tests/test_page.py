@@ -332,3 +332,86 @@ def test_the_shipped_assets_are_the_pinned_ones():
         data = (STATIC / "vendor" / name).read_bytes()
         assert hashlib.sha256(data).hexdigest() == digest, name
     assert "MIT License" in (STATIC / "vendor" / "three" / "LICENSE").read_text()
+
+
+# -- the flow at 1400 x 900: the action and its feedback in view; files replaced or cleared;
+#    the first view by the pictures' rule
+
+@pytest.fixture
+def wide(browser, service):
+    """The page in a 1400 x 900 window (where the Run button and the jobs were below the
+    fold)."""
+    context = browser.new_context(viewport={"width": 1400, "height": 900}, bypass_csp=True)
+    tab = context.new_page()
+    errors: list[str] = []
+    tab.on("pageerror", lambda error: errors.append(str(error)))
+    tab.goto(service + "/")
+    tab.wait_for_selector("#param-t")
+    yield tab
+    context.close()
+    assert errors == []
+
+
+def in_view(page, selector: str) -> bool:
+    box = page.locator(selector).bounding_box()
+    return box is not None and box["y"] >= 0 and box["y"] + box["height"] <= 900
+
+
+def test_the_run_button_and_its_feedback_stay_in_view(wide):
+    wide.set_input_files("#files", [str(p) for p in BUNNY])
+    wide.wait_for_function("!document.getElementById('run').disabled")
+    assert in_view(wide, "#run") and in_view(wide, "#estimate")
+    wide.fill("#param-t", "5")
+    wide.click("#run")
+    wide.wait_for_selector("#latest:not([hidden])")
+    assert in_view(wide, "#latest")
+    assert wide.locator("#latest-text").inner_text().startswith("bunny10k_textured.obj: ")
+    wide.wait_for_function("document.getElementById('latest-text').textContent.endsWith('done')",
+                           timeout=120_000)
+    assert in_view(wide, "#latest")
+
+
+def test_choosing_again_replaces_the_files_clear_empties_them_and_errors_show_by_run(wide,
+                                                                                    tmp_path):
+    first, second = tmp_path / "a.obj", tmp_path / "b.obj"
+    for path in (first, second):
+        path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 4 2\n"
+                        "f 2 4 3\n")
+    wide.set_input_files("#files", str(first))
+    wide.set_input_files("#files", str(second))
+    assert wide.locator("#file-list li").all_inner_texts() == ["b.obj (0 KiB) remove"]
+    wide.click("#clear-files")
+    assert wide.locator("#file-list li").count() == 0 and wide.locator("#run").is_disabled()
+    assert wide.locator("#clear-files").is_hidden()
+    # two meshes at once: the service's refusal is shown beside the Run button, in view
+    wide.set_input_files("#files", [str(first), str(second)])
+    wide.click("#run")
+    wide.wait_for_function("document.getElementById('run-error').textContent.length > 0")
+    assert "the upload holds 2 meshes" in wide.locator("#run-error").inner_text()
+    assert in_view(wide, "#run-error")
+
+
+def test_the_first_view_follows_the_pictures_rule(wide, tmp_path):
+    """A capsule 4 times as long as it is wide was seen end-on, as a disc; the pictures look
+    along the axis of least extent, and so does the page now: the shape fills a wide or a
+    tall box, not a square one."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.create_sphere(subdiv=4)
+    mesh = ms.current_mesh()
+    vertices = mesh.vertex_matrix() * [1.0, 1.0, 4.0]   # long along z, the viewer's old axis
+    capsule = tmp_path / "capsule.obj"
+    capsule.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
+                       + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in
+                                 mesh.face_matrix()))
+    wide.set_input_files("#files", str(capsule))
+    wide.fill("#param-t", "3")
+    wide.click("#run")
+    wide.wait_for_function("window.mahf.result !== null", timeout=120_000)
+    wide.locator("#legend").evaluate("legend => { legend.hidden = true; }")   # the shape only
+    pixels = canvas_pixels(wide)[4:-4, 4:-4]   # within the canvas's border
+    foreground = np.abs(pixels - 255).sum(axis=2) > 30
+    rows, cols = np.flatnonzero(foreground.any(axis=1)), np.flatnonzero(foreground.any(axis=0))
+    height, width = np.ptp(rows) + 1, np.ptp(cols) + 1
+    assert max(width / height, height / width) > 2.5, (width, height)

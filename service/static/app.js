@@ -29,7 +29,9 @@ const bare = (raw) => raw.trim().replace(/^["']|["']$/g, '').replace(/\\/g, '/')
 
 // -- files ---------------------------------------------------------------------------------
 
-function setFiles(list) {
+/** Files chosen (``replace``: the chooser's new choice replaces the list) or dropped (added). */
+function setFiles(list, replace = false) {
+  if (replace) state.files = [];
   const byName = new Map(state.files.map((f) => [f.name, f]));
   for (const file of list) byName.set(file.name, file);
   state.files = [...byName.values()];
@@ -62,6 +64,9 @@ function renderFiles() {
   const ready = meshes.length > 0 && !state.missing.length;
   $('run').disabled = !ready;
   $('estimate').disabled = !ready;
+  $('clear-files').hidden = !state.files.length;
+  // what stops a run is said beside the Run button too, which stays in view
+  $('run-error').textContent = message;
 }
 
 /** Name the textures an OBJ's MTL or a PLY's header asks for that are not among the files. */
@@ -212,6 +217,7 @@ function clearErrors() {
   for (const node of $('fields').querySelectorAll('[aria-invalid]')) node.removeAttribute('aria-invalid');
   $('params-error').textContent = '';
   $('files-error').textContent = '';
+  $('run-error').textContent = '';
 }
 
 /** Show a problem next to what caused it: a parameter's field, else the files. */
@@ -229,6 +235,8 @@ function showProblem(error) {
   } else {
     $('params-error').textContent = detail;
   }
+  // and beside the Run button, in view, whatever its cause's place
+  $('run-error').textContent = detail;
 }
 
 function formData() {
@@ -282,6 +290,7 @@ async function submit(event) {
     const job = await (await api('/v1/jobs', { method: 'POST', body: formData() })).json();
     const mesh = state.files.find((f) => MESHES.includes(suffix(f.name)) || suffix(f.name) === '.zip');
     remember({ id: job.job_id, name: mesh ? mesh.name : 'mesh', texture: textureFile() ? textureFile().name : null });
+    state.latest = job.job_id;
     track(job);
   } catch (error) {
     showProblem(error);
@@ -332,6 +341,18 @@ function jobItem(id) {
   return item;
 }
 
+/** The latest job's state beside the Run button (the jobs list may be out of view). */
+function renderLatest(job, percent) {
+  if (state.latest !== job.job_id) return;
+  const entry = items.get(job.job_id).entry;
+  $('latest').hidden = false;
+  $('latest-text').textContent = `${entry.name}: ` + (job.state === 'running'
+    ? `${job.stage || 'starting'} ${Math.round(100 * (job.progress || 0))}%`
+    : job.state === 'failed' ? `failed: ${job.error}` : job.state);
+  $('latest-bar').value = percent;
+  $('latest-bar').hidden = !['queued', 'running'].includes(job.state);
+}
+
 function renderJob(job) {
   const item = jobItem(job.job_id);
   const [low, high] = STAGES[job.stage] || [0, 100];
@@ -341,6 +362,7 @@ function renderJob(job) {
   item.status.textContent = job.state === 'running' ? `${job.stage || 'starting'} ${Math.round(100 * (job.progress || 0))}%`
     : job.state === 'failed' ? `failed: ${job.error}` : job.state;
   item.li.dataset.state = job.state;
+  renderLatest(job, percent);
   // the buttons change with the kind of state only: rebuilt on every poll, a focused Cancel
   // would lose the keyboard's focus
   const active = ['queued', 'running'].includes(job.state);
@@ -567,7 +589,9 @@ function start() {
   drop.addEventListener('dragover', (e) => { e.preventDefault(); drop.classList.add('over'); });
   drop.addEventListener('dragleave', () => drop.classList.remove('over'));
   drop.addEventListener('drop', (e) => { e.preventDefault(); drop.classList.remove('over'); setFiles(e.dataTransfer.files); });
-  $('files').addEventListener('change', (e) => { setFiles(e.target.files); e.target.value = ''; });
+  // a new choice replaces the files; a drop adds to them; Clear empties the list
+  $('files').addEventListener('change', (e) => { setFiles(e.target.files, true); e.target.value = ''; });
+  $('clear-files').addEventListener('click', () => { state.files = []; state.missing = []; renderFiles(); $('estimate-out').textContent = ''; });
   $('params-form').addEventListener('submit', submit);
   $('fields').addEventListener('change', scheduleEstimate);
   $('estimate').addEventListener('click', estimate);

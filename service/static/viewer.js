@@ -90,7 +90,11 @@ export class Viewer {
     const { center, radius } = geometry.boundingSphere;
     this.controls.target.copy(center);
     const distance = radius / Math.sin(THREE.MathUtils.degToRad(this.camera.fov / 2)) * 1.05;
-    this.camera.position.copy(center).add(new THREE.Vector3(0, 0, distance));
+    // the pictures' rule (pymeshlab_filters.render.view_matrix): along the axis of least
+    // extent, from the side most normals face, +y up unless that is the axis (then +z)
+    const { towards, up } = viewAxes(this.shape.positions, this.shape.normals);
+    this.camera.up.copy(up);
+    this.camera.position.copy(center).add(towards.clone().multiplyScalar(distance));
     this.camera.near = distance / 100;
     this.camera.far = distance * 10;
     this.camera.updateProjectionMatrix();
@@ -181,6 +185,56 @@ export class Viewer {
 }
 
 /** A white disc on transparent, to draw points round. */
+/** The axis of least extent of the points (principal components: the eigenvector of the
+ * smallest eigenvalue of their covariance, by Jacobi rotations), turned towards the side
+ * most normals face, and the up vector: as ``view_matrix("auto")`` in render.py. */
+export function viewAxes(positions, normals) {
+  const n = positions.length / 3;
+  const step = Math.max(1, Math.floor(n / 20000));
+  const mean = [0, 0, 0];
+  let count = 0;
+  for (let i = 0; i < n; i += step) { for (let c = 0; c < 3; c++) mean[c] += positions[3 * i + c]; count++; }
+  for (let c = 0; c < 3; c++) mean[c] /= count;
+  const a = [[0, 0, 0], [0, 0, 0], [0, 0, 0]];
+  for (let i = 0; i < n; i += step) {
+    const d = [0, 1, 2].map((c) => positions[3 * i + c] - mean[c]);
+    for (let r = 0; r < 3; r++) for (let c = 0; c < 3; c++) a[r][c] += d[r] * d[c];
+  }
+  const v = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
+  for (let sweep = 0; sweep < 50; sweep++) {
+    const off = Math.abs(a[0][1]) + Math.abs(a[0][2]) + Math.abs(a[1][2]);
+    if (off < 1e-12 * (Math.abs(a[0][0]) + Math.abs(a[1][1]) + Math.abs(a[2][2]) + 1e-300)) break;
+    for (const [p, q] of [[0, 1], [0, 2], [1, 2]]) {
+      if (Math.abs(a[p][q]) < 1e-300) continue;
+      const theta = (a[q][q] - a[p][p]) / (2 * a[p][q]);
+      const t = Math.sign(theta || 1) / (Math.abs(theta) + Math.sqrt(theta * theta + 1));
+      const cos = 1 / Math.sqrt(t * t + 1), sin = t * cos;
+      for (let k = 0; k < 3; k++) {
+        const akp = a[k][p], akq = a[k][q];
+        a[k][p] = cos * akp - sin * akq; a[k][q] = sin * akp + cos * akq;
+      }
+      for (let k = 0; k < 3; k++) {
+        const apk = a[p][k], aqk = a[q][k];
+        a[p][k] = cos * apk - sin * aqk; a[q][k] = sin * apk + cos * aqk;
+      }
+      for (let k = 0; k < 3; k++) {
+        const vkp = v[k][p], vkq = v[k][q];
+        v[k][p] = cos * vkp - sin * vkq; v[k][q] = sin * vkp + cos * vkq;
+      }
+    }
+  }
+  let least = 0;
+  for (let c = 1; c < 3; c++) if (a[c][c] < a[least][least]) least = c;
+  const towards = new THREE.Vector3(v[0][least], v[1][least], v[2][least]).normalize();
+  if (normals) {
+    const sum = new THREE.Vector3();
+    for (let i = 0; i < n; i += step) sum.add(new THREE.Vector3(normals[3 * i], normals[3 * i + 1], normals[3 * i + 2]));
+    if (sum.dot(towards) < 0) towards.negate();
+  }
+  const up = Math.abs(towards.y) > 0.9 ? new THREE.Vector3(0, 0, 1) : new THREE.Vector3(0, 1, 0);
+  return { towards, up };
+}
+
 function disc() {
   const canvas = document.createElement('canvas');
   canvas.width = canvas.height = 64;
