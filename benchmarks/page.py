@@ -54,7 +54,8 @@ def main() -> None:
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True,
                                                  args=ARGS)
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            # Playwright's string predicates are an eval the page's policy forbids
+            page = browser.new_page(viewport={"width": 1280, "height": 800}, bypass_csp=True)
             for name, files in MESHES.items():
                 if not files:
                     continue
