@@ -316,15 +316,32 @@ def filter_one(source: Path, output: Path, picture: Path | None, params: RunPara
                normals=mesh.vertex_normal_matrix(),
                panels=panels or None, panel_title=first[0][1])
         if lines is not None:
-            label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
             features = picture.with_name(picture.stem + "_features.png")
-            render(mesh.vertex_matrix(), faces, label, features, colormap=feature_colors(),
-                   title=f"{source.name}: {int(label.sum())} feature vertices, {len(lines)} "
-                         "lines", view=args.view, normals=mesh.vertex_normal_matrix(),
-                   lines=lines, categories=FEATURE_CATEGORIES)
+            render_features(mesh, lines, features, f"{source.name}: ", args.view,
+                            figures.get("decided_by", "response"))
             figures["features_png"] = features.name
     figures.pop("lines", None)   # in the lines file; too long for the report
     return figures
+
+
+def render_features(mesh, lines: list, path: Path, title: str, view: str, decided_by: str
+                    ) -> None:
+    """The features' picture: labelled vertices red on grey with the lines black, or, where
+    a mesh's sharp edges decided (every vertex of a CAD tessellation may lie on one), the
+    crease lines red on a grey surface; a legend of the counts."""
+    label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
+    faces = mesh.face_matrix() if mesh.face_number() else None
+    title += f"{int(label.sum())} feature vertices, {len(lines)} lines"
+    if decided_by == "dihedral":
+        render(mesh.vertex_matrix(), faces, np.zeros(len(label)), path,
+               colormap=feature_colors(), title=title + " (dihedral angles)", view=view,
+               normals=mesh.vertex_normal_matrix(), lines=lines,
+               categories={0.0: "surface"}, line_color="#d42a2a",
+               line_label=f"crease lines ({len(lines)})")
+        return
+    render(mesh.vertex_matrix(), faces, label, path, colormap=feature_colors(), title=title,
+           view=view, normals=mesh.vertex_normal_matrix(), lines=lines,
+           categories=FEATURE_CATEGORIES)
 
 
 def feature_colors():
@@ -335,7 +352,7 @@ def feature_colors():
 
 
 # the feature pictures: a legend of the two labels and their counts, not a colour bar
-FEATURE_CATEGORIES = {0.0: "surface", 1.0: "sharp feature"}
+FEATURE_CATEGORIES = {0.0: "surface ({n})", 1.0: "sharp feature ({n})"}
 
 
 def summary(source: Path, figures: dict, t_unit: str = "edge") -> str:
@@ -559,13 +576,8 @@ def features_command(argv: list[str]) -> int:
     lines = [np.asarray(line) for line in figures["lines"]]
     save_lines(lines_path, mesh.vertex_matrix(), lines)
     if picture is not None:
-        label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
-        faces = mesh.face_matrix() if mesh.face_number() else None
-        render(mesh.vertex_matrix(), faces, label, picture, colormap=feature_colors(),
-               title=f"{source.name}: {figures['features']} feature vertices, {len(lines)} "
-                     f"lines, t = {', '.join(f'{t:g}' for t in args.t)} h²",
-               view=args.view, normals=mesh.vertex_normal_matrix(), lines=lines,
-               categories=FEATURE_CATEGORIES)
+        render_features(mesh, lines, picture, f"{source.name}: ", args.view,
+                        figures.get("decided_by", "response"))
     figures["total_seconds"] = time.perf_counter() - started
     if args.json:
         print(json.dumps({**{k: v for k, v in figures.items() if k != "lines"},

@@ -19,7 +19,13 @@ from numpy.typing import NDArray
 
 from . import engine
 from .attributes import set_vertex_attribute, set_vertex_colors
-from .engine.features import MIN_LENGTH, sharp_features
+from .engine.features import (
+    MIN_LENGTH,
+    cad_like,
+    dihedral_angles,
+    mesh_creases,
+    sharp_features,
+)
 from .engine.parallel import Workers, cluster
 from .signals import SIGNALS, tangent_normals, vertex_signal
 
@@ -280,13 +286,18 @@ def compute_selection_by_mahf_features_per_vertex(
     laplacian: str = "auto", method: str = "auto", tol: float = 1e-4, prefix: str = "mahf",
     colors: bool = False, min_length: float = MIN_LENGTH, progress: Progress | None = None,
     workers: Workers = None, kernel: engine.HeatKernel | None = None,
-    scheduler: str | None = None,
+    scheduler: str | None = None, creases: str = "auto",
 ) -> dict[str, Any]:
     """Select the vertices on sharp features (creases) and trace the feature lines.
 
     ``R²`` of the normal field (k = 1, centered) at each ``t``, non-maximum suppression across
     the direction of change, automatic hysteresis thresholds (see
-    :mod:`pymeshlab_filters.engine.features`). For meshes and point clouds.
+    :mod:`pymeshlab_filters.engine.features`). For meshes and point clouds. On a CAD-like
+    mesh (:func:`~pymeshlab_filters.engine.features.cad_like`: planar faces cut into
+    triangles, or a smooth shape's regular tessellation) the creases are its sharp edges
+    instead, by their dihedral angles (:func:`~pymeshlab_filters.engine.features.
+    mesh_creases`): labels are the crease edges' vertices, lines the crease edges chained,
+    corners where three meet or a crease turns; ``R²`` still gives the strength.
 
     Parameters
     ----------
@@ -297,6 +308,9 @@ def compute_selection_by_mahf_features_per_vertex(
     prefix : str, start of the attributes written
     colors : bool, also colour the vertices: red on features, light grey elsewhere
     min_length : float, feature lines shorter than this many point spacings are dropped
+        (response decisions; a mesh's crease edges are all kept)
+    creases : {"auto", "dihedral", "response"}, how a mesh's features are decided: by its
+        dihedral angles where it is CAD-like (``"auto"``), always, or by the response
 
     Returns
     -------
@@ -328,7 +342,18 @@ def compute_selection_by_mahf_features_per_vertex(
                    for t_abs in times])
     directions = np.array([engine.direction(responses["normals", float(t_abs), 1], solver.e1,
                                             solver.e2, 1) for t_abs in times])
+    if creases not in ("auto", "dihedral", "response"):
+        raise ValueError(f"creases must be one of auto, dihedral, response; got {creases!r}")
     found = sharp_features(vertices, r2, directions, normals=signal, min_length=min_length)
+    decided = "response"
+    if faces is not None and creases != "response":
+        angles = dihedral_angles(vertices, faces)[2]
+        if creases == "dihedral" or cad_like(angles):
+            sharp = mesh_creases(vertices, faces)
+            found.label, found.ridge, found.corner = sharp.vertex, sharp.vertex.copy(), \
+                sharp.corner
+            found.lines = sharp.lines
+            decided = "dihedral"
     attributes = {f"{prefix}_feature": found.label.astype(float),
                   f"{prefix}_ridge": found.ridge.astype(float),
                   f"{prefix}_corner": found.corner.astype(float),
@@ -344,6 +369,7 @@ def compute_selection_by_mahf_features_per_vertex(
         "mean_edge_length": edge,
         "laplacian": solver.kernel.kind, "vertices": len(vertices),
         "features": int(found.label.sum()), "ridge": int(found.ridge.sum()),
+        "decided_by": decided,
         "corners": int(found.corner.sum()),
         "lines": [line.tolist() for line in found.lines], "spacing": found.spacing,
         "seconds": time.perf_counter() - started, "attributes": sorted(attributes),

@@ -28,13 +28,17 @@ DISC_SPACINGS = 1.5
 
 
 def view_matrix(view: str, vertices: ArrayLike | None = None,
-                normals: ArrayLike | None = None) -> NDArray[np.float64]:
+                normals: ArrayLike | None = None, faces: ArrayLike | None = None
+                ) -> NDArray[np.float64]:
     """Rows: screen right, screen up, towards the camera.
 
     ``"auto"`` looks along the shape's axis of least extent (principal components of the
-    vertices), from the side most normals face, so that the two largest extents fill the
-    picture (a scan face-on, a capsule from its side); up is the model's +y where it is not
-    the viewing axis, else +z.
+    vertices, or with ``faces`` of the surface: the faces' centroids weighted by their areas,
+    so that a finely tessellated bore does not outweigh a part's large flat faces), from the
+    side most normals face, so that the two largest extents fill the
+    picture (a scan face-on, a capsule from its side); on a closed shape, whose normals face
+    both sides alike, from the side with more vertices (more detail: a part's pocketed top,
+    not its flat back); up is the model's +y where it is not the viewing axis, else +z.
     """
     if view not in VIEWS:
         raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
@@ -42,12 +46,23 @@ def view_matrix(view: str, vertices: ArrayLike | None = None,
         if vertices is None:
             raise ValueError("view 'auto' needs the vertices")
         points = np.asarray(vertices, dtype=float)
-        centred = points - points.mean(axis=0)
-        _, _, axes = np.linalg.svd(centred[:: max(1, len(points) // 20000)],
-                                   full_matrices=False)
-        towards = axes[-1]
-        if normals is not None and np.asarray(normals).sum(axis=0) @ towards < 0:
-            towards = -towards
+        if faces is not None and len(faces):
+            tris = np.asarray(faces)
+            corners = points[tris]
+            centroid = corners.mean(axis=1)
+            area = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0],
+                                           corners[:, 2] - corners[:, 0]), axis=1)
+            weight = area / max(float(area.sum()), 1e-300)
+            centred = centroid - weight @ centroid
+            covariance = (centred * weight[:, None]).T @ centred
+            towards = np.linalg.eigh(covariance)[1][:, 0]
+        else:
+            centred = points - points.mean(axis=0)
+            _, _, axes = np.linalg.svd(centred[:: max(1, len(points) // 20000)],
+                                       full_matrices=False)
+            towards = axes[-1]
+        towards = towards * _facing_side(points, None if normals is None else
+                                         np.asarray(normals, dtype=float), towards)
         up = np.array([0.0, 1.0, 0.0])
         if abs(up @ towards) > 0.9:
             up = np.array([0.0, 0.0, 1.0])
@@ -57,6 +72,18 @@ def view_matrix(view: str, vertices: ArrayLike | None = None,
     right = np.cross(up, towards)
     right /= np.linalg.norm(right)
     return np.stack([right, np.cross(towards, right), towards])
+
+
+def _facing_side(points: NDArray, normals: NDArray | None, axis: NDArray) -> float:
+    """+1 or -1: the side of ``axis`` to look from. The side most normals face when they
+    lean one way (at least a fifth of their spread along the axis), else the side of the
+    bounding box's middle holding more vertices."""
+    if normals is not None and len(normals):
+        along = normals @ axis
+        if abs(along.sum()) >= 0.2 * np.abs(along).sum():
+            return 1.0 if along.sum() >= 0 else -1.0
+    middle = (points.min(axis=0) + points.max(axis=0)) / 2
+    return 1.0 if np.sign((points - middle) @ axis).sum() >= 0 else -1.0
 
 
 def vertex_normals(vertices: NDArray, faces: NDArray) -> NDArray[np.float64]:
@@ -89,7 +116,8 @@ def bar_label(label: str, values: NDArray, low: float, high: float,
 
 
 def _with_line_quads(points: NDArray, tris: NDArray, colours: NDArray, lines: list[NDArray],
-                     width: float) -> tuple[NDArray, NDArray, NDArray]:
+                     width: float, colour: Any = (0.05, 0.05, 0.05, 1.0)
+                     ) -> tuple[NDArray, NDArray, NDArray]:
     """The triangles plus two dark triangles along each line segment, ``width`` wide on the
     screen and nudged towards the camera by a mean edge length, for the painter's sort."""
     a = np.concatenate([line[:-1] for line in lines])
@@ -111,7 +139,9 @@ def _with_line_quads(points: NDArray, tris: NDArray, colours: NDArray, lines: li
     quads = np.arange(m)
     first = np.stack([n + quads, n + m + quads, n + 2 * m + quads], axis=1)
     second = np.stack([n + m + quads, n + 3 * m + quads, n + 2 * m + quads], axis=1)
-    dark = np.tile([0.05, 0.05, 0.05, 1.0], (4 * m, 1))
+    from matplotlib.colors import to_rgba
+
+    dark = np.tile(to_rgba(colour), (4 * m, 1))
     return (np.concatenate([points, *corners]), np.concatenate([tris, first, second]),
             np.concatenate([colours, dark]))
 
@@ -122,7 +152,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
            range_of: ArrayLike | None = None, normals: ArrayLike | None = None,
            lines: list[NDArray] | None = None, size: float = 6.0, dpi: int = 120,
            panels: list[tuple[ArrayLike, str]] | None = None, panel_title: str = "",
-           categories: dict[float, str] | None = None) -> Path:
+           categories: dict[float, str] | None = None, line_color: Any = "#0d0d0d",
+           line_label: str = "") -> Path:
     """Render a mesh (or point cloud) coloured by ``values`` to a PNG with a colour bar.
 
     Triangles are drawn back to front (painter's algorithm) with Gouraud shading: colours and
@@ -152,7 +183,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
         per scale, say), in one view, each with its own colour bar; ``panel_title`` is the
         first panel's subtitle, ``title`` then the figure's
     categories : ``{value: name}``, optional: ``values`` are labels (0/1 features): a legend
-        of the categories' colours instead of a colour bar
+        of the categories' colours instead of a colour bar (``{n}`` in a name: its count)
+    line_color, line_label : the lines' colour, and their entry in that legend
     """
     import matplotlib
 
@@ -164,7 +196,7 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
     if normals is None and tris is not None:
         normals = vertex_normals(vertices, tris)
     normals = None if normals is None else np.asarray(normals, dtype=float)
-    rotation = view_matrix(view, vertices, normals)
+    rotation = view_matrix(view, vertices, normals, tris)
     shown = [(np.asarray(values, dtype=float), panel_title if panels else "")] + \
         [(np.asarray(v, dtype=float), t) for v, t in (panels or [])]
     figure, axes_list = plt.subplots(1, len(shown), figsize=(size * len(shown), size), dpi=dpi,
@@ -174,7 +206,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
                lines=lines if number == 0 else None, label=label, colormap=colormap,
                percentiles=percentiles, symmetric=symmetric, range_of=range_of, size=size,
                dpi=dpi, subtitle=subtitle or (title if len(shown) == 1 else ""),
-               categories=categories if number == 0 else None)
+               categories=categories if number == 0 else None, line_color=line_color,
+               line_label=line_label)
     if title and len(shown) > 1:
         figure.suptitle(title, fontsize=11)
     path = Path(path)
@@ -186,7 +219,8 @@ def render(vertices: ArrayLike, faces: ArrayLike | None, values: ArrayLike, path
 def _panel(figure, axes, vertices: NDArray, tris: NDArray | None, values: NDArray,
            rotation: NDArray, normals: NDArray | None, *, lines, label: str, colormap: Any,
            percentiles: tuple[float, float], symmetric: bool, range_of, size: float, dpi: int,
-           subtitle: str, categories: dict[float, str] | None) -> None:
+           subtitle: str, categories: dict[float, str] | None, line_color: Any = "#0d0d0d",
+           line_label: str = "") -> None:
     """One panel of :func:`render`: the shaded surface or discs, the lines, the colour bar
     (or the categories' legend)."""
     import matplotlib.pyplot as plt
@@ -218,7 +252,8 @@ def _panel(figure, axes, vertices: NDArray, tris: NDArray | None, values: NDArra
         drawn, drawn_tris, drawn_colours = points, tris, colours
         if lines:  # as thin dark quads sorted with the triangles: hidden where they are behind
             drawn, drawn_tris, drawn_colours = _with_line_quads(
-                points, tris, colours, lines, width=1.4 * 2 * span / (0.8 * size * dpi))
+                points, tris, colours, lines, width=1.4 * 2 * span / (0.8 * size * dpi),
+                colour=line_color)
             lines = None
         order = np.argsort(drawn[drawn_tris][:, :, 2].mean(axis=1))
         surface = TriMesh(Triangulation(drawn[:, 0], drawn[:, 1], drawn_tris[order]))
@@ -242,7 +277,7 @@ def _panel(figure, axes, vertices: NDArray, tris: NDArray | None, values: NDArra
         segments = np.stack([points[line[:-1], :2], points[line[1:], :2],
                              np.full((len(line) - 1, 2), np.nan)], axis=1).reshape(-1, 2)
         keep = np.repeat(~np.isnan(visible), 3)
-        axes.plot(segments[keep, 0], segments[keep, 1], color="black", linewidth=1.2)
+        axes.plot(segments[keep, 0], segments[keep, 1], color=line_color, linewidth=1.2)
     axes.set_xlim(centre[0] - span, centre[0] + span)
     axes.set_ylim(centre[1] - span, centre[1] + span)
     axes.set_aspect("equal")
@@ -250,9 +285,12 @@ def _panel(figure, axes, vertices: NDArray, tris: NDArray | None, values: NDArra
     if subtitle:
         axes.set_title(subtitle, fontsize=10)
     if categories:
-        handles = [Patch(color=cmap(norm(value)), label=f"{name} "
-                         f"({int(np.isclose(values, value).sum())})")
+        # "{n}" in a name is the count of its vertices
+        handles = [Patch(color=cmap(norm(value)),
+                         label=name.format(n=int(np.isclose(values, value).sum())))
                    for value, name in sorted(categories.items())]
+        if line_label:
+            handles.append(Patch(color=line_color, label=line_label))
         axes.legend(handles=handles, loc="lower right", fontsize=9, frameon=False)
         return
     above, below = bool((values > high).any()), bool((values < low).any())

@@ -3,6 +3,7 @@ a point cloud and as a mesh; the pymeshlab filter, the files and the command."""
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -308,7 +309,138 @@ def test_the_eight_corners_of_a_cube_are_labelled(cube, shape):
     mesh = ms.current_mesh()
     corner = mesh.vertex_custom_scalar_attribute_array("mahf_corner") > 0.5
     at = mesh.vertex_matrix()[corner]
-    assert figures["corners"] == corner.sum() > 8
+    assert figures["corners"] == corner.sum() >= 8
     assert corner_clusters(at, 3 * spacing) == 8             # one group per corner
+    if shape == "mesh":   # decided by the dihedral angles: the corner vertices themselves
+        assert figures["decided_by"] == "dihedral" and corner.sum() == 8
+        assert cKDTree(corners).query(at)[0].max() < 1e-9
     gap, nearest = cKDTree(corners).query(at)
     assert len(set(nearest)) == 8 and gap.max() < 4 * spacing  # each at its corner
+
+
+# -- CAD parts as they are exported: STL of long thin triangles (issue 25) --------------------
+
+def cad_part(path, *, pockets=((-0.5, 0.0, 2.0, 1.0),), bores=((1.3, 0.0, 0.3),),
+             segments=48) -> pymeshlab.MeshSet:
+    """A 4 x 3 x 1 block with rectangular pockets (x, y, width, depth in y) 0.6 deep from its
+    top and round bores (x, y, radius) through it, by pymeshlab's booleans, saved as STL and
+    read back (the long thin triangles of a CAD export: edge ratios of 50)."""
+    ms = pymeshlab.MeshSet()
+
+    def placed(create, scale=None, rotate=False, at=(0, 0, 0)) -> int:
+        create()
+        if scale is not None:
+            ms.compute_matrix_from_scaling_or_normalization(axisx=scale[0], axisy=scale[1],
+                                                           axisz=scale[2], uniformflag=False)
+        if rotate:
+            ms.compute_matrix_from_rotation(rotaxis="X axis", angle=90)
+        ms.compute_matrix_from_translation(traslmethod="XYZ translation", axisx=at[0],
+                                           axisy=at[1], axisz=at[2])
+        return ms.current_mesh_id()
+
+    body = placed(lambda: ms.create_cube(size=1.0), (4, 3, 1))
+    cutters = [placed(lambda: ms.create_cube(size=1.0), (w, d, 0.6), at=(x, y, 0.5))
+               for x, y, w, d in pockets]
+    cutters += [placed(lambda r=r: ms.create_cone(r0=r, r1=r, h=2, subdiv=segments),
+                       rotate=True, at=(x, y, 0)) for x, y, r in bores]
+    for cutter in cutters:
+        ms.generate_boolean_difference(first_mesh=body, second_mesh=cutter)
+        body = ms.current_mesh_id()
+    ms.save_current_mesh(str(path))
+    read = pymeshlab.MeshSet()
+    read.load_new_mesh(str(path))
+    return read
+
+
+def crease_truth(mesh: pymeshlab.Mesh, angle: float = 30.0) -> set[tuple[int, int]]:
+    from pymeshlab_filters.engine.features import dihedral_angles
+
+    edges, _, angles = dihedral_angles(mesh.vertex_matrix(), mesh.face_matrix())
+    return {tuple(e) for e in edges[angles >= angle].tolist()}
+
+
+def line_edges(figures: dict) -> set[tuple[int, int]]:
+    return {(min(a, b), max(a, b)) for line in figures["lines"]
+            for a, b in itertools.pairwise(line)}
+
+
+@pytest.mark.parametrize("pockets,bores,corners,lines", [
+    (((-0.5, 0.0, 2.0, 1.0),), ((1.3, 0.0, 0.3),), 16, 26),
+    (((-1.0, -0.6, 1.2, 0.8), (0.8, 0.6, 1.0, 0.8)), ((1.4, -0.8, 0.25), (-1.2, 0.9, 0.2)),
+     24, 40),
+])
+def test_every_sharp_edge_of_a_long_triangle_stl_part_is_found(tmp_path, pockets, bores,
+                                                                corners, lines):
+    """Box and pocket edges at 90°, bore rims: every edge a CAD user calls sharp is a
+    feature line, and nothing else is (the R² decision found the hole rims only)."""
+    ms = cad_part(tmp_path / "part.stl", pockets=pockets, bores=bores)
+    mesh = ms.current_mesh()
+    v, f = mesh.vertex_matrix(), mesh.face_matrix()
+    e = np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=2)
+    assert np.median(e.max(axis=1) / e.min(axis=1)) > 10      # long thin triangles
+    truth = crease_truth(mesh)
+    figures = ms.compute_selection_by_mahf_features_per_vertex(workers=1)
+    assert figures["decided_by"] == "dihedral"
+    assert line_edges(figures) == truth
+    assert figures["corners"] == corners      # 8 of the block, 8 of each open pocket
+    # 12 of the block, 12 a pocket (4 rim, 4 floor, 4 walls), 2 a bore
+    assert len(figures["lines"]) == lines
+    label = mesh.vertex_selection_array()
+    on_crease = np.zeros(len(v), bool)
+    on_crease[np.array(sorted(truth)).ravel()] = True
+    np.testing.assert_array_equal(label, on_crease)
+
+
+def test_a_capsule_and_a_faceted_cylinder_have_no_false_features():
+    """A smooth capsule (a sphere stretched by a band of long triangles) has no crease: the
+    R² decision gave its poles hundreds of feature vertices. A 16-sided cylinder's 22.5°
+    facets are not creases, its rims are."""
+    ms = pymeshlab.MeshSet()
+    ms.create_sphere(subdiv=4)
+    v = ms.current_mesh().vertex_matrix().copy()
+    v[:, 2] += np.where(v[:, 2] >= 0, 2.0, -2.0)
+    capsule = pymeshlab.MeshSet()
+    capsule.add_mesh(pymeshlab.Mesh(v, ms.current_mesh().face_matrix()))
+    capsule.compute_normal_per_vertex()
+    figures = capsule.compute_selection_by_mahf_features_per_vertex(workers=1)
+    assert figures["decided_by"] == "dihedral"
+    assert figures["features"] == 0 and figures["lines"] == []
+    cylinder = pymeshlab.MeshSet()
+    cylinder.create_cone(r0=1, r1=1, h=3, subdiv=16)
+    figures = cylinder.compute_selection_by_mahf_features_per_vertex(workers=1)
+    mesh = cylinder.current_mesh()
+    p = mesh.vertex_matrix()
+    rims = (np.abs(np.abs(p[:, 1]) - 1.5) < 1e-9) & (np.hypot(p[:, 0], p[:, 2]) > 0.5)
+    label = mesh.vertex_selection_array()
+    assert label[rims].all() and not label[~rims].any()
+    assert len(figures["lines"]) == 2 and figures["corners"] == 0
+
+
+def test_a_scan_is_still_decided_by_the_response():
+    """Every edge of a scan turns a little (no flat faces, irregular angles): its creases are
+    the response's, not every edge over 20°."""
+    from conftest import load_sample
+
+    from pymeshlab_filters.engine.features import cad_like, dihedral_angles
+
+    for name in ("rangemaps/face000.ply", "bunny.obj"):
+        vertices, faces, _ = load_sample(name)
+        assert not cad_like(dihedral_angles(vertices, faces)[2]), name
+
+
+def test_the_command_line_draws_a_parts_creases_from_its_top(tmp_path, capsys):
+    """The picture of a part's features: the crease lines on the pocketed side (its flat
+    back was shown), the counts in the legend and the summary."""
+    from PIL import Image
+
+    from pymeshlab_filters.cli import main
+
+    cad_part(tmp_path / "part.stl")
+    assert main(["features", str(tmp_path / "part.stl"), "-o", str(tmp_path / "p.ply")]) == 0
+    assert "features of part.stl: 214 of 214 vertices, 26 lines" in capsys.readouterr().out
+    picture = np.asarray(Image.open(tmp_path / "p.png").convert("RGB")).astype(int)
+    red = (picture[..., 0] > 180) & (picture[..., 1] < 90) & (picture[..., 2] < 90)
+    rows = np.flatnonzero(red.any(axis=1))
+    # the pocket's and the bore's rims are inside the outline, seen from above
+    inside = red[rows.min() + 20: rows.max() - 20, :]
+    assert inside.any(axis=1).mean() > 0.5

@@ -238,3 +238,163 @@ def _lines(points: NDArray, graph, ridge: NDArray[np.bool_], min_length: float
             if length >= min_length:
                 lines.append(line)
     return lines
+
+
+# -- a mesh's creases: its dihedral angles ---------------------------------------------------
+
+RELATIVE = 2.0     # a crease is this many times sharper than its faces' other edges (median)
+CORNER_TURN = 40.0  # degrees: a crease line turning this much at a vertex makes a corner
+# a CAD-like tessellation: at least this share of its edges flat (coplanar faces: planar
+# faces cut into triangles), or dihedral angles as regular as a smooth shape's (the 99th
+# percentile within this factor of the median); scans and sculpted meshes are neither
+# (measured: CAD parts 0.48-0.95 flat; bundled scans and models 0.03-0.19, p99 4.4-16 times
+# the median; a sphere's and a capsule's tessellations 1.1-1.9 times)
+CAD_FLAT = 0.3
+CAD_REGULAR = 2.5
+
+
+@dataclass
+class Creases:
+    """What :func:`mesh_creases` found on a mesh of ``N`` vertices: ``edges (E, 2)`` the
+    crease edges, ``angle (E,)`` their dihedral angles in degrees, ``vertex (N,) bool`` the
+    vertices on a crease, ``corner (N,) bool`` where creases meet or turn, ``lines`` the
+    crease edges chained between corners and ends."""
+
+    edges: NDArray[np.int64]
+    angle: NDArray[np.float64]
+    vertex: NDArray[np.bool_]
+    corner: NDArray[np.bool_]
+    lines: list[NDArray[np.int64]] = field(default_factory=list)
+
+
+def dihedral_angles(vertices: ArrayLike, faces: ArrayLike
+                    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+    """The edges shared by exactly two faces of non-zero area, ``(E, 2)`` sorted vertex pairs,
+    their two faces ``(E, 2)``, and the angle between those faces' normals in degrees
+    ``(E,)``: 0 where the surface is flat across the edge, 90 along a box's edge."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                     vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    area = np.linalg.norm(cross, axis=1)
+    good = area > 1e-12 * max(float(area.max()), 1e-300) if len(area) else area > 0
+    normal = cross / np.maximum(area, 1e-300)[:, None]
+    corners = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    owner = np.tile(np.arange(len(faces)), 3)
+    keep = good[owner]
+    corners, owner = np.sort(corners[keep], axis=1), owner[keep]
+    key = corners[:, 0] * (len(vertices) + 1) + corners[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, corners, owner = key[order], corners[order], owner[order]
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    count = np.diff(np.r_[start, len(key)])
+    two = start[count == 2]
+    edges = corners[two]
+    pair = np.stack([owner[two], owner[two + 1]], axis=1)
+    cosine = np.clip((normal[pair[:, 0]] * normal[pair[:, 1]]).sum(axis=1), -1.0, 1.0)
+    return edges, pair, np.degrees(np.arccos(cosine))
+
+
+def cad_like(angles: ArrayLike) -> bool:
+    """Whether a mesh's dihedral angles ``(E,)`` (degrees) are a CAD tessellation's: many
+    flat edges (:data:`CAD_FLAT`), or as regular as a smooth shape's (:data:`CAD_REGULAR`).
+    There the creases are its sharp edges (:func:`mesh_creases`); on a scan or a sculpted
+    mesh, whose every edge turns a little, the filter's response decides."""
+    angles = np.asarray(angles, dtype=np.float64)
+    if not angles.size:
+        return False
+    if float((angles < 0.5).mean()) >= CAD_FLAT:
+        return True
+    return float(np.percentile(angles, 99)) <= CAD_REGULAR * max(float(np.median(angles)),
+                                                                  1e-12)
+
+
+def mesh_creases(vertices: ArrayLike, faces: ArrayLike, *,
+                 min_angle: float = MIN_ANGLE) -> Creases:
+    """A mesh's sharp edges, as a CAD user means them: the edges whose dihedral angle is at
+    least ``min_angle`` degrees and :data:`RELATIVE` times the median of the other edges of
+    their two faces (a faceted cylinder's facets, a coarse capsule's rings, fillets split
+    into several edges are not creases: their neighbours turn as much). Unlike the response
+    of a filter, they do not depend on the triangles' shapes: a long-triangle STL's box edges
+    are found as its rims are.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int
+    min_angle : float, degrees
+
+    Returns
+    -------
+    Creases
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    n = len(vertices)
+    edges, pair, angle = dihedral_angles(vertices, faces)
+    # each face's edges' angles (0 for a border or non-manifold edge, which no face shares)
+    face_edges = np.full((len(faces), 3), -1, np.int64)
+    slot = np.zeros(len(faces), np.int64)
+    for side in (0, 1):
+        for e, f in enumerate(pair[:, side]):
+            face_edges[f, slot[f]] = e
+            slot[f] += 1
+    padded = np.r_[angle, 0.0]
+    neighbours = np.concatenate([padded[face_edges[pair[:, 0]]],
+                                 padded[face_edges[pair[:, 1]]]], axis=1)   # (E, 6)
+    # the other edges: drop the edge itself from each face's three
+    own = np.concatenate([face_edges[pair[:, 0]], face_edges[pair[:, 1]]], axis=1) == \
+        np.arange(len(edges))[:, None]
+    others = np.where(own, np.nan, neighbours)
+    median = np.nanmedian(others, axis=1) if len(edges) else np.zeros(0)
+    sharp = (angle >= min_angle) & (angle >= RELATIVE * np.nan_to_num(median))
+    crease = edges[sharp]
+    vertex = np.zeros(n, bool)
+    vertex[crease.ravel()] = True
+    degree = np.bincount(crease.ravel(), minlength=n)
+    lines = _edge_chains(crease, degree)
+    corner = degree >= 3
+    for line in lines:   # a line that turns sharply at one of its vertices has a corner there
+        if len(line) < 3:
+            continue
+        a = vertices[line[1:-1]] - vertices[line[:-2]]
+        b = vertices[line[2:]] - vertices[line[1:-1]]
+        cosine = (a * b).sum(axis=1) / np.maximum(
+            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        corner[line[1:-1][cosine < np.cos(np.radians(CORNER_TURN))]] = True
+    return Creases(crease, angle[sharp], vertex, corner, lines)
+
+
+def _edge_chains(edges: NDArray[np.int64], degree: NDArray[np.int64]) -> list[NDArray[np.int64]]:
+    """Edges chained into polylines between vertices whose degree is not 2 (ends, forks);
+    closed loops (every vertex of degree 2) are chains that start and end at one vertex."""
+    if not len(edges):
+        return []
+    n = len(degree)
+    graph = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]],
+                                                  np.r_[edges[:, 1], edges[:, 0]])),
+                       shape=(n, n)).tocsr()
+    used: set[tuple[int, int]] = set()
+    lines = []
+
+    def walk(start: int, first: int) -> NDArray[np.int64]:
+        chain = [start, first]
+        used.add((min(start, first), max(start, first)))
+        while degree[chain[-1]] == 2 and chain[-1] != start:
+            a, b = graph.indices[graph.indptr[chain[-1]]:graph.indptr[chain[-1] + 1]]
+            following = b if a == chain[-2] else a
+            edge = (min(chain[-1], following), max(chain[-1], following))
+            if edge in used:
+                break
+            used.add(edge)
+            chain.append(following)
+        return np.asarray(chain, dtype=np.int64)
+
+    for start in np.flatnonzero((degree > 0) & (degree != 2)):
+        for first in graph.indices[graph.indptr[start]:graph.indptr[start + 1]]:
+            if (min(start, first), max(start, first)) not in used:
+                lines.append(walk(int(start), int(first)))
+    for a, b in edges:   # loops: no end or fork on them
+        if (min(a, b), max(a, b)) not in used:
+            lines.append(walk(int(a), int(b)))
+    return lines

@@ -92,7 +92,7 @@ export class Viewer {
     const distance = radius / Math.sin(THREE.MathUtils.degToRad(this.camera.fov / 2)) * 1.05;
     // the pictures' rule (pymeshlab_filters.render.view_matrix): along the axis of least
     // extent, from the side most normals face, +y up unless that is the axis (then +z)
-    const { towards, up } = viewAxes(this.shape.positions, this.shape.normals);
+    const { towards, up } = viewAxes(this.shape.positions, this.shape.normals, this.shape.faces);
     this.camera.up.copy(up);
     this.camera.position.copy(center).add(towards.clone().multiplyScalar(distance));
     this.camera.near = distance / 100;
@@ -185,20 +185,33 @@ export class Viewer {
 }
 
 /** A white disc on transparent, to draw points round. */
-/** The axis of least extent of the points (principal components: the eigenvector of the
- * smallest eigenvalue of their covariance, by Jacobi rotations), turned towards the side
- * most normals face, and the up vector: as ``view_matrix("auto")`` in render.py. */
-export function viewAxes(positions, normals) {
+/** The axis of least extent (principal components: the eigenvector of the smallest
+ * eigenvalue of the covariance, by Jacobi rotations) of the points, or with faces of the
+ * surface (centroids weighted by area), turned towards the side most normals face, and the
+ * up vector: as ``view_matrix("auto")`` in render.py. */
+export function viewAxes(positions, normals, faces = null) {
   const n = positions.length / 3;
   const step = Math.max(1, Math.floor(n / 20000));
+  // samples: (x, y, z, weight)
+  const samples = [];
+  if (faces && faces.length) {
+    for (let f = 0; f < faces.length; f += 3) {
+      const p = [faces[f], faces[f + 1], faces[f + 2]].map((i) => [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]]);
+      const u = [0, 1, 2].map((c) => p[1][c] - p[0][c]), w = [0, 1, 2].map((c) => p[2][c] - p[0][c]);
+      const area = Math.hypot(u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]);
+      samples.push([0, 1, 2].map((c) => (p[0][c] + p[1][c] + p[2][c]) / 3).concat([area]));
+    }
+  } else {
+    for (let i = 0; i < n; i += step) samples.push([positions[3 * i], positions[3 * i + 1], positions[3 * i + 2], 1]);
+  }
   const mean = [0, 0, 0];
-  let count = 0;
-  for (let i = 0; i < n; i += step) { for (let c = 0; c < 3; c++) mean[c] += positions[3 * i + c]; count++; }
-  for (let c = 0; c < 3; c++) mean[c] /= count;
+  let total = 0;
+  for (const s of samples) { for (let c = 0; c < 3; c++) mean[c] += s[3] * s[c]; total += s[3]; }
+  for (let c = 0; c < 3; c++) mean[c] /= total || 1;
   const a = [[0, 0, 0], [0, 0, 0], [0, 0, 0]];
-  for (let i = 0; i < n; i += step) {
-    const d = [0, 1, 2].map((c) => positions[3 * i + c] - mean[c]);
-    for (let r = 0; r < 3; r++) for (let c = 0; c < 3; c++) a[r][c] += d[r] * d[c];
+  for (const s of samples) {
+    const d = [0, 1, 2].map((c) => s[c] - mean[c]);
+    for (let r = 0; r < 3; r++) for (let c = 0; c < 3; c++) a[r][c] += s[3] * d[r] * d[c];
   }
   const v = [[1, 0, 0], [0, 1, 0], [0, 0, 1]];
   for (let sweep = 0; sweep < 50; sweep++) {
@@ -226,10 +239,30 @@ export function viewAxes(positions, normals) {
   let least = 0;
   for (let c = 1; c < 3; c++) if (a[c][c] < a[least][least]) least = c;
   const towards = new THREE.Vector3(v[0][least], v[1][least], v[2][least]).normalize();
+  // the side most normals face when they lean one way; a closed shape's face both sides
+  // alike: then the side of the bounding box's middle with more vertices (more detail)
+  let sum = 0, spread = 0;
   if (normals) {
-    const sum = new THREE.Vector3();
-    for (let i = 0; i < n; i += step) sum.add(new THREE.Vector3(normals[3 * i], normals[3 * i + 1], normals[3 * i + 2]));
-    if (sum.dot(towards) < 0) towards.negate();
+    for (let i = 0; i < n; i += step) {
+      const along = normals[3 * i] * towards.x + normals[3 * i + 1] * towards.y + normals[3 * i + 2] * towards.z;
+      sum += along; spread += Math.abs(along);
+    }
+  }
+  if (normals && Math.abs(sum) >= 0.2 * spread) {
+    if (sum < 0) towards.negate();
+  } else {
+    const low = [Infinity, Infinity, Infinity], high = [-Infinity, -Infinity, -Infinity];
+    for (let i = 0; i < n; i++) for (let c = 0; c < 3; c++) {
+      low[c] = Math.min(low[c], positions[3 * i + c]); high[c] = Math.max(high[c], positions[3 * i + c]);
+    }
+    let side = 0;
+    for (let i = 0; i < n; i += step) {
+      const d = (positions[3 * i] - (low[0] + high[0]) / 2) * towards.x
+        + (positions[3 * i + 1] - (low[1] + high[1]) / 2) * towards.y
+        + (positions[3 * i + 2] - (low[2] + high[2]) / 2) * towards.z;
+      side += Math.sign(d);
+    }
+    if (side < 0) towards.negate();
   }
   const up = Math.abs(towards.y) > 0.9 ? new THREE.Vector3(0, 0, 1) : new THREE.Vector3(0, 1, 0);
   return { towards, up };
