@@ -247,7 +247,7 @@ CORNER_TURN = 40.0  # degrees: a crease line turning this much at a vertex makes
 # a CAD-like tessellation: at least this share of its edges flat (coplanar faces: planar
 # faces cut into triangles), or dihedral angles as regular as a smooth shape's (the 99th
 # percentile within this factor of the median); scans and sculpted meshes are neither
-# (measured: CAD parts 0.48-0.95 flat; bundled scans and models 0.03-0.19, p99 4.4-16 times
+# (measured: CAD parts 0.48-0.95 flat; bundled scans and models 0.025-0.19, p99 4.4-16 times
 # the median; a sphere's and a capsule's tessellations 1.1-1.9 times)
 CAD_FLAT = 0.3
 CAD_REGULAR = 2.5
