@@ -1,0 +1,120 @@
+"""The product's numbers pinned before the core's redesign (issue 26): every route's output on
+fixed inputs, compared with ``tests/golden/*.npz`` to 1e-8 relative. A redesign that keeps the
+behaviour passes this unchanged; one that changes a number must say why and regenerate:
+
+    python tests/test_golden.py --update
+
+Cases (one worker, so that no sum's order depends on a pool): the textured bunny through the
+pymeshlab filter (paper and Laguerre variants, fusion of normals and luminance, two scales),
+MHW, the engine on a sphere with an analytic signal, a point cloud of the bunny's vertices,
+and the sharp-feature labels of a box mesh and of the cloud.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pymeshlab
+import pytest
+
+GOLDEN = Path(__file__).resolve().parent / "golden"
+RTOL = 1e-8
+
+
+def _bunny() -> pymeshlab.MeshSet:
+    import pymeshlab_filters
+    from pymeshlab_filters.samples import SAMPLES
+
+    ms = pymeshlab_filters.load_mesh(SAMPLES / "bunny10k_textured.obj")
+    pymeshlab_filters.preprocess(ms)
+    return ms
+
+
+def case_bunny_paper() -> dict[str, np.ndarray]:
+    ms = _bunny()
+    ms.compute_scalar_by_mahf_per_vertex(signal="fusion", t=[5, 10], workers=1)
+    mesh = ms.current_mesh()
+    return {name: mesh.vertex_custom_scalar_attribute_array(name).copy()
+            for name in ("mahf_r2_t5", "mahf_r2_t10", "mahf_dir_x_t10")}
+
+
+def case_bunny_laguerre() -> dict[str, np.ndarray]:
+    ms = _bunny()
+    ms.compute_scalar_by_mahf_per_vertex(signal="normals", t=[10], k=2, variant="laguerre",
+                                         workers=1)
+    return {"r2": ms.current_mesh().vertex_scalar_array().copy()}
+
+
+def case_bunny_mhw() -> dict[str, np.ndarray]:
+    ms = _bunny()
+    ms.compute_scalar_by_mhw_per_vertex(signal="normals", t=[10])
+    return {"w2": ms.current_mesh().vertex_scalar_array().copy()}
+
+
+def case_engine_sphere() -> dict[str, np.ndarray]:
+    from conftest import sphere_mesh
+
+    from pymeshlab_filters import engine
+
+    vertices, faces = sphere_mesh(4)
+    signal = vertices[:, 2] ** 2 + np.sin(3 * vertices[:, 0])
+    r = engine.mahf(vertices, faces, vertices, signal, 0.01, k=1)
+    return {"re": r.real.copy(), "im": r.imag.copy(), "r2": np.abs(r) ** 2}
+
+
+def case_cloud() -> dict[str, np.ndarray]:
+    ms = _bunny()
+    mesh = ms.current_mesh()
+    cloud = pymeshlab.MeshSet()
+    cloud.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(),
+                                  v_normals_matrix=mesh.vertex_normal_matrix()))
+    cloud.compute_scalar_by_mahf_per_vertex(signal="normals", t=[10], workers=1)
+    figures = cloud.compute_selection_by_mahf_features_per_vertex(workers=1)
+    return {"r2": cloud.current_mesh().vertex_custom_scalar_attribute_array("mahf_r2_t10").copy(),
+            "feature": cloud.current_mesh().vertex_selection_array().astype(float),
+            "lines": np.array([len(figures["lines"])], float)}
+
+
+def case_box_features() -> dict[str, np.ndarray]:
+    ms = pymeshlab.MeshSet()
+    ms.create_cube(size=2.0)
+    for _ in range(3):
+        ms.meshing_surface_subdivision_midpoint(iterations=1,
+                                                threshold=pymeshlab.PercentageValue(0))
+    ms.compute_normal_per_vertex(weightmode="By Angle")
+    figures = ms.compute_selection_by_mahf_features_per_vertex(workers=1)
+    mesh = ms.current_mesh()
+    return {"feature": mesh.vertex_selection_array().astype(float),
+            "strength": mesh.vertex_custom_scalar_attribute_array(
+                "mahf_feature_strength").copy(),
+            "corners": np.array([figures["corners"]], float)}
+
+
+CASES = {name[5:]: value for name, value in globals().items() if name.startswith("case_")}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_the_numbers_are_the_pinned_ones(name):
+    path = GOLDEN / f"{name}.npz"
+    assert path.is_file(), f"no golden file {path}: python tests/test_golden.py --update"
+    pinned = np.load(path)
+    got = CASES[name]()
+    assert sorted(got) == sorted(pinned.files)
+    for key in pinned.files:
+        expected = pinned[key]
+        assert got[key].shape == expected.shape, key
+        scale = max(float(np.abs(expected).max()), 1e-300)
+        np.testing.assert_allclose(got[key], expected, rtol=RTOL, atol=RTOL * scale,
+                                   err_msg=f"{name}: {key}")
+
+
+if __name__ == "__main__":
+    if "--update" not in sys.argv[1:]:
+        raise SystemExit("python tests/test_golden.py --update   # rewrites tests/golden/")
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    GOLDEN.mkdir(exist_ok=True)
+    for case, make in CASES.items():
+        np.savez_compressed(GOLDEN / f"{case}.npz", **make())
+        print(GOLDEN / f"{case}.npz")
