@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -47,13 +48,14 @@ def browser():
         chromium.close()
 
 
-@pytest.fixture
-def page(browser, service):
+def open_page(browser, service: str, width: int = 1280, height: int = 900):
+    """A fresh context on the page, waiting for its form: ``(context, tab, errors, outside)``
+    with the page's errors and any request it sent elsewhere than the service (refused)."""
     # Playwright's string predicates (wait_for_function) are evaluated by the page, which its
     # Content-Security-Policy forbids: these tests bypass it; test_the_page_works_under_its_
     # content_security_policy runs the page with it
-    context = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True,
-                                  bypass_csp=True)
+    context = browser.new_context(viewport={"width": width, "height": height},
+                                  accept_downloads=True, bypass_csp=True)
     outside: list[str] = []
 
     def only_loopback(route):  # the page must need nothing from elsewhere
@@ -69,6 +71,12 @@ def page(browser, service):
     tab.on("pageerror", lambda error: errors.append(str(error)))
     tab.goto(service + "/")
     tab.wait_for_selector("#param-t")
+    return context, tab, errors, outside
+
+
+@pytest.fixture
+def page(browser, service):
+    context, tab, errors, outside = open_page(browser, service)
     yield tab
     context.close()
     assert errors == [] and outside == [], (errors, outside)
@@ -220,8 +228,9 @@ def test_the_estimate_is_shown_before_running(page):
     page.set_input_files("#files", str(SAMPLES / "rangemaps" / "face000.ply"))
     page.fill("#param-t", "30")
     text = estimate_text(page)
-    assert text.startswith("85188 vertices: about ") and text.endswith(
-        "s; the Laguerre variant or a smaller t is faster."), text
+    # (on a loaded machine the share of a core the set-up got is said before the suggestion)
+    assert re.fullmatch(r"85188 vertices: about .* s( \(this process gets \d+% of a core "
+                        r"now\))?; the Laguerre variant or a smaller t is faster\.", text), text
 
 
 def test_a_point_cloud_is_drawn_as_points_that_cover_it(page, tmp_path):
@@ -341,15 +350,10 @@ def test_the_shipped_assets_are_the_pinned_ones():
 def wide(browser, service):
     """The page in a 1400 x 900 window (where the Run button and the jobs were below the
     fold)."""
-    context = browser.new_context(viewport={"width": 1400, "height": 900}, bypass_csp=True)
-    tab = context.new_page()
-    errors: list[str] = []
-    tab.on("pageerror", lambda error: errors.append(str(error)))
-    tab.goto(service + "/")
-    tab.wait_for_selector("#param-t")
+    context, tab, errors, outside = open_page(browser, service, 1400, 900)
     yield tab
     context.close()
-    assert errors == []
+    assert errors == [] and outside == [], (errors, outside)
 
 
 def in_view(page, selector: str) -> bool:

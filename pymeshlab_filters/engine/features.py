@@ -212,31 +212,14 @@ def _lines(points: NDArray, graph, ridge: NDArray[np.bool_], min_length: float
         return []
     sub = graph[keep][:, keep]
     sub = sub.maximum(sub.T)
-    tree = minimum_spanning_tree(sub)
-    tree = (tree + tree.T).tocsr()
-    degree = np.diff(tree.indptr)
-    seen_edges: set[tuple[int, int]] = set()
+    tree = minimum_spanning_tree(sub).tocoo()
+    edges = np.stack([tree.row, tree.col], axis=1).astype(np.int64)
+    degree = np.bincount(edges.ravel(), minlength=len(keep))
     lines = []
-    starts = [v for v in range(len(keep)) if degree[v] != 2 and degree[v] > 0]
-    for start in starts:
-        for first in tree.indices[tree.indptr[start]:tree.indptr[start + 1]]:
-            edge = (min(start, first), max(start, first))
-            if edge in seen_edges:
-                continue
-            chain = [start, first]
-            seen_edges.add(edge)
-            while degree[chain[-1]] == 2:
-                a, b = tree.indices[tree.indptr[chain[-1]]:tree.indptr[chain[-1] + 1]]
-                following = b if a == chain[-2] else a
-                edge = (min(chain[-1], following), max(chain[-1], following))
-                if edge in seen_edges:
-                    break
-                seen_edges.add(edge)
-                chain.append(following)
-            line = keep[np.array(chain)]
-            length = np.linalg.norm(np.diff(points[line], axis=0), axis=1).sum()
-            if length >= min_length:
-                lines.append(line)
+    for chain in _edge_chains(edges, degree):
+        line = keep[chain]
+        if np.linalg.norm(np.diff(points[line], axis=0), axis=1).sum() >= min_length:
+            lines.append(line)
     return lines
 
 
