@@ -167,11 +167,19 @@ class ProgressBar:
     :data:`LINE_SECONDS` (for logs and CI); nothing when quiet."""
 
     LINE_SECONDS = 10.0
+    # the filter's projected seconds, past this many times the estimate, are said again
+    REESTIMATE = 1.5
 
-    def __init__(self, enabled: bool, terminal: bool = True) -> None:
+    def __init__(self, enabled: bool, terminal: bool = True, clock=time.monotonic) -> None:
         self.bar = None
+        self.enabled = enabled
         self.lines = enabled and not terminal
-        self.started = self.last = time.monotonic()
+        self.clock = clock
+        self.started = self.last = clock()
+        # the estimate of the filter (seconds) and when the filter started: its projection
+        # from the fraction done is compared with it as the run goes
+        self.expected: float | None = None
+        self.filter_started: float | None = None
         if enabled and terminal:
             from tqdm import tqdm
 
@@ -179,9 +187,28 @@ class ProgressBar:
                             bar_format="{desc:<8} {bar} {percentage:3.0f}% {elapsed}<{remaining}")
         self.weights = {"load": (0, 5), "clean": (5, 10), "filter": (10, 92), "save": (92, 100)}
 
+    def reestimate(self, fraction: float) -> str | None:
+        """The filter's new expected seconds in words, once its projection from the fraction
+        done (at least a tenth) passes :data:`REESTIMATE` times the last estimate (a machine
+        that became busier after the run started); None while it keeps to it."""
+        if self.expected is None or self.filter_started is None or fraction < 0.1:
+            return None
+        projected = (self.clock() - self.filter_started) / fraction
+        if projected <= self.REESTIMATE * self.expected:
+            return None
+        self.expected = projected
+        return (f"mahf: the filter now expects about {projected:.0f} s in all "
+                f"({100 * fraction:.0f}% done): the machine is busier than when it started")
+
     def __call__(self, stage: str, fraction: float) -> None:
+        if stage == "filter":
+            if self.filter_started is None:
+                self.filter_started = self.clock()
+            note = self.reestimate(fraction)
+            if note and self.enabled:
+                self.write(note)
         if self.lines:
-            now = time.monotonic()
+            now = self.clock()
             if now - self.last >= self.LINE_SECONDS:
                 self.last = now
                 print(f"mahf: {stage} {100 * min(max(fraction, 0.0), 1.0):.0f}% "
@@ -299,6 +326,7 @@ def filter_one(source: Path, output: Path, picture: Path | None, params: RunPara
     """One input: run, save, render (a panel per scale, and the labels with ``--features``);
     returns the figures."""
     def show(cost) -> None:
+        progress.expected = cost.seconds
         if not args.quiet and cost.seconds > 5:
             progress.write(f"mahf: {cost.describe()}")
 

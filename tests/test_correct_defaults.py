@@ -344,3 +344,24 @@ def test_the_estimate_allows_for_the_share_of_a_core_the_run_gets():
     assert loaded["seconds"] > 1.5 * alone["seconds"]
     assert f"(this process gets {100 * loaded['share']:.0f}% of a core now)" in \
         loaded["summary"]
+
+
+def test_the_estimate_is_said_again_when_the_run_falls_behind(capsys):
+    """During the filter, its projection from the fraction done is compared with the
+    estimate: past 1.5 times, the new figure is said (once per such step), on a clock that
+    runs as a loaded machine's would."""
+    from pymeshlab_filters.cli import ProgressBar
+
+    now = [100.0]
+    bar = ProgressBar(True, terminal=False, clock=lambda: now[0])
+    bar.expected = 10.0
+    bar("filter", 0.0)
+    now[0] += 1.0
+    bar("filter", 0.1)           # 10 s projected: as estimated
+    now[0] += 4.0
+    bar("filter", 0.25)          # 20 s projected
+    now[0] += 1.0
+    bar("filter", 0.3)           # 20 s: no new word
+    lines = [line for line in capsys.readouterr().err.splitlines() if "expects" in line]
+    assert lines == ["mahf: the filter now expects about 20 s in all (25% done): the machine "
+                     "is busier than when it started"]
