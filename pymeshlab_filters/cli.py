@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import difflib
 import glob
 import json
 import os
-import re
 import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any, Literal, NoReturn, get_args, get_origin
+from typing import Any, Literal, get_args, get_origin
 
 import numpy as np
 from pydantic import ValidationError
@@ -20,66 +18,17 @@ from pydantic import ValidationError
 from mahf.formats import CLOUD_SUFFIXES, INPUT_SUFFIXES, MESH_SUFFIXES, OUTPUT_SUFFIXES
 from mahf.params import RunParams
 
+from .outputs import (
+    Parser,
+    UsageError,
+    check_output_kinds,
+    check_writes,
+    render_features,
+    textures_written,
+)
 from .pipeline import run
 from .render import VIEWS, render
 from .samples import DEFAULT_MESH, bundled_mesh
-
-
-class UsageError(ValueError):
-    """A command line that cannot run as given (exit status 2), found before any work."""
-
-
-def textures_written(source: Path, folder: Path) -> list[Path]:
-    """The texture files a result of ``source`` written into ``folder`` will carry: each
-    texture the mesh names, as a PNG (a PNG keeps its name; another format is converted, its
-    name's white space made ``_``), as :func:`pymeshlab_filters.io.read_textures` names them."""
-    from .io import texture_references
-
-    if source.suffix.lower() not in (".obj", ".ply") or not source.is_file():
-        return []
-    names = []
-    for name, _, _ in texture_references(source):
-        png = name if name.lower().endswith(".png") else \
-            re.sub(r"\s+", "_", Path(name).stem) + ".png"
-        names.append(folder / png)
-    return names
-
-
-def check_writes(source: Path, written: list[Path], force: bool) -> None:
-    """Before any work: every file the run will write has a supported kind, is not one of
-    its input's files (the mesh, its MTL and textures: never, even with ``--force``), and
-    does not exist unless ``force``.
-
-    Raises
-    ------
-    UsageError
-        Naming the file and what to do.
-    """
-    from .io import texture_references
-
-    inputs = {source.resolve()}
-    if source.suffix.lower() in (".obj", ".ply") and source.is_file():
-        inputs |= {found.resolve() for _, _, found in texture_references(source) if found}
-        if source.suffix.lower() == ".obj":
-            inputs |= {p.resolve() for p in source.parent.glob("*") if p.suffix.lower() ==
-                       ".mtl"}
-    for path in written:
-        if path.resolve() in inputs:
-            raise UsageError(f"{path} is one of the input's files; the result would replace "
-                             "it: write into another folder (-o)")
-        if path.exists() and not force:
-            raise UsageError(f"{path} exists; --force overwrites it (or -o names another "
-                             "file or folder)")
-
-
-def check_output_kinds(output: Path, picture: Path | None) -> None:
-    """UsageError unless ``output`` is .ply, .obj or .glb and ``picture`` a .png."""
-    if output.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise UsageError(f"-o {output}: unsupported output format "
-                         f"{output.suffix or output.name!r}; use "
-                         + ", ".join(OUTPUT_SUFFIXES))
-    if picture is not None and picture.suffix.lower() != ".png":
-        raise UsageError(f"--png {picture}: pictures are written as .png")
 
 
 def add_run_options(p: argparse.ArgumentParser) -> None:
@@ -108,20 +57,6 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
 def run_params(args: argparse.Namespace) -> RunParams:
     """The parsed options as :class:`RunParams` (pydantic checks every limit)."""
     return RunParams(**{name: getattr(args, name) for name in RunParams.model_fields})
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse with one-line usage errors: the error, a close option if one was mistyped,
-    and where the help is."""
-
-    def error(self, message: str) -> NoReturn:
-        unknown = re.match(r"unrecognized arguments: (\S+)", message)
-        if unknown:
-            options = [o for action in self._actions for o in action.option_strings]
-            close = difflib.get_close_matches(unknown.group(1).split("=")[0], options, n=1)
-            if close:
-                message += f" (did you mean {close[0]}?)"
-        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -167,8 +102,10 @@ class ProgressBar:
     :data:`LINE_SECONDS` (for logs and CI); nothing when quiet."""
 
     LINE_SECONDS = 10.0
-    # the filter's projected seconds, past this many times the estimate, are said again
+    # the filter's projected seconds, past this many times the estimate, are said again, once
+    # a fifth of it and REESTIMATE_AFTER seconds are done (a start is no evidence)
     REESTIMATE = 1.5
+    REESTIMATE_AFTER = 5.0
 
     def __init__(self, enabled: bool, terminal: bool = True, clock=time.monotonic) -> None:
         self.bar = None
@@ -189,11 +126,15 @@ class ProgressBar:
 
     def reestimate(self, fraction: float) -> str | None:
         """The filter's new expected seconds in words, once its projection from the fraction
-        done (at least a tenth) passes :data:`REESTIMATE` times the last estimate (a machine
-        that became busier after the run started); None while it keeps to it."""
-        if self.expected is None or self.filter_started is None or fraction < 0.1:
+        done (at least a fifth, and :data:`REESTIMATE_AFTER` seconds) passes
+        :data:`REESTIMATE` times the last estimate (a machine that became busier after the run
+        started); None while it keeps to it."""
+        if self.expected is None or self.filter_started is None or fraction < 0.2:
             return None
-        projected = (self.clock() - self.filter_started) / fraction
+        elapsed = self.clock() - self.filter_started
+        if elapsed < self.REESTIMATE_AFTER:
+            return None
+        projected = elapsed / fraction
         if projected <= self.REESTIMATE * self.expected:
             return None
         self.expected = projected
@@ -350,37 +291,6 @@ def filter_one(source: Path, output: Path, picture: Path | None, params: RunPara
             figures["features_png"] = features.name
     figures.pop("lines", None)   # in the lines file; too long for the report
     return figures
-
-
-def render_features(mesh, lines: list, path: Path, title: str, view: str, decided_by: str
-                    ) -> None:
-    """The features' picture: labelled vertices red on grey with the lines black, or, where
-    a mesh's sharp edges decided (every vertex of a CAD tessellation may lie on one), the
-    crease lines red on a grey surface; a legend of the counts."""
-    label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
-    faces = mesh.face_matrix() if mesh.face_number() else None
-    title += f"{int(label.sum())} feature vertices, {len(lines)} lines"
-    if decided_by == "dihedral":
-        render(mesh.vertex_matrix(), faces, np.zeros(len(label)), path,
-               colormap=feature_colors(), title=title + " (dihedral angles)", view=view,
-               normals=mesh.vertex_normal_matrix(), lines=lines,
-               categories={0.0: "surface"}, line_color="#d42a2a",
-               line_label=f"crease lines ({len(lines)})")
-        return
-    render(mesh.vertex_matrix(), faces, label, path, colormap=feature_colors(), title=title,
-           view=view, normals=mesh.vertex_normal_matrix(), lines=lines,
-           categories=FEATURE_CATEGORIES)
-
-
-def feature_colors():
-    """The feature pictures' colours: a grey surface, red features (black lines)."""
-    from matplotlib.colors import ListedColormap
-
-    return ListedColormap(["#d4d4d4", "#d42a2a"], name="mahf-features")
-
-
-# the feature pictures: a legend of the two labels and their counts, not a colour bar
-FEATURE_CATEGORIES = {0.0: "surface ({n})", 1.0: "sharp feature ({n})"}
 
 
 def summary(source: Path, figures: dict, t_unit: str = "edge") -> str:
@@ -547,82 +457,6 @@ def show_warning(message, category, filename, lineno, file=None, line=None) -> N
     print(f"mahf: warning: {message}", file=sys.stderr)
 
 
-def features_command(argv: list[str]) -> int:
-    """``mahf features INPUT``: label the vertices on sharp features and trace the lines."""
-    from .filters import compute_selection_by_mahf_features_per_vertex
-    from .io import load_mesh, save_lines, save_result
-    from .preprocess import preprocess
-
-    p = Parser(prog="mahf features",
-               description="Sharp features: the vertices on creases (a PLY property "
-                           "mahf_feature, 1 or 0) and the crease lines (a PLY with edges), from "
-                           "R² of the normal field with non-maximum suppression across the "
-                           "direction of change and automatic hysteresis thresholds.")
-    p.add_argument("input", help="mesh or point cloud")
-    p.add_argument("-o", "--output", help="labelled result .ply/.obj/.glb (default "
-                                          "<name>_features.ply in the working directory)")
-    p.add_argument("--lines", help="feature lines .ply (edges) or .obj (l lines); default "
-                                   "the output's name with _lines.ply")
-    p.add_argument("--t", type=float, nargs="+", default=[1.0], metavar="T",
-                   help="scales in mean edge lengths squared (default 1)")
-    p.add_argument("--min-length", type=float, default=None, metavar="SPACINGS",
-                   help="drop lines shorter than this many point spacings (default 4)")
-    p.add_argument("--colors", action="store_true", help="colour the features red in the "
-                                                           "output")
-    p.add_argument("--no-png", action="store_true", help="do not render a picture")
-    p.add_argument("--view", choices=tuple(VIEWS), default="auto", help="picture view")
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.add_argument("-q", "--quiet", action="store_true", help="no summary line")
-    p.add_argument("--force", action="store_true",
-                   help="overwrite existing output files (never the input's own files)")
-    args = p.parse_args(argv)
-    if any(not t > 0 for t in args.t):
-        print("mahf features: error: --t: every t must be positive", file=sys.stderr)
-        return 2
-    source = Path(args.input)
-    if not source.is_file():
-        raise FileNotFoundError(f"no such file: {source}")
-    output = Path(args.output) if args.output else Path.cwd() / f"{source.stem}_features.ply"
-    lines_path = Path(args.lines) if args.lines else output.with_name(
-        f"{output.stem}_lines.ply")
-    picture = None if args.no_png else output.with_suffix(".png")
-    check_output_kinds(output, picture)
-    if lines_path.suffix.lower() not in (".ply", ".obj"):
-        raise UsageError(f"--lines {lines_path}: lines are written as .ply or .obj")
-    check_writes(source, [output, lines_path, *([picture] if picture else []),
-                          *([] if output.suffix.lower() == ".glb" else
-                            textures_written(source, output.parent))], args.force)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
-    ms = load_mesh(source)
-    preprocess(ms)
-    options = {} if args.min_length is None else {"min_length": args.min_length}
-    figures = compute_selection_by_mahf_features_per_vertex(ms, t=args.t, colors=args.colors,
-                                                            **options)
-    mesh = ms.current_mesh()
-    save_result(ms, output, figures, colors=False)
-    lines = [np.asarray(line) for line in figures["lines"]]
-    save_lines(lines_path, mesh.vertex_matrix(), lines)
-    if picture is not None:
-        render_features(mesh, lines, picture, f"{source.name}: ", args.view,
-                        figures.get("decided_by", "response"))
-    figures["total_seconds"] = time.perf_counter() - started
-    if args.json:
-        print(json.dumps({**{k: v for k, v in figures.items() if k != "lines"},
-                          "line_count": len(lines), "output": str(output),
-                          "lines_file": str(lines_path),
-                          "png": str(picture) if picture else None}, indent=2))
-        return 0
-    if not args.quiet:
-        print(f"features of {source.name}: {figures['features']} of {figures['vertices']} "
-              f"vertices, {len(lines)} lines, {figures['total_seconds']:.1f} s")
-    print(output)
-    print(lines_path)
-    if picture:
-        print(picture)
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``mahf``; returns the exit status (0 ok, 1 error, 2 usage)."""
     argv = sys.argv[1:] if argv is None else argv
@@ -632,6 +466,8 @@ def main(argv: list[str] | None = None) -> int:
 
             return figures_command(argv[1:])
         if argv[:1] == ["features"]:
+            from .features_command import features_command
+
             return features_command(argv[1:])
         args = parser().parse_args(argv)
         with warnings.catch_warnings():

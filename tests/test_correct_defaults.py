@@ -348,17 +348,19 @@ def test_the_estimate_allows_for_the_share_of_a_core_the_run_gets():
 
 def test_the_estimate_is_said_again_when_the_run_falls_behind(capsys):
     """During the filter, its projection from the fraction done is compared with the
-    estimate: past 1.5 times, the new figure is said (once per such step), on a clock that
-    runs as a loaded machine's would."""
+    estimate: past 1.5 times, after a fifth and 5 s, the new figure is said (once per such
+    step), on a clock that runs as a loaded machine's would."""
     from pymeshlab_filters.cli import ProgressBar
 
     now = [100.0]
     bar = ProgressBar(True, terminal=False, clock=lambda: now[0])
     bar.expected = 10.0
     bar("filter", 0.0)
-    now[0] += 1.0
-    bar("filter", 0.1)           # 10 s projected: as estimated
-    now[0] += 4.0
+    now[0] += 1.5
+    bar("filter", 0.15)          # 10 s projected: as estimated
+    now[0] += 2.0
+    bar("filter", 0.2)           # 17.5 s projected, but 3.5 s are too few to say so
+    now[0] += 1.5
     bar("filter", 0.25)          # 20 s projected
     now[0] += 1.0
     bar("filter", 0.3)           # 20 s: no new word
