@@ -8,7 +8,7 @@ import re
 
 # surface meshes pymeshlab reads (STL: binary or ASCII; OFF: with or without colours)
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
-# text point clouds read by :func:`pymeshlab_filters.io.read_points` (x y z, optional
+# text point clouds read by :func:`pymeshlab_filters.clouds.read_points` (x y z, optional
 # normals, colours and a Leica PTS count line)
 CLOUD_SUFFIXES = (".xyz", ".pts")
 INPUT_SUFFIXES = MESH_SUFFIXES + CLOUD_SUFFIXES

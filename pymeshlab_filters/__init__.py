@@ -10,15 +10,18 @@ point clouds and textures pymeshlab alone cannot (JPEG, names with spaces, XYZ/P
 """
 
 from . import engine
+from .clouds import read_points
 from .filters import (
     compute_scalar_by_mahf_per_vertex,
     compute_scalar_by_mhw_per_vertex,
     compute_selection_by_mahf_features_per_vertex,
     register,
 )
-from .io import LoadWarning, TextureWarning, load_mesh, load_result, read_points, save_result
+from .io import load_mesh
+from .notes import LoadWarning, TextureWarning
 from .pipeline import MahfWarning
 from .preprocess import preprocess
+from .results import load_result, save_result
 
 register()
 

@@ -23,8 +23,9 @@ from .render import VIEWS
 def features_command(argv: list[str]) -> int:
     """``mahf features INPUT``: label the vertices on sharp features and trace the lines."""
     from .filters import compute_selection_by_mahf_features_per_vertex
-    from .io import load_mesh, save_lines, save_result
+    from .io import load_mesh
     from .preprocess import preprocess
+    from .results import save_lines, save_result
 
     p = Parser(prog="mahf features",
                description="Sharp features: the vertices on creases (a PLY property "

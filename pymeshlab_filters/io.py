@@ -1,27 +1,22 @@
-"""Reading meshes, point clouds and their textures; writing results that MeshLab, Blender and
-three.js read, and that :func:`load_result` opens again with their attributes."""
+"""Reading meshes, point clouds and their textures, after the service's input checks."""
 
 from __future__ import annotations
 
-import itertools
 import mmap
 import re
 import tempfile
 import warnings
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pymeshlab
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from mahf.formats import (
     CLOUD_SUFFIXES,
     INPUT_SUFFIXES,
     MESH_SUFFIXES,
-    OUTPUT_SUFFIXES,
     TEXTURE_FORMATS,
     TEXTURE_NAMES,
     bare,
@@ -29,8 +24,8 @@ from mahf.formats import (
     mtllib_names,
 )
 
-from .attributes import set_vertex_colors
-from .render import colour_range
+from .clouds import read_points
+from .notes import LoadWarning, TextureWarning
 
 if TYPE_CHECKING:
     from PIL import Image
@@ -42,20 +37,6 @@ _KNOWN_PLY = {"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "alpha", 
               "texture_s", "texture_t"}
 # what pymeshlab names a texture it could not read
 PLACEHOLDER = "dummy.png"
-
-
-class LoadWarning(UserWarning):
-    """What reading a file changed or could not use, for the run's report: normals that
-    were not unit length (normalised), a texture missing (:class:`TextureWarning`)."""
-
-
-class TextureWarning(LoadWarning):
-    """A texture the mesh names is missing or unreadable (the mesh is read without it), or
-    one of several is read. ``reason`` says what, without the consequence."""
-
-    def __init__(self, reason: str, consequence: str = "the mesh is read without it") -> None:
-        super().__init__(f"{reason}; {consequence}" if consequence else reason)
-        self.reason = reason
 
 
 def check_input(path: Path) -> None:
@@ -195,7 +176,7 @@ def _lines(path: Path, keyword: bytes) -> list[str]:
         return [m.group(1).decode("utf-8", "surrogateescape") for m in pattern.finditer(data)]
 
 
-def _ply_header_words(path: Path, keyword: str, *, whole: bool = False) -> list[str]:
+def ply_header_words(path: Path, keyword: str, *, whole: bool = False) -> list[str]:
     """Of each PLY header line starting with ``keyword``: its last word (a property's
     name), or all that follows the keyword with ``whole``; read from the first 64 KiB."""
     with open(path, "rb") as handle:
@@ -217,7 +198,7 @@ def texture_references(path: str | Path) -> list[tuple[str, str, Path | None]]:
     folder = path.parent
     out: list[tuple[str, str, Path | None]] = []
     if path.suffix.lower() == ".ply":
-        for rest in _ply_header_words(path, "comment", whole=True):
+        for rest in ply_header_words(path, "comment", whole=True):
             words = rest.split(None, 1)
             if len(words) == 2 and words[0].lower() == "texturefile":
                 name = bare(words[1])
@@ -289,116 +270,6 @@ def read_textures(ms: pymeshlab.MeshSet, path: Path) -> None:
         return
 
 
-@dataclass
-class Points:
-    """A text point cloud: ``points (N, 3)``, ``normals (N, 3)`` or None, ``colors (N, 3)``
-    in ``[0, 1]`` or None, ``intensity (N,)`` or None."""
-
-    points: NDArray[np.float64]
-    normals: NDArray[np.float64] | None = None
-    colors: NDArray[np.float64] | None = None
-    intensity: NDArray[np.float64] | None = None
-
-    def mesh(self) -> pymeshlab.Mesh:
-        """A pymeshlab point-cloud mesh of these points (zero normals where the file had
-        none, which :func:`pymeshlab_filters.preprocess` then estimates)."""
-        n = len(self.points)
-        colors = np.ones((n, 4))
-        if self.colors is not None:
-            colors[:, :3] = self.colors
-        normals = self.normals if self.normals is not None else np.zeros((n, 3))
-        return pymeshlab.Mesh(vertex_matrix=self.points, v_normals_matrix=normals,
-                              v_color_matrix=colors)
-
-
-def _unit_rows(block: NDArray) -> bool:
-    return bool(np.median(np.abs(np.linalg.norm(block, axis=1) - 1.0)) < 0.05)
-
-
-def _normalised(block: NDArray, name: str, columns: str) -> NDArray:
-    """Columns that are neither unit normals nor colours, as normals scaled to unit length
-    (MeshLab writes its area- or angle-weighted normals, 2π long inside a mesh, to XYZ),
-    with a :class:`LoadWarning` saying so. ValueError where a row is zero."""
-    length = np.linalg.norm(block, axis=1)
-    if not (length > 0).all():
-        raise ValueError(f"{name}: columns {columns} are neither normals (row "
-                         f"{int(np.flatnonzero(~(length > 0))[0]) + 1} is zero) nor colours")
-    warnings.warn(LoadWarning(f"{name}: columns {columns} are normals of length "
-                              f"{length.min():.3g} to {length.max():.3g}, normalised to unit "
-                              "length"), stacklevel=3)
-    return np.ascontiguousarray(block / length[:, None])
-
-
-def _colors(block: NDArray) -> NDArray | None:
-    if block.min() < 0:
-        return None
-    if block.max() > 1.0:
-        return block / 255.0 if block.max() <= 255.0 else None
-    return block
-
-
-def read_points(path: str | Path) -> Points:
-    """Read an XYZ or PTS text point cloud.
-
-    Columns (separated by spaces, tabs, commas or semicolons; ``#`` and ``//`` lines are
-    comments): ``x y z``, ``x y z nx ny nz`` (unit normals), ``x y z r g b`` (0–255 or 0–1),
-    ``x y z nx ny nz r g b`` or ``x y z r g b nx ny nz``; a Leica PTS is ``x y z intensity``
-    or ``x y z intensity r g b``, after an optional first line with the point count.
-
-    Raises
-    ------
-    ValueError
-        For another column count, a line that is not numbers, values that are neither
-        normals nor colours, or no points.
-    """
-    path = Path(path)
-    with open(path, encoding="utf-8", errors="replace") as handle:
-        rows = (re.sub(r"[,;]", " ", line) for line in handle
-                if line.strip() and not line.lstrip().startswith(("#", "//")))
-        first = next(rows, None)
-        if first is None:
-            raise ValueError(f"{path.name} has no points")
-        words = first.split()
-        lines = itertools.chain(() if len(words) == 1 and words[0].isdigit() else [first], rows)
-        try:
-            data = np.loadtxt(lines, dtype=np.float64, ndmin=2)
-        except ValueError as error:
-            reason = str(error).splitlines()[0]
-            raise ValueError(f"{path.name} is not a table of numbers ({reason})") from None
-    if data.size == 0:
-        raise ValueError(f"{path.name} has no points")
-    if not np.isfinite(data).all():
-        raise ValueError(f"{path.name} has values that are not finite numbers")
-    columns = data.shape[1]
-    points = np.ascontiguousarray(data[:, :3])
-    pts = path.suffix.lower() == ".pts"
-    if columns == 3:
-        return Points(points)
-    if pts and columns in (4, 7):
-        colors = _colors(data[:, 4:7]) if columns == 7 else None
-        if columns == 7 and colors is None:
-            raise ValueError(f"{path.name}: columns 5-7 are not colours (0-255)")
-        return Points(points, colors=colors, intensity=np.ascontiguousarray(data[:, 3]))
-    if columns == 6:
-        block = data[:, 3:6]
-        if _unit_rows(block):
-            return Points(points, normals=np.ascontiguousarray(block))
-        if (colors := _colors(block)) is not None:
-            return Points(points, colors=colors)
-        return Points(points, normals=_normalised(block, path.name, "4-6"))
-    if columns == 9:
-        for normals, colours in ((data[:, 3:6], data[:, 6:9]), (data[:, 6:9], data[:, 3:6])):
-            if _unit_rows(normals) and (colors := _colors(colours)) is not None:
-                return Points(points, normals=np.ascontiguousarray(normals), colors=colors)
-        # normals of any length (MeshLab's export) beside colours
-        if (colors := _colors(data[:, 6:9])) is not None and _colors(data[:, 3:6]) is None:
-            return Points(points, normals=_normalised(data[:, 3:6], path.name, "4-6"),
-                          colors=colors)
-        raise ValueError(f"{path.name}: of its 9 columns, 3 must be unit normals and 3 colours")
-    raise ValueError(f"{path.name} has {columns} columns; expected x y z, optionally with "
-                     "nx ny nz and r g b (or a PTS: x y z intensity [r g b])")
-
-
 def pymeshlab_reason(error: Exception, path: Path) -> str:
     """pymeshlab's error in one line, without the folder it happened in."""
     lines = [line.strip() for line in str(error).splitlines() if line.strip()]
@@ -430,223 +301,3 @@ def extra_ply_properties(path: Path) -> dict[str, NDArray[np.float64]]:
         if np.isfinite(values).all():
             out[prop.name] = np.ascontiguousarray(values)
     return out
-
-
-def quality_colors(quality: NDArray, *, colormap: str = "viridis",
-                   percentiles: tuple[float, float] = (1.0, 99.0)
-                   ) -> tuple[NDArray[np.float64], float, float]:
-    """RGBA ``(N, 4)`` in ``[0, 1]`` of a heavy-tailed per-vertex value through a matplotlib
-    colormap, ranged over the given percentiles (values beyond take the end colours), like
-    MeshLab's quality mapper; and the range used."""
-    from matplotlib import colormaps
-
-    low, high = colour_range(quality, percentiles)
-    rgba = colormaps[colormap](np.clip((quality - low) / (high - low), 0.0, 1.0))
-    return rgba, low, high
-
-
-def colour_by_quality(ms: pymeshlab.MeshSet, *, colormap: str = "viridis",
-                      percentiles: tuple[float, float] = (1.0, 99.0)) -> tuple[float, float]:
-    """Set vertex colours from vertex quality (see :func:`quality_colors`); returns the
-    range used."""
-    rgba, low, high = quality_colors(ms.current_mesh().vertex_scalar_array(),
-                                     colormap=colormap, percentiles=percentiles)
-    set_vertex_colors(ms, rgba[:, :3])
-    return low, high
-
-
-def _attribute_names(attributes: Sequence[str] | Mapping[str, Any]) -> list[str]:
-    if isinstance(attributes, Mapping):  # a filter's figures
-        attributes = attributes.get("attributes", [])
-    names = [str(name) for name in attributes]
-    for name in names:
-        if not name.isidentifier():
-            raise ValueError(f"attribute name {name!r} is not a plain name")
-    return names
-
-
-def has_colors(mesh: pymeshlab.Mesh) -> bool:
-    """Whether the mesh has vertex colours that vary (pymeshlab makes them white when
-    absent)."""
-    return mesh.has_vertex_color() and np.ptp(mesh.vertex_color_matrix()[:, :3], axis=0
-                                              ).max() > 0
-
-
-def save_result(ms: pymeshlab.MeshSet, path: str | Path,
-                attributes: Sequence[str] | Mapping[str, Any] = (), *,
-                colors: bool = False) -> Path:
-    """Write the current mesh with its quality and custom attributes, as
-    :func:`load_result` reads it back.
-
-    ``pymeshlab``'s own ``save_current_mesh`` keeps vertex quality but no custom attribute;
-    this writes them.
-
-    Parameters
-    ----------
-    ms : pymeshlab.MeshSet, its current mesh is written
-    path : ``.ply`` (binary: ``property double quality`` and one double property per
-        attribute, normals, texture coordinates, the texture beside it, and the input's
-        vertex colours; with ``colors`` the colours of the quality instead), ``.obj``
-        (vertex colours of the quality, the texture as MTL + image beside it) or ``.glb``
-        (glTF binary: normals, vertex colours of the quality as ``COLOR_0``, the quality as
-        ``_R2`` and each attribute as ``_<name>``, float32; a point cloud carries positions
-        and colours only)
-    attributes : names of per-vertex custom attributes, or a filter's figures (their
-        ``"attributes"``)
-    colors : PLY: store the quality's colours as vertex colours
-
-    Raises
-    ------
-    ValueError
-        For an unsupported suffix, an unknown attribute or a failed write.
-    """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in OUTPUT_SUFFIXES:
-        raise ValueError(f"unsupported output format {path.suffix or path.name!r}: use "
-                         + ", ".join(OUTPUT_SUFFIXES))
-    names = _attribute_names(attributes)
-    mesh = ms.current_mesh()
-    if suffix == ".glb":
-        return save_glb(ms, path, names)
-    keep_input_colors = has_colors(mesh) and not colors and suffix == ".ply"
-    if colors or suffix == ".obj":
-        colour_by_quality(ms)
-    options: dict[str, object] = {
-        "save_vertex_color": colors or suffix == ".obj" or keep_input_colors,
-        "save_vertex_normal": True}
-    point_cloud = mesh.face_number() == 0
-    has_wedge = mesh.has_wedge_tex_coord() and not point_cloud
-    if suffix == ".ply":
-        options.update(binary=True, save_vertex_quality=True, save_wedge_texcoord=has_wedge,
-                       save_face_color=False)
-        options.update({f"__ca_vs__{name}": True for name in names})
-    else:
-        options.update(save_wedge_texcoord=has_wedge)
-    try:
-        textures = mesh.textures()
-        ms.save_current_mesh(str(path), save_textures=bool(textures) and
-                             PLACEHOLDER not in textures, **options)
-    except pymeshlab.PyMeshLabException as error:
-        raise ValueError(f"could not write {path.name}: {pymeshlab_reason(error, path)}") from None
-    return path
-
-
-def _attribute(mesh: pymeshlab.Mesh, name: str) -> NDArray[np.float64]:
-    try:
-        return np.asarray(mesh.vertex_custom_scalar_attribute_array(name), dtype=np.float64)
-    except pymeshlab.PyMeshLabException:
-        raise ValueError(f"the mesh has no per-vertex attribute {name!r}") from None
-
-
-def save_glb(ms: pymeshlab.MeshSet, path: str | Path, attributes: Sequence[str] = ()) -> Path:
-    """Write the current mesh as glTF binary with trimesh (see :func:`save_result`)."""
-    import trimesh
-
-    mesh = ms.current_mesh()
-    path = Path(path)
-    vertices = mesh.vertex_matrix()
-    quality = mesh.vertex_scalar_array() if mesh.has_vertex_scalar() else \
-        np.zeros(len(vertices))
-    rgba, _, _ = quality_colors(quality)
-    colors8 = np.round(rgba * 255).astype(np.uint8)
-    if mesh.face_number() == 0:
-        geometry = trimesh.PointCloud(vertices, colors=colors8)
-    else:
-        custom = {"_R2": quality.astype(np.float32)}
-        custom.update({f"_{name}": _attribute(mesh, name).astype(np.float32)
-                       for name in attributes})
-        geometry = trimesh.Trimesh(vertices, mesh.face_matrix(), process=False,
-                                   vertex_normals=mesh.vertex_normal_matrix(),
-                                   vertex_colors=colors8, vertex_attributes=custom)
-    data = geometry.export(file_type="glb", include_normals=mesh.face_number() > 0)
-    path.write_bytes(data)
-    return path
-
-
-def load_result(path: str | Path) -> pymeshlab.MeshSet:
-    """Open a result written by :func:`save_result` (or the ``mahf`` command, or the
-    service) with its attributes: vertex quality, and each per-scale attribute
-    (``mahf_r2_t10``, …) as a custom scalar attribute, which ``pymeshlab.load_new_mesh``
-    alone drops.
-
-    ``.ply`` and ``.obj`` are read by :func:`load_mesh`; ``.glb`` by trimesh (``_R2``
-    becomes the quality, ``_<name>`` the attribute ``name``).
-
-    Raises
-    ------
-    ValueError
-        If the file holds no result: a PLY or GLB without per-vertex attributes of a filter.
-    """
-    path = Path(path)
-    if path.suffix.lower() != ".glb":
-        if path.suffix.lower() == ".ply" and path.is_file() and not any(
-                name.startswith(("mahf_", "mhw_")) or "_r2_" in name or "_w2_" in name
-                for name in _ply_header_words(path, "property")):
-            raise ValueError(f"{path.name} holds no filter result (no per-vertex attribute "
-                             "such as mahf_r2_t10)")
-        return load_mesh(path)
-    return _load_glb(path)
-
-
-def _load_glb(path: Path) -> pymeshlab.MeshSet:
-    import trimesh
-
-    try:
-        scene = trimesh.load(str(path), file_type="glb", process=False, force="scene")
-    except Exception as error:
-        raise ValueError(f"could not read {path.name}: {error}") from None
-    geometries = list(scene.geometry.values())
-    if len(geometries) != 1:
-        raise ValueError(f"{path.name} holds {len(geometries)} geometries, not one result")
-    geometry = geometries[0]
-    vertices = np.asarray(geometry.vertices, dtype=np.float64)
-    custom = {name: np.asarray(values, dtype=np.float64).reshape(len(vertices))
-              for name, values in getattr(geometry, "vertex_attributes", {}).items()
-              if name.startswith("_") and np.size(values) == len(vertices)}
-    if "_R2" not in custom:
-        raise ValueError(f"{path.name} holds no filter result (no _R2 vertex attribute)")
-    ms = pymeshlab.MeshSet()
-    faces = np.asarray(getattr(geometry, "faces", np.zeros((0, 3))), dtype=np.int32)
-    normals = np.asarray(geometry.vertex_normals) if len(faces) else np.zeros((0, 3))
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces,
-                               v_normals_matrix=normals,
-                               v_scalar_array=custom.pop("_R2")), path.stem)
-    for name, values in custom.items():
-        ms.current_mesh().add_vertex_custom_scalar_attribute(values, name[1:])
-    return ms
-
-
-def save_lines(path: str | Path, vertices: ArrayLike, lines: Sequence[Sequence[int]]) -> Path:
-    """Write polylines (each a sequence of vertex indices) beside a result.
-
-    ``.ply``: the vertices the lines use and an ``edge`` element (``vertex1 vertex2``), which
-    MeshLab shows as edges; ``.obj``: ``v`` and ``l`` lines. Raises ValueError for another
-    suffix.
-    """
-    from plyfile import PlyData, PlyElement
-
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in (".ply", ".obj"):
-        raise ValueError(f"unsupported lines format {path.suffix or path.name!r}: use .ply or "
-                         ".obj")
-    vertices = np.asarray(vertices, dtype=np.float64)
-    used = np.unique(np.concatenate([np.asarray(line, dtype=np.int64) for line in lines])) \
-        if lines else np.zeros(0, np.int64)
-    position = np.full(len(vertices), -1, np.int64)
-    position[used] = np.arange(len(used))
-    if suffix == ".obj":
-        with open(path, "w", encoding="ascii") as out:
-            out.writelines(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in vertices[used])
-            for line in lines:
-                out.write("l " + " ".join(str(position[i] + 1) for i in line) + "\n")
-        return path
-    points = np.zeros(len(used), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
-    for c, axis in enumerate("xyz"):
-        points[axis] = vertices[used, c]
-    pairs = [(position[a], position[b]) for line in lines for a, b in itertools.pairwise(line)]
-    edges = np.array(pairs, dtype=[("vertex1", "i4"), ("vertex2", "i4")])
-    PlyData([PlyElement.describe(points, "vertex"), PlyElement.describe(edges, "edge")],
-            byte_order="<").write(str(path))
-    return path

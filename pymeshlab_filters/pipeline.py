@@ -19,22 +19,17 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
+from .colors import has_colors
 from .engine.parallel import Workers, worker_count
 from .filters import (
     compute_scalar_by_mahf_per_vertex,
     compute_scalar_by_mhw_per_vertex,
     compute_selection_by_mahf_features_per_vertex,
 )
-from .io import (
-    PLACEHOLDER,
-    LoadWarning,
-    TextureWarning,
-    has_colors,
-    load_mesh,
-    save_lines,
-    save_result,
-)
+from .io import PLACEHOLDER, load_mesh
+from .notes import LoadWarning, TextureWarning
 from .preprocess import preprocess
+from .results import save_lines, save_result
 
 
 class MahfWarning(UserWarning):

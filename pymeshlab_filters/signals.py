@@ -9,8 +9,8 @@ import numpy as np
 import pymeshlab
 from numpy.typing import NDArray
 
+from .colors import has_colors
 from .engine import face_areas
-from .io import has_colors
 
 SIGNALS = ("normals", "luminance", "fusion", "quality")
 # Rec. 709 luma weights of gamma-encoded R, G, B.

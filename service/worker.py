@@ -175,8 +175,8 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
 
         threadpool_limits(1)
         from mahf.params import RunParams
-        from pymeshlab_filters.io import save_result
         from pymeshlab_filters.pipeline import Estimate, prepare, run
+        from pymeshlab_filters.results import save_result
 
         progress = _Progress(database, job_id, work if progress_file else None)
         options = RunParams.model_validate(params)

@@ -11,7 +11,8 @@ import pytest
 from conftest import SAMPLES
 
 import pymeshlab_filters  # noqa: F401  (binds the filters on MeshSet)
-from pymeshlab_filters.io import LoadWarning, read_points
+from pymeshlab_filters.clouds import read_points
+from pymeshlab_filters.notes import LoadWarning
 
 
 def loaded(name: str) -> pymeshlab.MeshSet:

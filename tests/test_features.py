@@ -14,7 +14,7 @@ from plyfile import PlyData
 import pymeshlab_filters
 from pymeshlab_filters.cli import main
 from pymeshlab_filters.engine.features import otsu, sharp_features
-from pymeshlab_filters.io import save_lines
+from pymeshlab_filters.results import save_lines
 
 SIDE = 1.0
 

@@ -21,10 +21,12 @@ import pymeshlab_filters
 from mahf.params import RunParams
 from pymeshlab_filters.attributes import has_vertex_attribute
 from pymeshlab_filters.cli import main, title_of
+from pymeshlab_filters.clouds import read_points
 from pymeshlab_filters.engine import mean_edge_length
-from pymeshlab_filters.io import load_mesh, load_result, read_points, save_result
+from pymeshlab_filters.io import load_mesh
 from pymeshlab_filters.pipeline import run
 from pymeshlab_filters.render import bar_label, render, view_matrix
+from pymeshlab_filters.results import load_result, save_result
 from pymeshlab_filters.signals import luminance
 
 

@@ -15,8 +15,10 @@ from plyfile import PlyData, PlyElement
 import pymeshlab_filters
 from mahf.params import RunParams as Params
 from pymeshlab_filters import engine
-from pymeshlab_filters.io import TextureWarning, load_mesh, save_result
+from pymeshlab_filters.io import load_mesh
+from pymeshlab_filters.notes import TextureWarning
 from pymeshlab_filters.pipeline import run
+from pymeshlab_filters.results import save_result
 from pymeshlab_filters.signals import luminance
 
 

@@ -16,7 +16,7 @@ from conftest import SAMPLES
 from PIL import Image
 from test_service import free_port, start_service, stop_service
 
-from pymeshlab_filters.io import load_result
+from pymeshlab_filters.results import load_result
 from service.routers.page import STATIC
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
