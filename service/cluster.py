@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -37,7 +36,15 @@ from typing import Any
 
 from .config import Settings
 from .store import write_progress
-from .worker import STATUS_FILE, compute, read_progress, read_status, write_atomic, write_status
+from .worker import (
+    STATUS_FILE,
+    compute,
+    read_progress,
+    read_status,
+    usable_cores,
+    write_atomic,
+    write_status,
+)
 
 PROGRESS_TOPIC = "mahf-progress"
 POLL_S = 0.25
@@ -76,9 +83,7 @@ def run_job(inputs: dict[str, bytes], mesh: str, params: dict, output_format: st
     worker = get_worker()
     key = worker.get_current_task()
     # this worker's share of its machine's cores, for the job's patches
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
-        (os.cpu_count() or 1)
-    workers = max(1, cores // max(1, worker.state.nthreads))
+    workers = max(1, usable_cores() // max(1, worker.state.nthreads))
     folder = Path(tempfile.mkdtemp(prefix=f"mahf-{job_id}-", dir=worker.local_directory))
     try:
         for name, data in inputs.items():

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import Settings
-from .worker import compute, process_start, read_status, service_process
+from .worker import compute, process_start, read_status, service_process, usable_cores
 
 SLOT_POLL_S = 0.05
 
@@ -60,10 +60,7 @@ def engine_workers(settings: Settings) -> int:
     leaves it (``MAHF_ENGINE_WORKERS`` overrides)."""
     if settings.engine_workers:
         return settings.engine_workers
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count() or 1
+    cores = usable_cores()
     return max(1, cores // settings.workers)
 
 

@@ -46,6 +46,16 @@ def process_start(pid: int) -> int | None:
     return int(stat.rsplit(")", 1)[1].split()[19])
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity), the one count the service's
+    computations share out (the engine's ``default_workers`` counts them the same way, in a
+    module the API process does not import)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:   # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def service_process() -> tuple[int, int | None]:
     """This process's ``(pid, start time)``, for :func:`watch_parent` in its children."""
     return os.getpid(), process_start(os.getpid())
