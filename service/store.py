@@ -63,6 +63,8 @@ class JobStore:
         self.database = str(self.root / "jobs.sqlite")
         self.lock = threading.Lock()
         self.local = threading.local()
+        # the last write probe's (monotonic time, answer), see writable()
+        self._writable: tuple[float, str] | None = None
         self.connection = sqlite3.connect(self.database, check_same_thread=False,
                                           timeout=settings.store_wait_s)
         self.connection.row_factory = sqlite3.Row
@@ -178,9 +180,8 @@ class JobStore:
         less than ``min_free_bytes`` free, or SQLite says so), ``"locked"`` (another process
         holds the write lock), ``"unwritable"``. Probed at most once a second (the last
         answer is kept meanwhile)."""
-        last = getattr(self, "_writable", None)
-        if last is not None and time.monotonic() - last[0] < 1.0:
-            return last[1]
+        if self._writable is not None and time.monotonic() - self._writable[0] < 1.0:
+            return self._writable[1]
         answer = self._probe_write()
         self._writable = (time.monotonic(), answer)
         return answer

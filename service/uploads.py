@@ -30,14 +30,13 @@ from pathlib import Path, PurePosixPath
 from typing import BinaryIO
 
 from mahf.errors import UploadError
-from mahf.formats import INPUT_SUFFIXES, TEXTURE_FORMATS, TEXTURE_NAMES
-from mahf.rewrite import REWRITERS, References, rewrite_mtl
+from mahf.formats import INPUT_SUFFIXES, TEXTURE_NAMES
+from mahf.rewrite import IMAGES, REWRITERS, References, rewrite_mtl
 
 from .config import Settings
 from .images import convert_texture, open_image
 
 MESHES = set(INPUT_SUFFIXES)
-IMAGES = set(TEXTURE_FORMATS)
 ALLOWED = MESHES | IMAGES | {".mtl"}
 CHUNK = 1 << 20
 MAX_NAME_BYTES = 255     # a file name, in UTF-8 (what the file system takes)

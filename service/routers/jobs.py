@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import re
 import shutil
 from datetime import datetime, timezone
@@ -41,6 +42,14 @@ def status_of(settings, row) -> JobStatus:
         format=row["format"])
 
 
+def adopt(scratch, folder) -> None:
+    """The checked upload becomes the job's folder, its time set to now: the sweep of
+    folders without a row (older than a minute) must not take it before its row is written,
+    however long its upload took."""
+    scratch.rename(folder)
+    os.utime(folder)
+
+
 def _row(store, job_id: str):
     row = store.get(job_id) if _ID.match(job_id) else None
     if row is None:
@@ -63,7 +72,7 @@ async def create_job(request: Request, settings: SettingsDep, store: StoreDep):
     folder = store.folder(job_id)
     try:
         upload = received.upload
-        await asyncio.to_thread(scratch.rename, folder)
+        await asyncio.to_thread(adopt, scratch, folder)
         # writes wait for the store's lock: in a thread, never on the event loop
         await asyncio.to_thread(store.create, job_id, upload.mesh.name,
                                 received.params.run_params().model_dump(),
