@@ -76,7 +76,7 @@ def cases() -> dict[str, tuple[str, dict[str, bytes]]]:
         "progressive JPEG, last scan 1500×": ("filter", textured(
             "t.jpg", repeated_scans_jpeg(1500))),
         "16-bit RGBA PNG 8192², 0.5 MB": ("filter", textured("t.png", big_16bit_png(8192))),
-        "4096² JPEG, 5 MB (downsampled, accepted)": ("filter", textured(
+        "4096² JPEG, 10.6 MB (downsampled, accepted)": ("filter", textured(
             "t.jpg", large.getvalue())),
         "PNG carrying MTL text as mtllib": ("filter", {
             "m.obj": b"mtllib t.png\n" + TRIANGLE, "t.png": carrier("PNG", secret)}),

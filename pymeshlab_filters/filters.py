@@ -347,9 +347,9 @@ def compute_selection_by_mahf_features_per_vertex(
     found = sharp_features(vertices, r2, directions, normals=signal, min_length=min_length)
     decided = "response"
     if faces is not None and creases != "response":
-        angles = dihedral_angles(vertices, faces)[2]
-        if creases == "dihedral" or cad_like(angles):
-            sharp = mesh_creases(vertices, faces)
+        dihedrals = dihedral_angles(vertices, faces)
+        if creases == "dihedral" or cad_like(dihedrals[2]):
+            sharp = mesh_creases(vertices, faces, dihedrals=dihedrals)
             found.label, found.ridge, found.corner = sharp.vertex, sharp.vertex.copy(), \
                 sharp.corner
             found.lines = sharp.lines

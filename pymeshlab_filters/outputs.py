@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import functools
 import re
 from pathlib import Path
 from typing import NoReturn
@@ -24,16 +25,23 @@ def textures_written(source: Path, folder: Path) -> list[Path]:
     """The texture files a result of ``source`` written into ``folder`` will carry: each
     texture the mesh names, as a PNG (a PNG keeps its name; another format is converted, its
     name's white space made ``_``), as :func:`pymeshlab_filters.io.read_textures` names them."""
-    from .io import texture_references
-
     if source.suffix.lower() not in (".obj", ".ply") or not source.is_file():
         return []
     names = []
-    for name, _, _ in texture_references(source):
+    for name, _, _ in _references(str(source), source.stat().st_mtime_ns):
         png = name if name.lower().endswith(".png") else \
             re.sub(r"\s+", "_", Path(name).stem) + ".png"
         names.append(folder / png)
     return names
+
+
+@functools.lru_cache(maxsize=8)
+def _references(path: str, mtime_ns: int) -> list:
+    """:func:`~pymeshlab_filters.io.texture_references` of a file, read once however many
+    checks ask (a large OBJ is scanned for its ``mtllib`` lines)."""
+    from .io import texture_references
+
+    return texture_references(path)
 
 
 def check_writes(source: Path, written: list[Path], force: bool) -> None:
@@ -46,11 +54,10 @@ def check_writes(source: Path, written: list[Path], force: bool) -> None:
     UsageError
         Naming the file and what to do.
     """
-    from .io import texture_references
-
     inputs = {source.resolve()}
     if source.suffix.lower() in (".obj", ".ply") and source.is_file():
-        inputs |= {found.resolve() for _, _, found in texture_references(source) if found}
+        inputs |= {found.resolve() for _, _, found in
+                   _references(str(source), source.stat().st_mtime_ns) if found}
         if source.suffix.lower() == ".obj":
             inputs |= {p.resolve() for p in source.parent.glob("*") if p.suffix.lower() ==
                        ".mtl"}

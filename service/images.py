@@ -140,7 +140,6 @@ def convert_texture(source: Path, target: Path, *, max_pixels: int, faces: int) 
                                    f"mesh of {faces} faces uses at most about {need} "
                                    "pixels: send it downsampled")
         try:
-            image.seek(0)
             rgb = image.convert("RGB")
         except Exception:  # truncated or corrupt pixel data
             raise UploadError(400, f"{source.name!r} is not a readable {kind} image") from None

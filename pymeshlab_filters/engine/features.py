@@ -292,8 +292,8 @@ def cad_like(angles: ArrayLike) -> bool:
                                                                   1e-12)
 
 
-def mesh_creases(vertices: ArrayLike, faces: ArrayLike, *,
-                 min_angle: float = MIN_ANGLE) -> Creases:
+def mesh_creases(vertices: ArrayLike, faces: ArrayLike, *, min_angle: float = MIN_ANGLE,
+                 dihedrals: tuple[NDArray, NDArray, NDArray] | None = None) -> Creases:
     """A mesh's sharp edges, as a CAD user means them: the edges whose dihedral angle is at
     least ``min_angle`` degrees and :data:`RELATIVE` times the median of the other edges of
     their two faces (a faceted cylinder's facets, a coarse capsule's rings, fillets split
@@ -306,6 +306,7 @@ def mesh_creases(vertices: ArrayLike, faces: ArrayLike, *,
     vertices : (N, 3) float
     faces : (F, 3) int
     min_angle : float, degrees
+    dihedrals : what :func:`dihedral_angles` returned for this mesh, if the caller has it
 
     Returns
     -------
@@ -314,14 +315,16 @@ def mesh_creases(vertices: ArrayLike, faces: ArrayLike, *,
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     n = len(vertices)
-    edges, pair, angle = dihedral_angles(vertices, faces)
-    # each face's edges' angles (0 for a border or non-manifold edge, which no face shares)
+    edges, pair, angle = dihedrals if dihedrals is not None else \
+        dihedral_angles(vertices, faces)
+    # each face's shared edges, at most three (-1: a border or non-manifold edge, angle 0)
     face_edges = np.full((len(faces), 3), -1, np.int64)
-    slot = np.zeros(len(faces), np.int64)
-    for side in (0, 1):
-        for e, f in enumerate(pair[:, side]):
-            face_edges[f, slot[f]] = e
-            slot[f] += 1
+    owner = np.r_[pair[:, 0], pair[:, 1]]
+    edge_of = np.r_[np.arange(len(edges)), np.arange(len(edges))]
+    order = np.argsort(owner, kind="stable")
+    owner, edge_of = owner[order], edge_of[order]
+    first = np.searchsorted(owner, owner, side="left")
+    face_edges[owner, np.arange(len(owner)) - first] = edge_of
     padded = np.r_[angle, 0.0]
     neighbours = np.concatenate([padded[face_edges[pair[:, 0]]],
                                  padded[face_edges[pair[:, 1]]]], axis=1)   # (E, 6)
