@@ -14,19 +14,25 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-# The engine's own choices (``engine.KINDS`` etc.; a test checks they agree).
-SIGNALS = ("normals", "luminance", "fusion", "quality")
-T_UNITS = ("edge", "absolute")
-KINDS = ("cotan", "robust", "knn", "graph")
-LAPLACIANS = ("auto", *KINDS)
-METHODS = ("auto", "exact", "chebyshev", "rational")
-VARIANTS = ("paper", "laguerre")
-FILTERS = ("mahf", "mhw")
-FORMATS = ("ply", "obj", "glb")
-MAX_ORDER = 8
-MAX_TIMES = 8
-DEFAULT_TOL = 1e-4
-DEFAULT_T = 10.0
+from .choices import (
+    DEFAULT_T,
+    DEFAULT_TOL,
+    FEATURE_T,
+    FILTERS,
+    FORMATS,
+    KINDS,
+    LAPLACIANS,
+    MAX_ORDER,
+    MAX_TIMES,
+    METHODS,
+    SIGNALS,
+    T_UNITS,
+    VARIANTS,
+)
+
+__all__ = ["DEFAULT_T", "DEFAULT_TOL", "FEATURE_T", "FILTERS", "FORMATS", "KINDS", "LAPLACIANS",
+           "MAX_ORDER", "MAX_TIMES", "METHODS", "SIGNALS", "T_UNITS", "VARIANTS", "RunParams",
+           "ServiceParams"]
 
 
 class RunParams(BaseModel):

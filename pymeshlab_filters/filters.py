@@ -17,6 +17,8 @@ import numpy as np
 import pymeshlab
 from numpy.typing import NDArray
 
+from mahf.choices import CREASES, DEFAULT_T, DEFAULT_TOL, FEATURE_T, T_UNITS
+
 from . import engine
 from .attributes import set_vertex_attribute, set_vertex_colors
 from .engine.features import (
@@ -29,7 +31,6 @@ from .engine.features import (
 from .engine.parallel import Workers, cluster
 from .signals import SIGNALS, tangent_normals, vertex_signal
 
-T_UNITS = ("edge", "absolute")
 Progress = Callable[[int, int], None]
 
 
@@ -116,9 +117,9 @@ def _check_kernel(kernel: engine.HeatKernel | None, n: int, **settings: Any) -> 
 
 
 def compute_scalar_by_mahf_per_vertex(
-    ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
+    ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = DEFAULT_T,
     t_unit: str = "edge", k: int = 1, beta: float = 1 / 3, laplacian: str = "auto",
-    method: str = "auto", variant: str = "paper", tol: float = 1e-4, centered: bool = False,
+    method: str = "auto", variant: str = "paper", tol: float = DEFAULT_TOL, centered: bool = False,
     prefix: str = "mahf", progress: Progress | None = None, workers: Workers = None,
     kernel: engine.HeatKernel | None = None, attribute: str | None = None,
     scheduler: str | None = None,
@@ -233,7 +234,7 @@ def compute_scalar_by_mahf_per_vertex(
 
 
 def compute_scalar_by_mhw_per_vertex(
-    ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = 10.0,
+    ms: pymeshlab.MeshSet, *, signal: str = "normals", t: float | Sequence[float] = DEFAULT_T,
     t_unit: str = "edge", beta: float = 1 / 3, laplacian: str = "auto",
     prefix: str = "mhw", progress: Progress | None = None,
     kernel: engine.HeatKernel | None = None, attribute: str | None = None,
@@ -282,8 +283,8 @@ def compute_scalar_by_mhw_per_vertex(
 
 
 def compute_selection_by_mahf_features_per_vertex(
-    ms: pymeshlab.MeshSet, *, t: float | Sequence[float] = 1.0, t_unit: str = "edge",
-    laplacian: str = "auto", method: str = "auto", tol: float = 1e-4, prefix: str = "mahf",
+    ms: pymeshlab.MeshSet, *, t: float | Sequence[float] = FEATURE_T, t_unit: str = "edge",
+    laplacian: str = "auto", method: str = "auto", tol: float = DEFAULT_TOL, prefix: str = "mahf",
     colors: bool = False, min_length: float = MIN_LENGTH, progress: Progress | None = None,
     workers: Workers = None, kernel: engine.HeatKernel | None = None,
     scheduler: str | None = None, creases: str = "auto",
@@ -342,8 +343,8 @@ def compute_selection_by_mahf_features_per_vertex(
                    for t_abs in times])
     directions = np.array([engine.direction(responses["normals", float(t_abs), 1], solver.e1,
                                             solver.e2, 1) for t_abs in times])
-    if creases not in ("auto", "dihedral", "response"):
-        raise ValueError(f"creases must be one of auto, dihedral, response; got {creases!r}")
+    if creases not in CREASES:
+        raise ValueError(f"creases must be one of {', '.join(CREASES)}; got {creases!r}")
     found = sharp_features(vertices, r2, directions, normals=signal, min_length=min_length)
     decided = "response"
     if faces is not None and creases != "response":

@@ -9,10 +9,11 @@ import numpy as np
 import pymeshlab
 from numpy.typing import NDArray
 
+from mahf.choices import SIGNALS
+
 from .colors import has_colors
 from .engine import face_areas
 
-SIGNALS = ("normals", "luminance", "fusion", "quality")
 # Rec. 709 luma weights of gamma-encoded R, G, B.
 REC709 = np.array([0.2126, 0.7152, 0.0722])
 # Barycentric points that sample each corner's third of a triangle (the corner first): the

@@ -1,5 +1,5 @@
 """The product's numbers pinned before the core's redesign (issue 26): every route's output on
-fixed inputs, compared with ``tests/golden/*.npz`` to 1e-8 relative. A redesign that keeps the
+fixed inputs, compared with ``tests/golden/*.npz`` to 1e-9 relative. A redesign that keeps the
 behaviour passes this unchanged; one that changes a number must say why and regenerate:
 
     python tests/test_golden.py --update
@@ -20,7 +20,7 @@ import pymeshlab
 import pytest
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
-RTOL = 1e-8
+RTOL = 1e-9
 
 
 def _bunny() -> pymeshlab.MeshSet:

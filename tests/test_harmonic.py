@@ -7,7 +7,7 @@ import pytest
 from conftest import grid_mesh, sphere_mesh
 
 from pymeshlab_filters import engine
-from pymeshlab_filters.engine import MahfSolver, squared_modulus
+from pymeshlab_filters.engine import MahfSolver, laguerre, squared_modulus
 
 
 def rotation(rng: np.random.Generator) -> np.ndarray:
@@ -304,12 +304,13 @@ def test_patch_wise_laguerre_equals_the_whole_mesh_diffusion(stiff):
     normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
     solver = MahfSolver(vertices, faces, normals, workers=2)
     assert solver.kernel.aggregation.merged == stiff
-    stacked = image[:, None]
+    context = laguerre.Context(solver.kernel, solver.points, solver.e1, solver.e2,
+                               image[:, None], [1, 2, 3])
     times = np.array([1.5])
-    whole, _ = solver._laguerre(stacked, times, [1, 2, 3])
+    whole, _ = laguerre.responses(context, times)
     done = []
-    patched = solver._laguerre_patches(stacked, times, [1, 2, 3], "chebyshev",
-                                       lambda k, total: done.append(total))
+    patched = laguerre.patchwise(context, times, "chebyshev",
+                                 lambda k, total: done.append(total))
     assert done[-1] >= 4   # really cut into patches
     for a in range(3):
         peak = np.abs(whole[0, a]).max()
@@ -320,21 +321,21 @@ def test_patch_wise_laguerre_grows_a_halo_too_small(monkeypatch):
     """The halo is checked by the heat that reaches the patch's edge, not assumed: with a
     halo far too small (a tail of tol^0.5), the check grows it until the result is the
     whole-mesh one within tol; without the check the same halo is off by far more."""
-    from pymeshlab_filters.engine import harmonic
-
     vertices, faces = grid_mesh(121)
     x, y = vertices[:, 0], vertices[:, 1]
     image = np.sin(0.3 * x) + (x + 0.5 * y > 80)
     normals = np.tile([0.0, 0.0, 1.0], (len(vertices), 1))
     solver = MahfSolver(vertices, faces, normals, workers=2)
+    context = laguerre.Context(solver.kernel, solver.points, solver.e1, solver.e2,
+                               image[:, None], [1])
     times = np.array([1.5])
-    whole, _ = solver._laguerre(image[:, None], times, [1])
+    whole, _ = laguerre.responses(context, times)
     peak = np.abs(whole[0, 0]).max()
-    monkeypatch.setattr(harmonic, "LAGUERRE_HALO_POWER", 0.5)
+    monkeypatch.setattr(laguerre, "LAGUERRE_HALO_POWER", 0.5)
     errors = {}
-    for check, leak in (("checked", harmonic.LAGUERRE_LEAK), ("assumed", np.inf)):
-        monkeypatch.setattr(harmonic, "LAGUERRE_LEAK", leak)
-        patched = solver._laguerre_patches(image[:, None], times, [1], "chebyshev")
+    for check, leak in (("checked", laguerre.LAGUERRE_LEAK), ("assumed", np.inf)):
+        monkeypatch.setattr(laguerre, "LAGUERRE_LEAK", leak)
+        patched = laguerre.patchwise(context, times, "chebyshev")
         errors[check] = np.abs(patched[0, 0] - whole[0, 0]).max() / peak
     assert errors["checked"] <= 0.01 * solver.kernel.tol
     assert errors["assumed"] > solver.kernel.tol

@@ -213,7 +213,7 @@ def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatc
     the mass it misses) and grown where a row is not held, they are within 3 times
     ``accuracy`` (computation and ``tol`` truncation together; 2.3 measured), also when a
     cluster's patch holds some of its rows and computes the others again."""
-    import pymeshlab_filters.engine.heat as heat
+    import pymeshlab_filters.engine.spectral as heat
 
     vertices, faces, _ = load_sample("rangemaps/face000.ply")
     kernel = HeatKernel(vertices, faces)
@@ -224,18 +224,18 @@ def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatc
     rows = np.argsort(-longest, kind="stable")[:24]
     # and a cluster of 64 around one of them whose patch holds some of its rows and not
     # others (the first such: which of the tied longest edges sorts first varies)
-    held, check = [], HeatKernel._held
-    monkeypatch.setattr(HeatKernel, "_held", lambda *a: held.append(check(*a)) or held[-1])
+    held, check = [], heat.held
+    monkeypatch.setattr(heat, "held", lambda *a: held.append(check(*a)) or held[-1])
     for centre in rows:
         held.clear()
-        cluster = kernel.tree().query(vertices[centre], k=64)[1]
+        cluster = kernel.tree.query(vertices[centre], k=64)[1]
         clustered = kernel.block(cluster, [t], method="chebyshev")
         if 0 < held[0].sum() < len(held[0]):
             break
     else:
         pytest.fail("no cluster beside the longest edges is held in part")
     assert held[-1].all()  # recomputed in part, then all held
-    monkeypatch.setattr(HeatKernel, "_held", check)
+    monkeypatch.setattr(heat, "held", check)
     reference = _reference_rows(kernel.L, kernel.M, np.r_[rows, cluster[:5]], t)
 
     def error(dense, reference):
@@ -338,3 +338,53 @@ def test_merged_operator_is_the_galerkin_product_of_its_labels(kind):
     assert sp.linalg.norm(aggregation.L - galerkin) < 1e-13 * sp.linalg.norm(galerkin)
     np.testing.assert_allclose(aggregation.M, P.T @ M, rtol=1e-13)
     assert abs(aggregation.L - aggregation.L.T).max() == 0.0
+
+
+def _state(kernel: HeatKernel) -> tuple[list[str], bytes]:
+    """A kernel's attribute names and their pickled values (arrays, matrices, tree)."""
+    import pickle
+
+    return sorted(vars(kernel)), pickle.dumps(kernel.__getstate__())
+
+
+def test_a_kernel_is_not_changed_by_its_queries():
+    """Everything a kernel holds is built when it is made: after rows of one patch, all rows,
+    an operator and a diffusion (chebyshev and rational), exact rows included, its attributes
+    pickle to the same bytes."""
+    vertices, faces = sphere_mesh(4)
+    kernel = HeatKernel(vertices, faces, workers=1)
+    before = _state(kernel)
+    t = 4 * engine.mean_edge_length(vertices, faces) ** 2
+    kernel.block([0, 5, 9], [t], method="chebyshev")
+    kernel.block([3], [t, 2 * t], method="rational")
+    kernel.block([1, 2], [t], method="exact")
+    list(kernel.blocks([0.5 * t]))
+    kernel.operator(t)
+    kernel.diffuse(vertices[:, 0], [t])
+    kernel.diffuse(vertices, [t], method="rational")
+    kernel.mexican_hat(vertices[:, 1], [t])
+    assert _state(kernel) == before
+
+
+def test_a_query_answers_the_same_whatever_was_asked_first():
+    """Whether patches take their own spectral bound is decided per query, from its times: on
+    a grid whose first columns are four times denser (the spectrum's top is theirs), it pays
+    at t = 1 and not at t = 100 (patches then reach the dense part). Asked at one scale
+    first, a kernel's work and rows at the other are a fresh kernel's, bit for bit."""
+    from pymeshlab_filters.engine.spectral import patch_block
+
+    vertices, faces = grid_mesh(120)
+    x = vertices[:, 0] / vertices[:, 0].max()
+    vertices[:, 0] = np.where(x < 0.15, 0.25 * x, 0.0375 + x - 0.15) * vertices[:, 0].max()
+    for first, then in ((1.0, 100.0), (100.0, 1.0)):
+        kernel, fresh = HeatKernel(vertices, faces, workers=1), HeatKernel(vertices, faces,
+                                                                            workers=1)
+        expected = fresh.work("chebyshev", [then])
+        kernel.work("chebyshev", [first])
+        kernel.block(np.arange(0, 14400, 97), [first])
+        again = kernel.work("chebyshev", [then])
+        assert {w.local_bound for w in again} == {then == 1.0}
+        assert [w.local_bound for w in again] == [w.local_bound for w in expected]
+        middle = len(again) // 2
+        np.testing.assert_array_equal(patch_block(kernel, again[middle]).values,
+                                      patch_block(fresh, expected[middle]).values)

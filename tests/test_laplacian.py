@@ -166,7 +166,7 @@ def test_local_triangulations_are_scipys_delaunay(stepped_cloud, first, monkeypa
     their neighbours on one side), the triangles found for all points at once are those of
     Qhull's triangulation one point at a time, also when few points are tried first (5: most
     points' triangulations are then found again from all 30)."""
-    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    module = importlib.import_module("pymeshlab_filters.engine.cloud")
     monkeypatch.setattr(module, "CLOUD_HULL_FIRST", first)
     rng = np.random.default_rng(11)
     u, v = rng.uniform(0, 1, (2, 3000))
@@ -227,7 +227,7 @@ def test_a_clouds_cotan_laplacian_is_its_triangles_stacked_over_three(stepped_cl
 def test_cloud_triangles_are_the_same_on_threads_and_cover_every_point(stepped_cloud):
     from scipy.spatial import cKDTree
 
-    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    module = importlib.import_module("pymeshlab_filters.engine.cloud")
     faces, counts = module.cloud_triangles(stepped_cloud, workers=1)
     again, again_counts = module.cloud_triangles(stepped_cloud, workers=2)
     assert np.array_equal(faces, again) and np.array_equal(counts, again_counts)
@@ -358,7 +358,7 @@ def test_flips_that_do_not_end_are_left_to_robust_laplacian(monkeypatch):
 
 def test_without_caps_drops_the_flat_triangles_a_point_can_do_without():
     """Caps are triangles with an angle over 150°; one goes unless a corner has no other."""
-    module = importlib.import_module("pymeshlab_filters.engine.laplacian")
+    module = importlib.import_module("pymeshlab_filters.engine.cloud")
     points = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0],    # a square's corners
                        [0.5, 1.1, 0],                                   # a cap on its top
                        [1.5, 0.5, 0], [1.9, 0.85, 0],                   # a cap with point 6

@@ -177,3 +177,26 @@ def stiffness_from_weights(rows: NDArray[np.int64], cols: NDArray[np.int64],
     w = w + w.T
     degree = np.asarray(w.sum(axis=1)).ravel()
     return (sp.diags(degree) - w).tocsr()
+
+def corner_cotangents(
+    vertices: NDArray[np.float64], faces: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """Cotangent of each triangle's angle at each corner.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (F, 3) int, non-degenerate
+
+    Returns
+    -------
+    cot : (F, 3) float, ``cot[f, c]`` is the cotangent at corner ``c`` of face ``f``, the angle
+        opposite the edge between the two other corners.
+    """
+    cot = np.empty(faces.shape, dtype=np.float64)
+    for corner in range(3):
+        apex = vertices[faces[:, corner]]
+        u = vertices[faces[:, (corner + 1) % 3]] - apex
+        v = vertices[faces[:, (corner + 2) % 3]] - apex
+        cot[:, corner] = np.einsum("ij,ij->i", u, v) / np.linalg.norm(np.cross(u, v), axis=1)
+    return cot
