@@ -31,7 +31,7 @@ import pymeshlab
 from mahf.params import RunParams
 from pymeshlab_filters import preprocess
 from pymeshlab_filters.filters import compute_scalar_by_mahf_per_vertex
-from pymeshlab_filters.pipeline import estimate
+from pymeshlab_filters.plan import estimate
 name, signal, t, k = json.loads(sys.argv[1])
 ms = pymeshlab.MeshSet()
 ms.load_new_mesh(str(Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / name))

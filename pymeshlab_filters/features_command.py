@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mahf.choices import FEATURE_T
+
 from .outputs import (
     Parser,
     UsageError,
@@ -37,7 +39,7 @@ def features_command(argv: list[str]) -> int:
                                           "<name>_features.ply in the working directory)")
     p.add_argument("--lines", help="feature lines .ply (edges) or .obj (l lines); default "
                                    "the output's name with _lines.ply")
-    p.add_argument("--t", type=float, nargs="+", default=[1.0], metavar="T",
+    p.add_argument("--t", type=float, nargs="+", default=[FEATURE_T], metavar="T",
                    help="scales in mean edge lengths squared (default 1)")
     p.add_argument("--min-length", type=float, default=None, metavar="SPACINGS",
                    help="drop lines shorter than this many point spacings (default 4)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,10 +44,32 @@ def mesh_arrays(mesh: pymeshlab.Mesh) -> tuple[NDArray, NDArray | None, NDArray]
     return vertices, faces, tangent_normals(mesh)
 
 
-def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
-                   faces: NDArray | None) -> tuple[NDArray[np.float64], float, float]:
-    """Heat times in the mesh's units, the length ``h`` used for ``"edge"`` and the mean edge
-    length.
+@dataclass(frozen=True)
+class Scales:
+    """A run's heat times, converted once.
+
+    Attributes
+    ----------
+    given : (T,) float, ``t`` as given (it names the attributes: ``mahf_r2_t10``)
+    absolute : (T,) float, in the mesh's units²
+    h : float, the length ``t_unit="edge"`` squares; mean_edge : float, the mean edge length
+    """
+
+    given: NDArray[np.float64]
+    absolute: NDArray[np.float64]
+    h: float
+    mean_edge: float
+
+    def figures(self) -> dict[str, Any]:
+        """``t``, ``sigma = sqrt(2 t)``, ``t_edge = t / h²``, ``h`` and ``mean_edge_length``."""
+        return {"t": self.absolute.tolist(), "sigma": np.sqrt(2 * self.absolute).tolist(),
+                "t_edge": (self.absolute / self.h**2).tolist(), "h": self.h,
+                "mean_edge_length": self.mean_edge}
+
+
+def scales_of(t: float | Sequence[float], t_unit: str, vertices: NDArray,
+              faces: NDArray | None) -> Scales:
+    """The heat times in the mesh's units, with ``h`` and the mean edge length.
 
     ``t_unit="edge"``: ``t`` is in units of ``h²`` (the paper's 5, 10, 30 mean the same on any
     mesh): the mean edge length, or on a mesh of long edges its vertices' spacing
@@ -56,7 +79,7 @@ def absolute_times(t: float | Sequence[float], t_unit: str, vertices: NDArray,
         raise ValueError(f"t_unit must be one of {', '.join(T_UNITS)}; got {t_unit!r}")
     times = engine.as_times(t)
     h, edge = engine.length_scales(vertices, faces)
-    return (times * h**2 if t_unit == "edge" else times), h, edge
+    return Scales(times, times * h**2 if t_unit == "edge" else times, h, edge)
 
 
 def _label(t: float) -> str:
@@ -185,20 +208,37 @@ def compute_scalar_by_mahf_per_vertex(
     workers = _executor(workers, scheduler)
     if signal not in SIGNALS and not signal.isidentifier():
         raise ValueError(f"unknown signal {signal!r}")
+    vertices, faces, _ = mesh_arrays(ms.current_mesh())
+    scales = scales_of(t, t_unit, vertices, faces)
+    k = engine.check_order(k)
+    signals = _signals_for(ms.current_mesh(), signal)   # a signal's errors first
+    _check_kernel(kernel, len(vertices), tol=tol, method=method)
+    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
+                                         tol=tol, workers=workers)
+    return apply_mahf(ms, scales, kernel, signal=signal, k=k, beta=beta, variant=variant,
+                      centered=centered, prefix=prefix, progress=progress, started=started,
+                      signals=signals)
+
+
+def apply_mahf(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKernel, *,
+               signal: str, k: int, beta: float, variant: str, centered: bool,
+               prefix: str = "mahf", progress: Progress | None = None,
+               started: float | None = None, signals: dict[str, NDArray] | None = None
+               ) -> dict[str, Any]:
+    """:func:`compute_scalar_by_mahf_per_vertex` on resolved scales and kernel (a run's
+    :class:`~pymeshlab_filters.plan.Plan` has both); writes and returns the same.
+    ``signals``: the mesh's signals, where already read (name -> (N,) or (N, C))."""
+    started = time.perf_counter() if started is None else started
     mesh = ms.current_mesh()
     vertices, faces, normals = mesh_arrays(mesh)
-    times, h, edge = absolute_times(t, t_unit, vertices, faces)
-    k = engine.check_order(k)
-    signals = _signals_for(mesh, signal)
-    _check_kernel(kernel, len(vertices), tol=tol, method=method)
-    solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method,
-                               workers=workers, kernel=kernel)
+    times = scales.absolute
+    signals = signals or _signals_for(mesh, signal)
+    solver = engine.MahfSolver(vertices, faces, normals, kernel=kernel)
     responses = solver.responses(signals, times, k, variant=variant, centered=centered,
                                  progress=progress)
-    user_times = engine.as_times(t)
     attributes: dict[str, NDArray] = {}
     quality = None
-    for t_abs, t_user in zip(times, user_times, strict=True):
+    for t_abs, t_user in zip(times, scales.given, strict=True):
         suffix = _label(float(t_user))
         parts = {name: responses[name, float(t_abs), k] for name in signals}
         r2 = sum((beta if (signal == "fusion" and name == "normals") else 1.0)
@@ -223,11 +263,9 @@ def compute_scalar_by_mahf_per_vertex(
     _write_attributes(ms, attributes, quality)
     return {
         "filter": "mahf", "signal": signal, "k": k, "variant": variant, "centered": centered,
-        "t": times.tolist(), "sigma": np.sqrt(2 * times).tolist(),
-        "t_edge": (times / h**2).tolist(), "h": h,
-        "mean_edge_length": edge,
+        **scales.figures(),
         "mean_support": responses.mean_support,
-        "method": responses.method, "laplacian": solver.kernel.kind,
+        "method": responses.method, "laplacian": kernel.kind,
         "vertices": len(vertices), "seconds": time.perf_counter() - started,
         "attributes": sorted(attributes),
     }
@@ -248,21 +286,33 @@ def compute_scalar_by_mhw_per_vertex(
     """
     started = time.perf_counter()
     prefix = _check_common(beta, prefix, attribute)
-    mesh = ms.current_mesh()
-    vertices, faces, _ = mesh_arrays(mesh)
-    times, h, edge = absolute_times(t, t_unit, vertices, faces)
-    signals = _signals_for(mesh, signal)
+    vertices, faces, _ = mesh_arrays(ms.current_mesh())
+    scales = scales_of(t, t_unit, vertices, faces)
+    signals = _signals_for(ms.current_mesh(), signal)
     _check_kernel(kernel, len(vertices))
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
+    return apply_mhw(ms, scales, kernel, signal=signal, beta=beta, prefix=prefix,
+                     progress=progress, started=started, signals=signals)
+
+
+def apply_mhw(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKernel, *,
+              signal: str, beta: float, prefix: str = "mhw", progress: Progress | None = None,
+              started: float | None = None, signals: dict[str, NDArray] | None = None
+              ) -> dict[str, Any]:
+    """:func:`compute_scalar_by_mhw_per_vertex` on resolved scales and kernel."""
+    started = time.perf_counter() if started is None else started
+    mesh = ms.current_mesh()
+    n = mesh.vertex_number()
+    signals = signals or _signals_for(mesh, signal)
     attributes: dict[str, NDArray] = {}
     quality = None
-    per_signal = {name: kernel.mexican_hat(value, times, progress=progress)
+    per_signal = {name: kernel.mexican_hat(value, scales.absolute, progress=progress)
                   for name, value in signals.items()}
-    for s, t_user in enumerate(engine.as_times(t)):
+    for s, t_user in enumerate(scales.given):
         suffix = _label(float(t_user))
-        w2 = np.zeros(len(vertices))
+        w2 = np.zeros(n)
         for name, values in per_signal.items():
-            columns = values[s].reshape(len(vertices), -1)
+            columns = values[s].reshape(n, -1)
             weight = beta if (signal == "fusion" and name == "normals") else 1.0
             w2 += weight * (columns**2).sum(axis=1)
             channels = "xyz" if name == "normals" else [""]
@@ -274,10 +324,8 @@ def compute_scalar_by_mhw_per_vertex(
     assert quality is not None
     _write_attributes(ms, attributes, quality)
     return {
-        "filter": "mhw", "signal": signal, "t": times.tolist(),
-        "sigma": np.sqrt(2 * times).tolist(), "t_edge": (times / h**2).tolist(),
-        "h": h, "mean_edge_length": edge,
-        "laplacian": kernel.kind, "vertices": len(vertices),
+        "filter": "mhw", "signal": signal, **scales.figures(),
+        "laplacian": kernel.kind, "vertices": n,
         "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
     }
 
@@ -330,12 +378,30 @@ def compute_selection_by_mahf_features_per_vertex(
     started = time.perf_counter()
     prefix = _check_common(0.0, prefix, None)
     workers = _executor(workers, scheduler)
+    if creases not in CREASES:
+        raise ValueError(f"creases must be one of {', '.join(CREASES)}; got {creases!r}")
+    vertices, faces, _ = mesh_arrays(ms.current_mesh())
+    scales = scales_of(t, t_unit, vertices, faces)
+    vertex_signal(ms.current_mesh(), "normals")   # no normal: said before the set-up
+    _check_kernel(kernel, len(vertices), tol=tol, method=method)
+    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
+                                         tol=tol, workers=workers)
+    return apply_features(ms, scales, kernel, prefix=prefix, colors=colors,
+                          min_length=min_length, progress=progress, creases=creases,
+                          started=started)
+
+
+def apply_features(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKernel, *,
+                   prefix: str = "mahf", colors: bool = False, min_length: float = MIN_LENGTH,
+                   progress: Progress | None = None, creases: str = "auto",
+                   started: float | None = None) -> dict[str, Any]:
+    """:func:`compute_selection_by_mahf_features_per_vertex` on resolved scales and
+    kernel."""
+    started = time.perf_counter() if started is None else started
     mesh = ms.current_mesh()
     vertices, faces, normals = mesh_arrays(mesh)
-    times, h, edge = absolute_times(t, t_unit, vertices, faces)
-    _check_kernel(kernel, len(vertices), tol=tol, method=method)
-    solver = engine.MahfSolver(vertices, faces, normals, kind=laplacian, tol=tol, method=method,
-                               workers=workers, kernel=kernel)
+    times = scales.absolute
+    solver = engine.MahfSolver(vertices, faces, normals, kernel=kernel)
     signal = vertex_signal(mesh, "normals")
     responses = solver.responses({"normals": signal}, times, 1, centered=True,
                                  progress=progress)
@@ -343,8 +409,6 @@ def compute_selection_by_mahf_features_per_vertex(
                    for t_abs in times])
     directions = np.array([engine.direction(responses["normals", float(t_abs), 1], solver.e1,
                                             solver.e2, 1) for t_abs in times])
-    if creases not in CREASES:
-        raise ValueError(f"creases must be one of {', '.join(CREASES)}; got {creases!r}")
     found = sharp_features(vertices, r2, directions, normals=signal, min_length=min_length)
     decided = "response"
     if faces is not None and creases != "response":
@@ -365,10 +429,9 @@ def compute_selection_by_mahf_features_per_vertex(
         rgb = np.where(found.label[:, None], [[0.85, 0.1, 0.1]], [[0.8, 0.8, 0.8]])
         set_vertex_colors(ms, rgb)
     return {
-        "filter": "features", "t": times.tolist(), "t_edge": (times / h**2).tolist(),
-        "h": h,
-        "mean_edge_length": edge,
-        "laplacian": solver.kernel.kind, "vertices": len(vertices),
+        "filter": "features", "t": times.tolist(), "t_edge": (times / scales.h**2).tolist(),
+        "h": scales.h, "mean_edge_length": scales.mean_edge, "laplacian": kernel.kind,
+        "vertices": len(vertices),
         "features": int(found.label.sum()), "ridge": int(found.ridge.sum()),
         "decided_by": decided,
         "corners": int(found.corner.sum()),

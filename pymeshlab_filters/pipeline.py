@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import inspect
 import threading
 import time
 import warnings
@@ -16,18 +15,16 @@ from typing import Any
 import numpy as np
 import pymeshlab
 
+from mahf.choices import FEATURE_T
 from mahf.params import RunParams
+from mahf.results import RunResult
 
-from . import engine
 from .colors import has_colors
-from .engine.parallel import Workers, worker_count
-from .filters import (
-    compute_scalar_by_mahf_per_vertex,
-    compute_scalar_by_mhw_per_vertex,
-    compute_selection_by_mahf_features_per_vertex,
-)
+from .engine.parallel import Workers
+from .filters import Scales, apply_features, apply_mahf, apply_mhw
 from .io import PLACEHOLDER, load_mesh
 from .notes import LoadWarning, TextureWarning
+from .plan import Estimate, Plan, cpu_share, resolve
 from .preprocess import preprocess
 from .results import save_lines, save_result
 
@@ -64,133 +61,6 @@ WIDE_KERNEL = 0.5
 
 
 Stage = Callable[[str, float], None]
-# Seconds, on one core of this project's machines, per kernel entry and Chebyshev step
-# (chebyshev), per kernel entry and time (rational: its LUs), and per kernel entry, time,
-# order and signal channel (the harmonic products); then the set-up per vertex. Fitted on
-# the bundled meshes with ``python benchmarks/estimate.py`` (the README shows the table).
-SECONDS_PER_STEP = 4.3e-9
-SECONDS_PER_RATIONAL = 1.8e-6
-SECONDS_PER_PRODUCT = 1.2e-9
-# per operator entry, diffused column and Chebyshev step (one process: sparse products)
-SECONDS_PER_DIFFUSION = 8e-10
-# set-up (Laplacian, spectral bound, frames, tree), mostly serial; the whole-signal
-# diffusions need the Laplacian and the bound only, and on a mesh whose operator is
-# intrinsic Delaunay, that Laplacian after the cotangent one (fitted on the Laguerre
-# columns of ``python benchmarks/poor.py``)
-SECONDS_PER_VERTEX = 3.6e-5
-DIFFUSION_SETUP_PER_VERTEX = 5e-6
-ROBUST_SETUP_PER_VERTEX = 5e-6
-# a point cloud's local Delaunay triangulations, per point (the 70k density-stepped cloud's
-# on two threads: 0.45-0.56 s); and robust-laplacian's Laplacian of their triangles, three
-# times a mesh's (each triangle in three triangulations: the face scan's 85k vertices as a
-# cloud 1.4 s)
-CLOUD_SETUP_PER_POINT = 7e-6
-CLOUD_ROBUST_PER_POINT = 1.6e-5
-
-
-# below this share of a core the estimate says the machine is loaded; the share is measured
-# only over set-ups this long (shorter ones are too noisy to tell)
-LOADED_SHARE = 0.8
-SHARE_MIN_SECONDS = 0.3
-MIN_SHARE = 0.02
-
-
-def cpu_share(cpu_seconds: float, wall_seconds: float) -> float:
-    """The share of a core a single-threaded stretch of work got: its CPU time over its wall
-    time, in ``[MIN_SHARE, 1]``; 1 for stretches under :data:`SHARE_MIN_SECONDS`."""
-    if wall_seconds < SHARE_MIN_SECONDS:
-        return 1.0
-    return float(min(1.0, max(MIN_SHARE, cpu_seconds / wall_seconds)))
-
-
-@dataclass
-class Estimate:
-    """What a run will cost, from the mesh's size, the kernel's support, its method and
-    Chebyshev degree, the times, orders and signal channels, before it runs."""
-
-    vertices: int
-    support: float
-    seconds: float
-    method: str = ""
-    degree: int = 0
-    # the fraction of the surface in the 2σ disc of the largest time (95% of the kernel)
-    coverage: float = 0.0
-    # the kernel set up to estimate, which the filter then uses
-    kernel: engine.HeatKernel | None = field(default=None, repr=False, compare=False)
-    # the length t_unit="edge" squares (engine.length_unit), and the mean edge length
-    h: float = 0.0
-    mean_edge: float = 0.0
-    # the share of a core this process got while it loaded and set up (CPU time over wall
-    # time): ``seconds`` is divided by it, so a loaded machine's estimate is a loaded one
-    cpu_share: float = 1.0
-
-    def describe(self) -> str:
-        loaded = f" (this process gets {100 * self.cpu_share:.0f}% of a core now)" \
-            if self.cpu_share < LOADED_SHARE else ""
-        if not self.support:
-            return f"{self.vertices} vertices by whole-signal diffusion: roughly " \
-                   f"{self.seconds:.0f} s{loaded}"
-        text = (f"about {self.support:.0f} kernel entries per vertex over {self.vertices} "
-                f"vertices ({self.method}): roughly {self.seconds:.0f} s{loaded}")
-        if self.seconds > 60:
-            text += "; the Laguerre variant or a smaller t is faster"
-        return text
-
-
-def _channels(mesh: pymeshlab.Mesh, signal: str, centered: bool) -> int:
-    count = {"normals": 3, "fusion": 4}.get(signal, 1)
-    return count + int(centered)
-
-
-def estimate(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = None
-             ) -> Estimate:
-    """What a run will cost, from the kernel's own set-up (Laplacian, merged nodes, spectral
-    bound), which the returned estimate keeps for the filter to use.
-
-    Kernel rows: the support cut at ``tol`` (the nodes within the kernel's support radius
-    at the mesh's mean density, per time), the method ``auto`` picks and its Chebyshev
-    degree; then the harmonic products per entry, time, order and channel. Whole-signal
-    diffusion (the Laguerre variant, MHW): the diffusion's degree times the operator's
-    entries times the diffused columns (monomials up to ``k`` times channels).
-    """
-    mesh = ms.current_mesh()
-    n = mesh.vertex_number()
-    workers = workers or engine.default_workers()
-    processes = worker_count(workers)
-    vertices = mesh.vertex_matrix()
-    faces = mesh.face_matrix() if mesh.face_number() else None
-    h, edge = engine.length_scales(vertices, faces)
-    scale = h**2 if params.t_unit == "edge" else 1.0
-    kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
-                               tol=params.tol, workers=workers)
-    times = np.asarray(params.t, dtype=float) * scale
-    channels = _channels(mesh, params.signal or "normals", params.centered)
-    area = float(kernel.node_mass.sum())
-    # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight
-    coverage = float(min(1.0, 8 * np.pi * times.max() * kernel.length_scale / max(area, 1e-300)))
-    cloud = CLOUD_SETUP_PER_POINT * n if faces is None else 0.0
-    if params.filter == "mhw" or params.variant == "laguerre":
-        order = 0 if params.filter == "mhw" else params.k
-        fields = (order + 1) * (order + 2) * (order + 3) // 6
-        steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
-        robust = 0.0 if kernel.kind != "robust" else \
-            (ROBUST_SETUP_PER_VERTEX if faces is not None else CLOUD_ROBUST_PER_POINT) * n
-        seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
-            + DIFFUSION_SETUP_PER_VERTEX * n + robust + cloud
-        return Estimate(n, 0.0, seconds, "diffusion", steps, coverage, kernel, h, edge)
-    radius2 = np.array([kernel.support_radius(float(t)) ** 2 for t in times])
-    supports = np.minimum(float(n), np.pi * radius2 * n / max(area, 1e-300))
-    degree = kernel.degree(times)
-    method = kernel.choose_method(times)
-    entries = n * float(supports.max())
-    if method == "rational":
-        rows = SECONDS_PER_RATIONAL * entries * len(times)
-    else:
-        rows = SECONDS_PER_STEP * entries * degree * (1 + 0.3 * (len(times) - 1))
-    products = SECONDS_PER_PRODUCT * n * float(supports.sum()) * channels * (1 + params.k)
-    seconds = (rows + products) / processes + SECONDS_PER_VERTEX * n + cloud
-    return Estimate(n, float(supports.max()), seconds, method, degree, coverage, kernel, h,
-                    edge)
 
 
 @dataclass
@@ -201,13 +71,18 @@ class Prepared:
     ms: pymeshlab.MeshSet
     cleaning: list[dict[str, Any]]
     signal: str
-    cost: Estimate
+    plan: Plan
     # what the user should know: the texture warnings, then a wide kernel
     notes: list[str]
     # the reasons of the texture warnings ("texture 'x.jpg' (named by m.mtl) is not beside …")
     textures: list[str]
     # each note's warning class (LoadWarning or TextureWarning from reading, else MahfWarning)
     kinds: list[type[Warning]] = field(default_factory=list)
+
+    @property
+    def cost(self) -> Estimate:
+        """The plan's estimate."""
+        return self.plan.cost
 
 
 @contextlib.contextmanager
@@ -253,10 +128,11 @@ def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = 
         cleaning = preprocess(ms, min_component_faces=params.min_component_faces,
                               repair_non_manifold=params.repair_non_manifold)
     signal = params.signal or default_signal(ms.current_mesh())
-    cost = estimate(ms, params.model_copy(update={"signal": signal}), workers=workers)
+    plan = resolve(ms, params.model_copy(update={"signal": signal}), workers=workers)
     # a loaded machine: the set-up got this share of a core, and so will the filter
     share = cpu_share(time.process_time() - cpu_started, time.perf_counter() - wall_started)
-    cost = dataclasses.replace(cost, seconds=cost.seconds / share, cpu_share=share)
+    cost = dataclasses.replace(plan.cost, seconds=plan.cost.seconds / share, cpu_share=share)
+    plan = dataclasses.replace(plan, cost=cost)
     notes = [str(message) for message in found]
     if params.t_unit == "edge" and cost.h < cost.mean_edge:
         notes.append(f"long edges: the mean edge ({cost.mean_edge:.4g}) is "
@@ -278,7 +154,7 @@ def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = 
                      "variation; a smaller t is local")
     kinds = [type(message) for message in found]
     kinds += [MahfWarning] * (len(notes) - len(kinds))
-    return Prepared(ms, cleaning, signal, cost, notes,
+    return Prepared(ms, cleaning, signal, plan, notes,
                     [message.reason for message in found if isinstance(message, TextureWarning)],
                     kinds)
 
@@ -286,62 +162,65 @@ def prepare(input_path: str | Path, params: RunParams, *, stage: Stage | None = 
 def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         stage: Stage | None = None, budget: Callable[[Estimate], None] | None = None,
         workers: Workers = None, checked: bool = False
-        ) -> tuple[pymeshlab.MeshSet, dict[str, Any]]:
-    """Load, clean, compute normals, filter and save; returns the MeshSet and the figures.
+        ) -> tuple[pymeshlab.MeshSet, RunResult]:
+    """Load, clean, compute normals, filter and save; returns the MeshSet and the result.
 
     ``stage(name, fraction)`` is told the progress: a stage name from :data:`STAGES` and the
     fraction of it done. ``budget(estimate)`` is shown the :class:`Estimate` before the
     filter runs, and may refuse it by raising. ``workers``: processes, or a Dask cluster's
     ``distributed.Client``, for the kernel's patches (default: the cores this process may
-    use).
+    use). The run's :class:`~pymeshlab_filters.plan.Plan` is resolved once, in
+    :func:`prepare`, and its kernel serves the features and the filter.
     """
     report = stage or (lambda name, fraction: None)
     started = time.perf_counter()
     ready = prepare(input_path, params, stage=report, workers=workers, checked=checked)
-    ms, cost, signal, notes, textures = (ready.ms, ready.cost, ready.signal, ready.notes,
+    ms, plan, signal, notes, textures = (ready.ms, ready.plan, ready.signal, ready.notes,
                                          ready.textures)
     for note, kind in zip(notes, ready.kinds, strict=True):
         # the note is the warning's whole text already (a TextureWarning adds no consequence)
         warnings.warn(kind(note, "") if issubclass(kind, TextureWarning) else kind(note),
                       stacklevel=2)
     if budget is not None:
-        budget(cost)
+        budget(plan.cost)
     found = None
     if params.features:  # first: the filter after it sets the quality to its R²
-        found = compute_selection_by_mahf_features_per_vertex(
-            ms, laplacian=params.laplacian, method=params.method, tol=params.tol,
-            workers=workers, kernel=cost.kernel)
+        scales = plan.scales
+        found = apply_features(ms, Scales(np.array([FEATURE_T]), FEATURE_T * scales.h**2 *
+                                          np.ones(1), scales.h, scales.mean_edge), plan.kernel)
     report("filter", 0.0)
-    function = compute_scalar_by_mhw_per_vertex if params.filter == "mhw" else \
-        compute_scalar_by_mahf_per_vertex
-    accepted = inspect.signature(function).parameters
-    # every parameter the filter takes, by the name it has in RunParams
-    keywords = {name: value for name, value in params.model_dump().items() if name in accepted}
-    keywords.update(signal=signal, progress=lambda done, total: report("filter", done / total))
-    if "workers" in accepted:
-        keywords["workers"] = workers
-    keywords["kernel"] = cost.kernel  # set up once, for the estimate
+
+    def progress(done: int, total: int) -> None:
+        report("filter", done / total)
+
     try:
-        figures = function(ms, **keywords)
+        if params.filter == "mhw":
+            figures = apply_mhw(ms, plan.scales, plan.kernel, signal=signal, beta=params.beta,
+                                progress=progress)
+        else:
+            figures = apply_mahf(ms, plan.scales, plan.kernel, signal=signal, k=params.k,
+                                 beta=params.beta, variant=params.variant,
+                                 centered=params.centered, progress=progress)
     except ValueError:
         if textures and signal in ("luminance", "fusion"):  # say why there is no texture
             raise ValueError(f"signal {signal!r} needs the mesh's texture: {textures[0]}"
                              ) from None
         raise
     report("save", 0.0)
+    extra: dict[str, Any] = {}
     if found is not None:
         figures["attributes"] = sorted([*figures["attributes"], *found["attributes"]])
         lines = lines_path(output_path)
         save_lines(lines, ms.current_mesh().vertex_matrix(), found["lines"])
-        figures.update(features=found["features"], feature_lines=len(found["lines"]),
-                       lines_file=lines.name, lines=found["lines"])
+        extra = {"features": found["features"], "feature_lines": len(found["lines"]),
+                 "lines_file": lines.name, "lines": found["lines"],
+                 "decided_by": found["decided_by"]}
     save_result(ms, output_path, figures["attributes"], colors=params.colors)
     report("save", 1.0)
-    figures["cleaning"] = ready.cleaning
-    figures["estimate"] = {"support": cost.support, "seconds": cost.seconds,
-                           "cpu_share": cost.cpu_share}
-    figures["faces"] = ms.current_mesh().face_number()
-    figures["warnings"] = notes
-    figures["textures"] = [name for name in ms.current_mesh().textures() if name != PLACEHOLDER]
-    figures["total_seconds"] = time.perf_counter() - started
-    return ms, figures
+    cost = plan.cost
+    return ms, RunResult(
+        **figures, **extra, cleaning=ready.cleaning,
+        estimate={"support": cost.support, "seconds": cost.seconds, "cpu_share": cost.cpu_share},
+        faces=ms.current_mesh().face_number(), warnings=notes,
+        textures=[name for name in ms.current_mesh().textures() if name != PLACEHOLDER],
+        total_seconds=time.perf_counter() - started)

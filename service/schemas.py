@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from mahf.results import RunResult
 
 JobState = Literal["queued", "running", "done", "failed", "cancelled"]
 
@@ -25,7 +27,7 @@ class JobStatus(BaseModel):
     created: str
     updated: str
     attempts: int = 0
-    figures: dict[str, Any] | None = None
+    figures: RunResult | None = Field(None, description="the run's figures, once done")
     error: str | None = None
     result: str | None = Field(None, description="URL of the result once done (relative to "
                                                  "the service unless MAHF_PUBLIC_URL is set)")

@@ -219,15 +219,15 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
         else:
             # the PLY is the result of record (the page views it); another format beside it
             ply = work / "result.ply"
-            ms, figures = run(source, ply, options, stage=progress, budget=budget,
+            ms, outcome = run(source, ply, options, stage=progress, budget=budget,
                               workers=workers, checked=True)
-            figures.pop("lines", None)   # in the lines file (result?format=lines)
+            figures = outcome.report()   # the lines are in the lines file (?format=lines)
             result = ply
             if output_format == "obj":
                 # the OBJ with its MTL and texture is written into a folder to zip
                 folder_obj = work / "obj"
                 folder_obj.mkdir(exist_ok=True)
-                save_result(ms, folder_obj / f"{source.stem}_mahf.obj", figures)
+                save_result(ms, folder_obj / f"{source.stem}_mahf.obj", outcome.attributes)
                 result = work / "result.zip"
                 with zipfile.ZipFile(result, "w", zipfile.ZIP_DEFLATED) as archive:
                     for item in sorted(folder_obj.iterdir()):
@@ -237,7 +237,7 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
                                       f"{source.stem}_mahf_lines.ply")
                 shutil.rmtree(folder_obj)
             elif output_format == "glb":
-                result = save_result(ms, work / "result.glb", figures)
+                result = save_result(ms, work / "result.glb", outcome.attributes)
             status = {"ok": True, "figures": figures, "result": result.name}
     except MemoryError:
         status = {"ok": False, "status": 422,

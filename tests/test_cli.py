@@ -190,7 +190,7 @@ def test_stopping_the_command_leaves_no_workers(tmp_path, how):
 
 
 def test_progress_is_a_line_every_few_seconds_without_a_terminal(capsys):
-    from pymeshlab_filters.cli import ProgressBar
+    from pymeshlab_filters.cli_options import ProgressBar
 
     progress = ProgressBar(True, terminal=False)
     progress.LINE_SECONDS = 0.0

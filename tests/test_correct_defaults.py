@@ -351,7 +351,7 @@ def test_the_estimate_is_said_again_when_the_run_falls_behind(capsys):
     """During the filter, its projection from the fraction done is compared with the
     estimate: past 1.5 times, after a fifth and 5 s, the new figure is said (once per such
     step), on a clock that runs as a loaded machine's would."""
-    from pymeshlab_filters.cli import ProgressBar
+    from pymeshlab_filters.cli_options import ProgressBar
 
     now = [100.0]
     bar = ProgressBar(True, terminal=False, clock=lambda: now[0])

@@ -210,7 +210,7 @@ def test_the_filter_is_a_meshset_method():
 
 
 def test_a_run_with_features_keeps_r2_as_quality_and_writes_the_lines(tmp_path, monkeypatch):
-    import pymeshlab_filters.engine.heat as heat
+    import pymeshlab_filters.engine.operators as heat
     from mahf.params import RunParams
     from pymeshlab_filters.pipeline import run
 
@@ -224,10 +224,10 @@ def test_a_run_with_features_keeps_r2_as_quality_and_writes_the_lines(tmp_path, 
     assert built == ["cotan"]   # the features use the run's kernel
     vertex = PlyData.read(str(tmp_path / "box_mahf.ply"))["vertex"]
     np.testing.assert_array_equal(vertex["quality"], vertex["mahf_r2_t3"])
-    assert int(np.asarray(vertex["mahf_feature"]).sum()) == figures["features"] > 100
-    assert figures["lines_file"] == "box_mahf_lines.ply"
+    assert int(np.asarray(vertex["mahf_feature"]).sum()) == figures.features > 100
+    assert figures.lines_file == "box_mahf_lines.ply"
     edges = PlyData.read(str(tmp_path / "box_mahf_lines.ply"))["edge"]
-    assert edges.count > 12 and figures["feature_lines"] >= 1
+    assert edges.count > 12 and figures.feature_lines >= 1
 
 
 def test_lines_behind_the_surface_are_hidden_in_pictures(tmp_path):

@@ -19,10 +19,12 @@ from test_meshlab import meshset, write_textured_grid
 
 import pymeshlab_filters
 from mahf.params import RunParams
+from mahf.results import RunResult
 from pymeshlab_filters.attributes import has_vertex_attribute
-from pymeshlab_filters.cli import main, title_of
+from pymeshlab_filters.cli import main
 from pymeshlab_filters.clouds import read_points
 from pymeshlab_filters.engine import mean_edge_length
+from pymeshlab_filters.filter_command import title_of
 from pymeshlab_filters.io import load_mesh
 from pymeshlab_filters.pipeline import run
 from pymeshlab_filters.render import bar_label, render, view_matrix
@@ -222,7 +224,7 @@ def test_stl_and_off_give_the_obj_result(tmp_path, suffix):
     params = RunParams(t=[3.0])
     _, reference = run(write_sphere(tmp_path, ".obj"), tmp_path / "a.ply", params)
     _, figures = run(write_sphere(tmp_path, suffix), tmp_path / "b.ply", params)
-    assert figures["vertices"] == reference["vertices"] == 642
+    assert figures.vertices == reference.vertices == 642
     a, b = (PlyData.read(str(tmp_path / name))["vertex"] for name in ("a.ply", "b.ply"))
     xyz = lambda v: np.stack([v["x"], v["y"], v["z"]], axis=1)  # noqa: E731
     _, match = cKDTree(xyz(a)).query(xyz(b))  # STL merges corners in its own order
@@ -240,9 +242,9 @@ def test_xyz_with_and_without_normals(tmp_path, rng):
     np.savetxt(tmp_path / "bare.xyz", points)
     np.savetxt(tmp_path / "normals.xyz", np.hstack([points, normals]), delimiter=",")
     _, bare = run(tmp_path / "bare.xyz", tmp_path / "bare.ply", RunParams(t=[3.0]))
-    assert bare["cleaning"][-1]["step"] == "point cloud normals estimated (10 neighbours)"
+    assert bare.cleaning[-1].step == "point cloud normals estimated (10 neighbours)"
     _, given = run(tmp_path / "normals.xyz", tmp_path / "normals.ply", RunParams(t=[3.0]))
-    assert given["cleaning"][-1]["step"] == "point cloud normals from the file"
+    assert given.cleaning[-1].step == "point cloud normals from the file"
     vertex = PlyData.read(str(tmp_path / "normals.ply"))["vertex"]
     order = cKDTree(points).query(np.stack([vertex["x"], vertex["y"], vertex["z"]], 1))[1]
     np.testing.assert_allclose(np.stack([vertex["nx"], vertex["ny"], vertex["nz"]], 1),
@@ -262,7 +264,7 @@ def test_coloured_pts_cloud_keeps_its_colours_and_defaults_to_fusion(tmp_path, r
     np.testing.assert_array_equal(read.intensity, intensity)
     assert read.normals is None
     _, figures = run(path, tmp_path / "scan.ply", RunParams(t=[3.0]))
-    assert figures["signal"] == "fusion"
+    assert figures.signal == "fusion"
     vertex = PlyData.read(str(tmp_path / "scan.ply"))["vertex"]
     order = cKDTree(points).query(np.stack([vertex["x"], vertex["y"], vertex["z"]], 1))[1]
     np.testing.assert_array_equal(np.stack([vertex["red"], vertex["green"], vertex["blue"]], 1),
@@ -277,7 +279,7 @@ def test_coloured_pts_cloud_keeps_its_colours_and_defaults_to_fusion(tmp_path, r
     r2 = vertex["quality"]
     assert np.median(r2[np.abs(x) < 0.05]) > 20 * np.median(r2[np.abs(x) > 0.5])
     _, by_intensity = run(path, tmp_path / "i.ply", RunParams(signal="intensity", t=[3.0]))
-    assert by_intensity["signal"] == "intensity"
+    assert by_intensity.signal == "intensity"
 
 
 def test_six_columns_are_colours_when_they_are_not_unit_normals(tmp_path, rng):
@@ -349,12 +351,12 @@ def test_png_and_a_file_output_are_refused_for_a_batch(tmp_path, capsys):
 # -- pictures ------------------------------------------------------------------------------
 
 def test_the_title_says_scales_sigma_variant_and_centering():
-    figures = {"filter": "mahf", "signal": "normals", "k": 2, "sigma": [0.5, 0.75]}
+    figures = RunResult.model_construct(filter="mahf", signal="normals", k=2, sigma=[0.5, 0.75])
     params = RunParams(t=[5, 10], variant="laguerre", centered=True)
     assert title_of(Path("a/b.obj"), figures, params) == (
         "b.obj: MAHF R² of normals, k = 2, t = 5, 10 h² (σ = 0.5, 0.75), laguerre variant, "
         "centered")
-    mhw = {"filter": "mhw", "signal": "luminance", "sigma": [2.0]}
+    mhw = RunResult.model_construct(filter="mhw", signal="luminance", sigma=[2.0])
     assert title_of(Path("b.ply"), mhw, RunParams(t=[3], t_unit="absolute")) == (
         "b.ply: MHW w² of luminance, t = 3 (σ = 2)")
 

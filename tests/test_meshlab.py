@@ -143,11 +143,11 @@ def test_missing_texture_is_warned_at_load_and_named_by_the_run(tmp_path):
     # without a signal named, the run filters the normals (the texture is not there)
     with pytest.warns(TextureWarning):
         _ms, figures = run(path, tmp_path / "out.ply", Params())
-    assert figures["signal"] == "normals" and figures["warnings"][0] == warned
+    assert figures.signal == "normals" and figures.warnings[0] == warned
     # the 1 x 1 grid at t = 10 h² (h = 0.0569: sides 0.05 and diagonals): 8π t = 0.81
-    h = figures["mean_edge_length"]
+    h = figures.mean_edge_length
     assert 8 * np.pi * 10 * h**2 == pytest.approx(0.81, abs=0.01)
-    assert figures["warnings"][1].startswith("t = 10 h²: the kernel's 2σ disc covers about 81% "
+    assert figures.warnings[1].startswith("t = 10 h²: the kernel's 2σ disc covers about 81% "
                                              "of the surface")
     ms2 = meshset(*sphere_mesh(2))
     message = "signal 'luminance' needs a texture or vertex colours that vary"
@@ -175,7 +175,7 @@ def test_point_cloud_ply_end_to_end(tmp_path):
     source = tmp_path / "cloud.ply"
     PlyData([PlyElement.describe(element, "vertex")]).write(str(source))
     _ms, figures = run(source, tmp_path / "cloud_mahf.ply", Params(t=[4.0]))
-    assert figures["faces"] == 0 and figures["vertices"] == len(vertices)
+    assert figures.faces == 0 and figures.vertices == len(vertices)
     out = PlyData.read(str(tmp_path / "cloud_mahf.ply"))["vertex"]
     assert len(out["quality"]) == len(vertices)
     assert np.isfinite(out["quality"]).all() and out["quality"].max() > 0
@@ -248,7 +248,7 @@ def test_textured_ply_gives_the_same_luminance_as_the_obj(tmp_path):
 
 
 def test_the_estimate_counts_scales_orders_channels_and_the_method():
-    from pymeshlab_filters.pipeline import estimate
+    from pymeshlab_filters.plan import estimate
 
     ms = pymeshlab.MeshSet()
     ms.load_new_mesh(str(SAMPLES / "bunny.obj"))
@@ -299,7 +299,7 @@ def test_every_run_parameter_reaches_the_run():
 def test_a_run_sets_the_kernel_up_once(tmp_path, monkeypatch, params):
     """The estimate's kernel (Laplacian, merged nodes, bound) is the one the filter uses: the
     textured bunny resolves ``auto`` to robust, so one cotan and one robust Laplacian."""
-    import pymeshlab_filters.engine.heat as heat
+    import pymeshlab_filters.engine.operators as heat
 
     built: list[str] = []
     real = heat.laplacian
@@ -311,7 +311,7 @@ def test_a_run_sets_the_kernel_up_once(tmp_path, monkeypatch, params):
     monkeypatch.setattr(heat, "laplacian", counting)
     _, figures = run(SAMPLES / "bunny10k_textured.obj", tmp_path / "out.ply", params)
     assert built == ["cotan", "robust"]
-    assert figures["laplacian"] == "robust"
+    assert figures.laplacian == "robust"
     with pytest.raises(ValueError, match="kernel is set up for 5051 vertices, the mesh has 642"):
         ms = pymeshlab.MeshSet()
         ms.add_mesh(pymeshlab.Mesh(*sphere_mesh(3)))

@@ -163,10 +163,10 @@ def test_t_in_edge_units_means_the_same_scale_on_fans_and_on_the_grid(tmp_path):
     ms.save_current_mesh(str(tmp_path / "fans.ply"))
     with pytest.warns(MahfWarning, match="^long edges: "):
         _, figures = run(tmp_path / "fans.ply", tmp_path / "out.ply", RunParams(t=[10]))
-    assert figures["h"] == pytest.approx(spacing)
-    assert figures["t"][0] == pytest.approx(10 * spacing**2)
-    assert figures["warnings"][0].startswith(
-        f"long edges: the mean edge ({figures['mean_edge_length']:.4g}) is 3.4 times the "
+    assert figures.h == pytest.approx(spacing)
+    assert figures.t[0] == pytest.approx(10 * spacing**2)
+    assert figures.warnings[0].startswith(
+        f"long edges: the mean edge ({figures.mean_edge_length:.4g}) is 3.4 times the "
         f"vertices' spacing, so t is in units of the spacing, h = {spacing:.4g}")
 
 
