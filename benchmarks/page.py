@@ -11,17 +11,13 @@ for a few seconds and counts the frames drawn.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-from test_page import ARGS, CHROMIUM
-from test_service import free_port, start_service, stop_service
-
 from pymeshlab_filters.samples import SAMPLES
+from service.local import CHROMIUM, free_port, start_service, stop_service
+from service.local import CHROMIUM_ARGS as ARGS
 
 MESHES = {
     "bunny10k_textured.obj": ["bunny10k_textured.obj", "bunny10k_textured.mtl",

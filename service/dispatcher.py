@@ -22,7 +22,7 @@ import threading
 import time
 from typing import Any
 
-from .runner import Runner, outcome, process_start, stop_orphan
+from .runner import JobHandle, JobRunner, Runner, outcome, process_start, stop_orphan
 from .store import ACTIVE, JobStore
 from .worker import DISK_FULL_EXIT
 
@@ -32,16 +32,17 @@ log = logging.getLogger("mahf.service")
 class Dispatcher:
     """Starts queued jobs, watches running ones, expires old results.
 
-    Jobs run where ``jobs`` starts them: the ``runner``'s child processes by default, or a
-    :class:`~service.cluster.ClusterRunner`'s Dask tasks (the same interface: ``acquire``,
-    ``release``, ``start``, and a process-like handle).
+    Jobs run where ``jobs`` starts them (a :class:`~service.runner.JobRunner`): the
+    ``runner``'s child processes by default, or a :class:`~service.cluster.ClusterRunner`'s
+    Dask tasks.
     """
 
-    def __init__(self, store: JobStore, runner: Runner, jobs: Any = None) -> None:
+    def __init__(self, store: JobStore, runner: Runner, jobs: JobRunner | None = None
+                 ) -> None:
         self.store = store
         self.runner = runner
-        self.jobs = jobs if jobs is not None else runner
-        self.running: dict[str, tuple[Any, float]] = {}
+        self.jobs: JobRunner = jobs if jobs is not None else runner
+        self.running: dict[str, tuple[JobHandle, float]] = {}
         # job id -> (from states, to state, columns): changes the store refused, to retry
         self.unrecorded: dict[str, tuple[tuple[str, ...], str, dict[str, Any]]] = {}
         self.stop_event = threading.Event()

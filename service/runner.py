@@ -16,7 +16,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from .config import Settings
 from .worker import compute, process_start, read_status, service_process, usable_cores
@@ -43,6 +43,39 @@ def stop_orphan(pid: int | None, start: int | None) -> bool:
     return True
 
 
+class JobHandle(Protocol):
+    """A started computation, as the dispatcher watches it: a process, or a cluster task
+    (:class:`~service.cluster.ClusterJob`, whose ``pid`` is None)."""
+
+    pid: int | None
+    exitcode: int | None
+
+    def is_alive(self) -> bool: ...
+
+    def kill(self) -> None: ...
+
+    def join(self) -> None: ...
+
+
+class JobRunner(Protocol):
+    """Where jobs run: :class:`Runner` (child processes on this machine) or
+    :class:`~service.cluster.ClusterRunner` (tasks on a Dask cluster)."""
+
+    def acquire(self) -> bool:
+        """Take a free slot for a job, if there is one."""
+        ...
+
+    def release(self) -> None:
+        """Give back a job's slot."""
+        ...
+
+    def start(self, folder: Path, mesh: str, params: dict, output_format: str,
+              job_id: str | None = None, database: str | None = None,
+              max_seconds: float | None = None) -> JobHandle:
+        """Start the computation of the upload in ``folder``."""
+        ...
+
+
 @dataclass
 class Finished:
     """What a computation left: ok with figures and result file, or an error."""
@@ -65,7 +98,8 @@ def engine_workers(settings: Settings) -> int:
 
 
 class Runner:
-    """Starts computations in child processes, at most ``settings.workers`` at once."""
+    """Starts computations in child processes, at most ``settings.workers`` at once (a
+    :class:`JobRunner`)."""
 
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
@@ -82,7 +116,7 @@ class Runner:
 
     def start(self, folder: Path, mesh: str, params: dict, output_format: str,
               job_id: str | None = None, database: str | None = None,
-              max_seconds: float | None = None):
+              max_seconds: float | None = None) -> JobHandle:
         settings = self.settings
         process = self.context.Process(
             target=compute, daemon=False,

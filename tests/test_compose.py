@@ -15,7 +15,7 @@ import httpx
 import pytest
 import yaml
 from conftest import stop_processes
-from test_service import free_port, sphere_obj
+from helpers import free_port, sphere_obj
 
 pytestmark = pytest.mark.slow
 COMPOSE = Path(__file__).parents[1] / "docker" / "compose.yaml"

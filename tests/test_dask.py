@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 from conftest import load_sample, sphere_mesh, start_dask, stop_processes
+from helpers import free_port
 from plyfile import PlyData
-from test_service import free_port
 
 from pymeshlab_filters import engine
 from pymeshlab_filters.cli import main

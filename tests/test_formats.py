@@ -12,10 +12,10 @@ import numpy as np
 import pymeshlab
 import pytest
 from conftest import SAMPLES, sphere_mesh
+from helpers import meshset, write_textured_grid
 from PIL import Image
 from plyfile import PlyData
 from scipy.spatial import cKDTree
-from test_meshlab import meshset, write_textured_grid
 
 import pymeshlab_filters
 from mahf.params import RunParams

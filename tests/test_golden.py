@@ -4,10 +4,11 @@ behaviour passes this unchanged; one that changes a number must say why and rege
 
     python tests/test_golden.py --update
 
-Cases (one worker, so that no sum's order depends on a pool): the textured bunny through the
-pymeshlab filter (paper and Laguerre variants, fusion of normals and luminance, two scales),
-MHW, the engine on a sphere with an analytic signal, a point cloud of the bunny's vertices,
-and the sharp-feature labels of a box mesh and of the cloud.
+Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
+and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre
+variants, fusion of normals and luminance, two scales), MHW (fusion, two scales), the engine
+on a sphere with an analytic signal, a point cloud of the bunny's vertices (both variants and
+the sharp features), and the sharp-feature labels of a box mesh.
 """
 
 from __future__ import annotations
@@ -34,23 +35,27 @@ def _bunny() -> pymeshlab.MeshSet:
 
 def case_bunny_paper() -> dict[str, np.ndarray]:
     ms = _bunny()
-    ms.compute_scalar_by_mahf_per_vertex(signal="fusion", t=[5, 10], workers=1)
-    mesh = ms.current_mesh()
-    return {name: mesh.vertex_custom_scalar_attribute_array(name).copy()
-            for name in ("mahf_r2_t5", "mahf_r2_t10", "mahf_dir_x_t10")}
+    figures = ms.compute_scalar_by_mahf_per_vertex(signal="fusion", t=[5, 10], workers=1)
+    return {name: ms.current_mesh().vertex_custom_scalar_attribute_array(name).copy()
+            for name in figures["attributes"]} | {
+        "quality": ms.current_mesh().vertex_scalar_array().copy()}
 
 
 def case_bunny_laguerre() -> dict[str, np.ndarray]:
     ms = _bunny()
-    ms.compute_scalar_by_mahf_per_vertex(signal="normals", t=[10], k=2, variant="laguerre",
-                                         workers=1)
-    return {"r2": ms.current_mesh().vertex_scalar_array().copy()}
+    figures = ms.compute_scalar_by_mahf_per_vertex(signal="normals", t=[10], k=2,
+                                                   variant="laguerre", workers=1)
+    return {name: ms.current_mesh().vertex_custom_scalar_attribute_array(name).copy()
+            for name in figures["attributes"]} | {
+        "quality": ms.current_mesh().vertex_scalar_array().copy()}
 
 
 def case_bunny_mhw() -> dict[str, np.ndarray]:
     ms = _bunny()
-    ms.compute_scalar_by_mhw_per_vertex(signal="normals", t=[10])
-    return {"w2": ms.current_mesh().vertex_scalar_array().copy()}
+    figures = ms.compute_scalar_by_mhw_per_vertex(signal="fusion", t=[5, 10])
+    return {name: ms.current_mesh().vertex_custom_scalar_attribute_array(name).copy()
+            for name in figures["attributes"]} | {
+        "quality": ms.current_mesh().vertex_scalar_array().copy()}
 
 
 def case_engine_sphere() -> dict[str, np.ndarray]:
@@ -70,11 +75,15 @@ def case_cloud() -> dict[str, np.ndarray]:
     cloud = pymeshlab.MeshSet()
     cloud.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(),
                                   v_normals_matrix=mesh.vertex_normal_matrix()))
-    cloud.compute_scalar_by_mahf_per_vertex(signal="normals", t=[10], workers=1)
+    run = cloud.compute_scalar_by_mahf_per_vertex(signal="normals", t=[10], workers=1)
+    also = cloud.compute_scalar_by_mahf_per_vertex(signal="normals", t=[10], variant="laguerre",
+                                                   prefix="lag", workers=1)
     figures = cloud.compute_selection_by_mahf_features_per_vertex(workers=1)
-    return {"r2": cloud.current_mesh().vertex_custom_scalar_attribute_array("mahf_r2_t10").copy(),
-            "feature": cloud.current_mesh().vertex_selection_array().astype(float),
-            "lines": np.array([len(figures["lines"])], float)}
+    mesh = cloud.current_mesh()
+    names = run["attributes"] + also["attributes"] + figures["attributes"]
+    return {name: mesh.vertex_custom_scalar_attribute_array(name).copy() for name in names} | {
+        "feature": mesh.vertex_selection_array().astype(float),
+        "lines": np.array([len(figures["lines"])], float)}
 
 
 def case_box_features() -> dict[str, np.ndarray]:

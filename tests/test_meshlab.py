@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pymeshlab
 import pytest
 from conftest import SAMPLES, grid_mesh, load_sample, sphere_mesh
-from PIL import Image
+from helpers import meshset, write_textured_grid
 from plyfile import PlyData, PlyElement
 
 import pymeshlab_filters
@@ -20,33 +19,6 @@ from pymeshlab_filters.notes import TextureWarning
 from pymeshlab_filters.pipeline import run
 from pymeshlab_filters.results import save_result
 from pymeshlab_filters.signals import luminance
-
-
-def meshset(vertices, faces) -> pymeshlab.MeshSet:
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertices, faces))
-    pymeshlab_filters.preprocess(ms)
-    return ms
-
-
-def write_textured_grid(folder: Path, texture: str = "tex.png", write_texture: bool = True
-                        ) -> Path:
-    """A flat 21 x 21 grid whose UVs span the unit square, with an MTL and a texture that is
-    bright (230) in its top-left quadrant and dark (40) elsewhere."""
-    vertices, faces = grid_mesh(21, spacing=0.05, lattice="square")
-    uv = vertices[:, :2] / vertices[:, :2].max(axis=0)
-    if write_texture:
-        pixels = np.full((64, 64, 3), 40, np.uint8)
-        pixels[:32, :32] = 230  # image rows go down: top-left is u < 0.5, v > 0.5
-        Image.fromarray(pixels).save(folder / texture)
-    (folder / "grid.mtl").write_text(f"newmtl m\nKd 1 1 1\nmap_Kd {texture}\n")
-    lines = ["mtllib grid.mtl", "usemtl m"]
-    lines += [f"v {x} {y} {z}" for x, y, z in vertices]
-    lines += [f"vt {u} {v}" for u, v in uv]
-    lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in faces]
-    path = folder / "grid.obj"
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def test_filter_is_a_meshset_method_writing_quality_and_attributes():

@@ -7,23 +7,18 @@ import hashlib
 import io
 import json
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import SAMPLES
+from helpers import CHROMIUM, CHROMIUM_ARGS, free_port, start_service, stop_service
 from PIL import Image
-from test_service import free_port, start_service, stop_service
 
 from pymeshlab_filters.results import load_result
 from service.routers.page import STATIC
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-# what a headless Chromium needs on this closed network, and WebGL in software
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+ARGS = CHROMIUM_ARGS
 BUNNY = [SAMPLES / name for name in ("bunny10k_textured.obj", "bunny10k_textured.mtl",
                                      "TextureDouble_A.png")]
 pytestmark = pytest.mark.slow

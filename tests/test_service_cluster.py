@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from conftest import SAMPLES, LocalClient, start_dask, stop_processes
 from fastapi.testclient import TestClient
+from helpers import wait_done
 from plyfile import PlyData
-from test_service import wait_done
 
 from service.app import create_app
 from service.cluster import PROGRESS_TOPIC
@@ -148,7 +148,7 @@ def test_a_worker_lost_mid_job_is_retried_on_the_other(dask_cluster, expected, t
 
 
 def test_no_scheduler_at_the_address_fails_the_job_with_the_reason(tmp_path):
-    from test_service import free_port
+    from helpers import free_port
 
     address = f"tcp://127.0.0.1:{free_port()}"
     with service(tmp_path, address) as api:

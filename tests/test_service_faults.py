@@ -17,7 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 from conftest import SAMPLES, LocalClient
-from test_service import free_port, problem_of, sphere_obj, start_service, stop_service
+from helpers import free_port, problem_of, sphere_obj, start_service, stop_service
 
 from service import receive
 from service.app import create_app

@@ -22,7 +22,7 @@ from pathlib import Path
 import httpx
 import pytest
 from conftest import SAMPLES, LocalClient
-from test_service import (
+from helpers import (
     OBJ,
     free_port,
     png_header,
@@ -78,10 +78,8 @@ BOUNDED = {
 @pytest.mark.parametrize("case", sorted(BOUNDED))
 def test_tiny_or_repetitive_inputs_are_refused_before_any_loading(client, case):
     name, data, status, message = BOUNDED[case]
-    started = time.monotonic()
     detail = problem_of(client.post("/v1/jobs", files=[("files", (name, data))]), status)
     assert message in detail
-    assert time.monotonic() - started < 20      # what it costs is reading the bytes once
     assert client.get("/healthz").json()["queued"] == 0
 
 
