@@ -73,11 +73,13 @@ def scales_of(t: float | Sequence[float], t_unit: str, vertices: NDArray,
 
     ``t_unit="edge"``: ``t`` is in units of ``h²`` (the paper's 5, 10, 30 mean the same on any
     mesh): the mean edge length, or on a mesh of long edges its vertices' spacing
-    (:func:`engine.length_unit`); ``"absolute"``: passed through.
+    (:func:`engine.length_unit`); ``"absolute"``: passed through. ``t`` is taken as checked
+    (by :class:`~mahf.params.RunParams`, or by a filter's :func:`engine.as_times` at its
+    entry).
     """
     if t_unit not in T_UNITS:
         raise ValueError(f"t_unit must be one of {', '.join(T_UNITS)}; got {t_unit!r}")
-    times = engine.as_times(t)
+    times = np.atleast_1d(np.asarray(t, dtype=np.float64))
     h, edge = engine.length_scales(vertices, faces)
     return Scales(times, times * h**2 if t_unit == "edge" else times, h, edge)
 
@@ -209,7 +211,7 @@ def compute_scalar_by_mahf_per_vertex(
     if signal not in SIGNALS and not signal.isidentifier():
         raise ValueError(f"unknown signal {signal!r}")
     vertices, faces, _ = mesh_arrays(ms.current_mesh())
-    scales = scales_of(t, t_unit, vertices, faces)
+    scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     k = engine.check_order(k)
     signals = _signals_for(ms.current_mesh(), signal)   # a signal's errors first
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
@@ -287,7 +289,7 @@ def compute_scalar_by_mhw_per_vertex(
     started = time.perf_counter()
     prefix = _check_common(beta, prefix, attribute)
     vertices, faces, _ = mesh_arrays(ms.current_mesh())
-    scales = scales_of(t, t_unit, vertices, faces)
+    scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     signals = _signals_for(ms.current_mesh(), signal)
     _check_kernel(kernel, len(vertices))
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
@@ -381,7 +383,7 @@ def compute_selection_by_mahf_features_per_vertex(
     if creases not in CREASES:
         raise ValueError(f"creases must be one of {', '.join(CREASES)}; got {creases!r}")
     vertices, faces, _ = mesh_arrays(ms.current_mesh())
-    scales = scales_of(t, t_unit, vertices, faces)
+    scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     vertex_signal(ms.current_mesh(), "normals")   # no normal: said before the set-up
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
