@@ -156,11 +156,7 @@ def inputs(patterns: list[str]) -> list[Path]:
 
 def executor(args: argparse.Namespace) -> Any:
     """``--workers N`` processes, or the client of the ``--scheduler`` cluster."""
-    if getattr(args, "scheduler", None):
-        if args.workers is not None:
-            raise ValueError("--workers and --scheduler exclude each other: a cluster has its "
-                             "own workers")
-        from .engine.parallel import cluster
+    from .engine.parallel import executor as choose
 
-        return cluster(args.scheduler)
-    return args.workers
+    return choose(args.workers, getattr(args, "scheduler", None) or None,
+                  ("--workers", "--scheduler"))

@@ -129,9 +129,11 @@ def filter_command(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         print(f"mahf: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
         return 2
-    if args.workers is not None and args.scheduler:
-        raise UsageError("--workers and --scheduler exclude each other: a cluster has its own "
-                         "workers")
+    if args.workers is not None and args.scheduler:   # a usage error, before any input is read
+        try:
+            executor(args)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     sources = inputs(args.input) if args.input else [bundled_mesh()]
     batch = len(sources) > 1 or any(Path(p).is_dir() or (glob.has_magic(p) and not
                                                           Path(p).exists())

@@ -29,7 +29,7 @@ from .engine.features import (
     mesh_creases,
     sharp_features,
 )
-from .engine.parallel import Workers, cluster
+from .engine.parallel import Workers, executor
 from .signals import SIGNALS, tangent_normals, vertex_signal
 
 Progress = Callable[[int, int], None]
@@ -119,16 +119,6 @@ def _check_common(beta: float, prefix: str, attribute: str | None) -> str:
     return prefix
 
 
-def _executor(workers: Workers, scheduler: str | None) -> Workers:
-    """``workers``, or the client of the Dask cluster at ``scheduler``."""
-    if scheduler is None:
-        return workers
-    if workers is not None:
-        raise ValueError("workers and scheduler exclude each other: a cluster has its own "
-                         "workers")
-    return cluster(scheduler)
-
-
 def _check_kernel(kernel: engine.HeatKernel | None, n: int, **settings: Any) -> None:
     """ValueError unless a given kernel is for ``n`` vertices with these settings."""
     if kernel is None:
@@ -207,7 +197,7 @@ def compute_scalar_by_mahf_per_vertex(
     """
     started = time.perf_counter()
     prefix = _check_common(beta, prefix, attribute)
-    workers = _executor(workers, scheduler)
+    workers = executor(workers, scheduler)
     if signal not in SIGNALS and not signal.isidentifier():
         raise ValueError(f"unknown signal {signal!r}")
     vertices, faces, _ = mesh_arrays(ms.current_mesh())
@@ -379,7 +369,7 @@ def compute_selection_by_mahf_features_per_vertex(
     """
     started = time.perf_counter()
     prefix = _check_common(0.0, prefix, None)
-    workers = _executor(workers, scheduler)
+    workers = executor(workers, scheduler)
     if creases not in CREASES:
         raise ValueError(f"creases must be one of {', '.join(CREASES)}; got {creases!r}")
     vertices, faces, _ = mesh_arrays(ms.current_mesh())

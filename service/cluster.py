@@ -34,6 +34,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from mahf.processes import usable_cores
+
 from .config import Settings
 from .store import write_progress
 from .worker import (
@@ -41,7 +43,6 @@ from .worker import (
     compute,
     read_progress,
     read_status,
-    usable_cores,
     write_atomic,
     write_status,
 )
@@ -121,7 +122,7 @@ def run_job(inputs: dict[str, bytes], mesh: str, params: dict, output_format: st
 
 def _child(folder: str) -> None:
     """``python -m service.cluster FOLDER``: the computation of ``FOLDER/job.json``."""
-    from pymeshlab_filters.engine.parallel import die_with_parent
+    from mahf.processes import die_with_parent
 
     die_with_parent()  # a killed worker leaves no computation behind
     job = json.loads((Path(folder) / JOB_FILE).read_text())

@@ -18,8 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from mahf.processes import usable_cores
+
 from .config import Settings
-from .worker import compute, process_start, read_status, service_process, usable_cores
+from .worker import compute, process_start, read_status, service_process
 
 SLOT_POLL_S = 0.05
 

@@ -46,14 +46,6 @@ def process_start(pid: int) -> int | None:
     return int(stat.rsplit(")", 1)[1].split()[19])
 
 
-def usable_cores() -> int:
-    """The cores this process may run on (its affinity), the one count the service's
-    computations share out (the engine's ``default_workers`` counts them the same way, in a
-    module the API process does not import)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:   # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def service_process() -> tuple[int, int | None]:
@@ -92,10 +84,10 @@ def estimate_of(cost: Any, notes: list[str], faces: int) -> dict[str, Any]:
     """An :class:`~pymeshlab_filters.pipeline.Estimate` as the JSON ``/v1/estimate`` answers;
     ``faces``: the faces of the mesh as loaded and cleaned (a PLY's triangle strips are
     faces only once read)."""
-    return {"vertices": cost.vertices, "faces": faces, "support": cost.support,
-            "seconds": cost.seconds, "method": cost.method, "degree": cost.degree,
-            "coverage": cost.coverage, "cpu_share": cost.cpu_share,
-            "summary": cost.describe(), "warnings": notes}
+    from .schemas import Estimate  # the answer's fields: the schema's, those the cost has
+
+    shared = {name: getattr(cost, name) for name in Estimate.model_fields if hasattr(cost, name)}
+    return {**shared, "faces": faces, "summary": cost.describe(), "warnings": notes}
 
 
 def _limit_memory(megabytes: int) -> None:

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import functools
 import multiprocessing
-import os
-import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
+
+from mahf.processes import die_with_parent, usable_cores
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -63,12 +63,22 @@ def cluster(address: str) -> Any:
         raise ValueError(f"no Dask scheduler answers at {address}: {error}") from None
 
 
+def executor(workers: Workers, scheduler: str | None,
+             names: tuple[str, str] = ("workers", "scheduler")) -> Workers:
+    """``workers``, or the client of the Dask cluster at ``scheduler``: the two exclude each
+    other (ValueError naming them as ``names``: a cluster has its own workers)."""
+    if scheduler is None:
+        return workers
+    if workers is not None:
+        raise ValueError(f"{names[0]} and {names[1]} exclude each other: a cluster has its "
+                         "own workers")
+    return cluster(scheduler)
+
+
 def default_workers() -> int:
-    """Worker processes to use: the cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+    """Worker processes to use: the cores this process may use
+    (:func:`mahf.processes.usable_cores`)."""
+    return usable_cores()
 
 
 def can_fork() -> bool:
@@ -76,18 +86,6 @@ def can_fork() -> bool:
     return "fork" in multiprocessing.get_all_start_methods()
 
 
-def die_with_parent() -> None:
-    """Ask Linux to end this process when its parent ends (``PR_SET_PDEATHSIG``): a killed
-    or interrupted parent leaves no workers behind."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-    import signal
-
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    if os.getppid() == 1:  # the parent is already gone
-        os._exit(1)
 
 
 def _initialize(function: Callable, context: Any) -> None:
