@@ -1,7 +1,7 @@
 // What every part of the page shares: the element lookup, the API call and its problems,
 // the page's state and small formatters.
 
-const $ = (id) => document.getElementById(id);
+export const $ = (id) => document.getElementById(id);
 export const MESHES = ['.ply', '.obj', '.stl', '.off', '.xyz', '.pts'];
 export const STAGES = { load: [0, 5], clean: [5, 10], filter: [10, 92], save: [92, 100] };
 export const STORE = 'mahf-jobs';
