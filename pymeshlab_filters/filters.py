@@ -29,7 +29,7 @@ from .engine.features import (
     mesh_creases,
     sharp_features,
 )
-from .engine.parallel import Workers, executor
+from .engine.parallel import Workers, executor, is_client
 from .signals import SIGNALS, tangent_normals, vertex_signal
 
 Progress = Callable[[int, int], None]
@@ -205,8 +205,10 @@ def compute_scalar_by_mahf_per_vertex(
     k = engine.check_order(k)
     signals = _signals_for(ms.current_mesh(), signal)   # a signal's errors first
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
+    # rows and patches for the paper variant, and for the Laguerre one on a cluster
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
-                                         tol=tol, workers=workers)
+                                         tol=tol, workers=workers,
+                                         rows=variant == "paper" or is_client(workers))
     return apply_mahf(ms, scales, kernel, signal=signal, k=k, beta=beta, variant=variant,
                       centered=centered, prefix=prefix, progress=progress, started=started,
                       signals=signals)
@@ -282,7 +284,7 @@ def compute_scalar_by_mhw_per_vertex(
     scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     signals = _signals_for(ms.current_mesh(), signal)
     _check_kernel(kernel, len(vertices))
-    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0)
+    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0, rows=False)
     return apply_mhw(ms, scales, kernel, signal=signal, beta=beta, prefix=prefix,
                      progress=progress, started=started, signals=signals)
 

@@ -18,7 +18,7 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
-from .engine.parallel import Workers, worker_count
+from .engine.parallel import Workers, is_client, worker_count
 from .filters import Scales, scales_of
 
 # Seconds, on one core of this project's machines, per kernel entry and Chebyshev step
@@ -126,8 +126,12 @@ def resolve(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = None
     faces = mesh.face_matrix() if mesh.face_number() else None
     scales = scales_of(params.t, params.t_unit, vertices, faces)
     times = scales.absolute
+    # rows and patches where the run needs them: the paper variant, the features, the
+    # Laguerre variant on a cluster; whole-signal diffusion only else
+    rows = params.features or (params.filter == "mahf" and (params.variant == "paper"
+                                                            or is_client(workers)))
     kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
-                               tol=params.tol, workers=workers)
+                               tol=params.tol, workers=workers, rows=rows)
     channels = _channels(mesh, params.signal or "normals", params.centered)
     area = float(kernel.node_mass.sum())
     # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight

@@ -388,3 +388,20 @@ def test_a_query_answers_the_same_whatever_was_asked_first():
         middle = len(again) // 2
         np.testing.assert_array_equal(patch_block(kernel, again[middle]).values,
                                       patch_block(fresh, expected[middle]).values)
+
+
+def test_a_kernel_for_diffusion_only_diffuses_the_same_and_refuses_rows():
+    """``rows=False`` builds no tree nor spatial copy: its diffusions and Mexican hats are
+    the full kernel's, bit for bit, and a query for rows says what to do."""
+    vertices, faces = sphere_mesh(4)
+    full, lean = HeatKernel(vertices, faces), HeatKernel(vertices, faces, rows=False)
+    assert lean.tree is None and lean.spatial is None and full.tree is not None
+    t = [0.01, 0.04]
+    np.testing.assert_array_equal(lean.diffuse(vertices, t), full.diffuse(vertices, t))
+    np.testing.assert_array_equal(lean.mexican_hat(vertices[:, 0], t),
+                                  full.mexican_hat(vertices[:, 0], t))
+    message = "this kernel was made with rows=False: it diffuses whole signals only"
+    for query in (lambda: lean.block([0], t, method="chebyshev"), lambda: list(lean.blocks(t)),
+                  lambda: lean.work("chebyshev", t)):
+        with pytest.raises(ValueError, match=message):
+            query()

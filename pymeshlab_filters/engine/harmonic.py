@@ -372,5 +372,5 @@ def mhw(vertices: ArrayLike, faces: ArrayLike | None, signal: ArrayLike, t: floa
     -------
     w : real array shaped like ``signal``; aggregate as ``(w**2).sum(axis=1)``
     """
-    kernel = HeatKernel(vertices, faces, kind=kind, tol=0.0)
+    kernel = HeatKernel(vertices, faces, kind=kind, tol=0.0, rows=False)
     return kernel.mexican_hat(check_signal(signal, kernel.n), as_times(t))[0]

@@ -138,6 +138,11 @@ class HeatKernel:
     workers : int or distributed.Client, optional
         Processes for the patches (default: the cores this process may use), or a Dask
         cluster's client (see :mod:`.parallel`).
+    rows : bool
+        Whether the kernel serves rows and patches (the default): their k-d tree and the
+        spatially numbered copy of ``S`` are built with it. ``False`` for a kernel that only
+        diffuses whole signals (MHW, the Laguerre variant in one process): 1.2 s less on a
+        655k-vertex sphere, and a query for rows is a ValueError.
 
     Attributes
     ----------
@@ -151,8 +156,9 @@ class HeatKernel:
     kind : str, the Laplacian used
     caps_dropped : int, a point cloud's local triangles ``auto`` left out as caps (0 for the
         others)
-    tree : scipy.spatial.cKDTree of the nodes
-    spatial, rank : ``S`` numbered in spatial order and each node's number in it
+    tree : scipy.spatial.cKDTree of the nodes (None for ``rows=False``)
+    spatial, rank : ``S`` numbered in spatial order and each node's number in it (None for
+        ``rows=False``)
     degrees : (K,) int, the entries of each row of ``S``
     eig : the eigendecomposition of ``S`` where ``"exact"`` is the method, else None
     """
@@ -162,7 +168,7 @@ class HeatKernel:
                  accuracy: float = ACCURACY, stiffness_limit: float = STIFFNESS_LIMIT,
                  operator: tuple[sp.spmatrix, NDArray] | None = None,
                  cluster_size: int | None = None,
-                 workers: int | None = None) -> None:
+                 workers: int | None = None, rows: bool = True) -> None:
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
         if not (0.0 <= float(tol) < 1.0):
@@ -191,8 +197,9 @@ class HeatKernel:
         self.cluster_size = cluster_size
         self.workers = workers if is_client(workers) else (
             default_workers() if workers is None else int(workers))
-        self.tree = cKDTree(self.nodes)
-        self.spatial, self.rank = spatial_order(self.S, self.nodes)
+        self.rows = bool(rows)
+        self.tree: cKDTree | None = cKDTree(self.nodes) if rows else None
+        self.spatial, self.rank = spatial_order(self.S, self.nodes) if rows else (None, None)
         self.degrees = np.diff(self.S.indptr)
         exact = method == "exact" or (method == "auto" and self.n <= AUTO_EXACT_VERTICES)
         self.eig = eigendecomposition(self.S) if exact else None
@@ -256,16 +263,25 @@ class HeatKernel:
         """The patches of one query, with whether they take their own spectral bound (decided
         on a sample, from this query's times alone: :func:`.spectral.patch_bounds_pay`)."""
         times = np.asarray(times, dtype=np.float64)
+        self.need_rows()
         clusters = self.clusters(method)
         local = method == "chebyshev" and patch_bounds_pay(self, clusters, times)
         return [PatchWork(rows, times, method, local) for rows in clusters]
 
+    def need_rows(self) -> None:
+        """ValueError unless the kernel serves rows and patches (``rows=True``)."""
+        if not self.rows:
+            raise ValueError("this kernel was made with rows=False: it diffuses whole signals "
+                             "only; make it with rows=True for kernel rows and patches")
+
     def submatrix(self, cols: NDArray[np.int64]) -> sp.csr_matrix:
         """``S[cols][:, cols]`` (see :func:`.spectral.submatrix`)."""
+        self.need_rows()
         return submatrix(self, cols)
 
     def patch(self, rows: NDArray[np.int64], times: NDArray) -> Patch:
         """The patch (of nodes) the kernel of the nodes ``rows`` needs for these times."""
+        self.need_rows()
         return patch_of(self, rows, times)
 
     # -- rows of H -------------------------------------------------------------------------
@@ -279,6 +295,7 @@ class HeatKernel:
         if method == "exact":
             block = exact_block(self, nodes, times)
         else:
+            self.need_rows()
             block = patch_block(self, PatchWork(nodes, times, method))
         where = {int(r): a for a, r in enumerate(block.rows)}
         pick = np.array([where[int(r)] for r in rows], dtype=np.int64)

@@ -75,6 +75,7 @@ def patchwise(context: Context, times: NDArray, method: str,
     kernel's ``tol``. Clusters are wide (three halos across), so a patch is at most a few
     times its cluster's size."""
     kernel = context.kernel
+    kernel.need_rows()
     halo = laguerre_halo(kernel, float(times.max()))
     spacing = float(np.sqrt(kernel.node_mass.sum() / len(kernel.nodes)))
     size = int(np.clip(np.pi * (3.0 * halo / spacing) ** 2, LAGUERRE_MIN_CLUSTER,

@@ -54,6 +54,9 @@ LOCAL_BOUND_RATIO = 0.8
 CLUSTER_SIZES = {"chebyshev": 64, "rational": 128, "exact": 256}
 # The k-d leaves a kernel's operator is renumbered by (its spatially ordered copy)
 SPATIAL_LEAF = 64
+# A patch's columns are found through a table over the span of its spatial numbers when the
+# span is at most this many times the patch (else by a sorted search)
+LOOKUP_SPAN = 64
 
 
 @dataclass(frozen=True)
@@ -92,9 +95,9 @@ class KernelData(Protocol):
     bound: float
     nodes: NDArray[np.float64]
     node_mass: NDArray[np.float64]
-    tree: cKDTree
-    spatial: sp.csr_matrix
-    rank: NDArray[np.int64]
+    tree: cKDTree | None
+    spatial: sp.csr_matrix | None
+    rank: NDArray[np.int64] | None
     degrees: NDArray[np.int64]
     eig: tuple[NDArray, NDArray] | None
     tol: float
@@ -128,16 +131,27 @@ def submatrix(kernel: KernelData, cols: NDArray[np.int64]) -> sp.csr_matrix:
 
     scipy's column indexing costs a pass over all N columns, which on a million-vertex mesh
     is more than the patch's own work: the rows are taken from the spatially numbered copy
-    (a patch's rows lie close together in memory) and their columns found by a sorted search
-    among the patch's own.
+    (a patch's rows lie close together in memory) and their columns found through a table
+    over the span of the patch's numbers (or a sorted search where the span is wide). Nothing
+    is kept between calls.
     """
     ids = kernel.rank[cols]
     rows = kernel.spatial[ids]
-    order = np.argsort(ids, kind="stable")
-    sorted_ids = ids[order]
-    at = np.minimum(np.searchsorted(sorted_ids, rows.indices), len(ids) - 1)
-    keep = sorted_ids[at] == rows.indices
-    local = order[at]
+    indices = rows.indices
+    low, high = int(ids.min()), int(ids.max())
+    if high - low < LOOKUP_SPAN * len(ids):
+        # a patch's spatial numbers are close together: a table over their span
+        table = np.full(high - low + 1, -1, np.int64)
+        table[ids - low] = np.arange(len(ids))
+        inside = (indices >= low) & (indices <= high)
+        local = np.where(inside, table[np.clip(indices - low, 0, high - low)], -1)
+        keep = local >= 0
+    else:
+        order = np.argsort(ids, kind="stable")
+        sorted_ids = ids[order]
+        at = np.minimum(np.searchsorted(sorted_ids, indices), len(ids) - 1)
+        keep = sorted_ids[at] == indices
+        local = order[at]
     # kept entries before each row's start: the new row pointer
     indptr = np.concatenate([[0], np.cumsum(keep)])[rows.indptr]
     out = sp.csr_matrix((rows.data[keep], local[keep], indptr), shape=(len(cols), len(cols)))
