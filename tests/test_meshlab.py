@@ -237,15 +237,26 @@ def test_the_estimate_counts_scales_orders_channels_and_the_method():
     assert estimate(ms, Params(variant="laguerre")).method == "diffusion"
 
 
-def test_the_parameter_model_lists_the_engines_choices():
-    from mahf import params
-    from pymeshlab_filters import engine
-    from pymeshlab_filters.signals import SIGNALS
+def test_the_parameter_model_and_the_engine_take_the_same_choices():
+    """Each set of choices is written once (``mahf/choices.py``): the OpenAPI/CLI schema's
+    enums and the engine's refusals list the same values."""
+    from mahf import choices
 
-    assert params.KINDS == engine.KINDS and params.METHODS == engine.METHODS
-    assert params.LAPLACIANS == engine.LAPLACIANS
-    assert params.VARIANTS == engine.VARIANTS and params.MAX_ORDER == engine.MAX_ORDER
-    assert params.SIGNALS == SIGNALS
+    schema = Params.model_json_schema()["properties"]
+    assert schema["laplacian"]["enum"] == list(choices.LAPLACIANS)
+    assert schema["method"]["enum"] == list(choices.METHODS)
+    assert schema["variant"]["enum"] == list(choices.VARIANTS)
+    assert schema["k"]["maximum"] == choices.MAX_ORDER
+    vertices, faces = sphere_mesh(2)
+    with pytest.raises(ValueError, match=f"^method must be one of {', '.join(choices.METHODS)}"):
+        engine.HeatKernel(vertices, faces, method="x")
+    with pytest.raises(ValueError, match=f"^kind must be one of {', '.join(choices.LAPLACIANS)}"):
+        engine.HeatKernel(vertices, faces, kind="x")
+    solver = engine.MahfSolver(vertices, faces, vertices)
+    with pytest.raises(ValueError, match=f"^variant must be one of {', '.join(choices.VARIANTS)}"):
+        solver.responses({"s": vertices[:, 0]}, 0.1, variant="x")
+    with pytest.raises(ValueError, match=rf"^k must be an integer in \[0, {choices.MAX_ORDER}\]"):
+        engine.check_order(choices.MAX_ORDER + 1)
     assert Params(t=3).t == [3.0] and Params(t=[3, 4]).t == [3.0, 4.0]
 
 

@@ -14,9 +14,12 @@ import functools
 import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
 
 from mahf.processes import die_with_parent, usable_cores
+
+if TYPE_CHECKING:
+    import distributed
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -27,7 +30,8 @@ _CONTEXT: dict[str, Any] = {}
 TASKS_PER_THREAD = 8
 
 
-Workers = Any  # an int, or a distributed.Client
+# local processes (None: the usable cores), or a Dask cluster's client
+Workers: TypeAlias = "int | distributed.Client | None"
 
 
 def is_client(workers: Any) -> bool:
