@@ -60,6 +60,11 @@ class Scales:
     h: float
     mean_edge: float
 
+    def in_edges(self, t: float | Sequence[float]) -> Scales:
+        """The same mesh's scales at ``t`` in units of ``h²`` (``t`` checked already)."""
+        given = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        return Scales(given, given * self.h**2, self.h, self.mean_edge)
+
     def figures(self) -> dict[str, Any]:
         """``t``, ``sigma = sqrt(2 t)``, ``t_edge = t / h²``, ``h`` and ``mean_edge_length``."""
         return {"t": self.absolute.tolist(), "sigma": np.sqrt(2 * self.absolute).tolist(),
@@ -376,19 +381,20 @@ def compute_selection_by_mahf_features_per_vertex(
         raise ValueError(f"creases must be one of {', '.join(CREASES)}; got {creases!r}")
     vertices, faces, _ = mesh_arrays(ms.current_mesh())
     scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
-    vertex_signal(ms.current_mesh(), "normals")   # no normal: said before the set-up
+    signals = _signals_for(ms.current_mesh(), "normals")   # no normal: said before the set-up
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
                                          tol=tol, workers=workers)
     return apply_features(ms, scales, kernel, prefix=prefix, colors=colors,
                           min_length=min_length, progress=progress, creases=creases,
-                          started=started)
+                          started=started, signals=signals)
 
 
 def apply_features(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKernel, *,
                    prefix: str = "mahf", colors: bool = False, min_length: float = MIN_LENGTH,
                    progress: Progress | None = None, creases: str = "auto",
-                   started: float | None = None) -> dict[str, Any]:
+                   started: float | None = None, signals: dict[str, NDArray] | None = None
+                   ) -> dict[str, Any]:
     """:func:`compute_selection_by_mahf_features_per_vertex` on resolved scales and
     kernel."""
     started = time.perf_counter() if started is None else started
@@ -396,7 +402,7 @@ def apply_features(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKer
     vertices, faces, normals = mesh_arrays(mesh)
     times = scales.absolute
     solver = engine.MahfSolver(vertices, faces, normals, kernel=kernel)
-    signal = vertex_signal(mesh, "normals")
+    signal = (signals or _signals_for(mesh, "normals"))["normals"]
     responses = solver.responses({"normals": signal}, times, 1, centered=True,
                                  progress=progress)
     r2 = np.array([engine.squared_modulus(responses["normals", float(t_abs), 1])

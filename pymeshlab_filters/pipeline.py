@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pymeshlab
 
 from mahf.choices import FEATURE_T
@@ -21,7 +20,7 @@ from mahf.results import RunResult
 
 from .colors import has_colors
 from .engine.parallel import Workers
-from .filters import Scales, apply_features, apply_mahf, apply_mhw
+from .filters import apply_features, apply_mahf, apply_mhw
 from .io import PLACEHOLDER, load_mesh
 from .notes import LoadWarning, TextureWarning
 from .plan import Estimate, Plan, cpu_share, resolve
@@ -185,9 +184,7 @@ def run(input_path: str | Path, output_path: str | Path, params: RunParams, *,
         budget(plan.cost)
     found = None
     if params.features:  # first: the filter after it sets the quality to its R²
-        scales = plan.scales
-        found = apply_features(ms, Scales(np.array([FEATURE_T]), FEATURE_T * scales.h**2 *
-                                          np.ones(1), scales.h, scales.mean_edge), plan.kernel)
+        found = apply_features(ms, plan.scales.in_edges(FEATURE_T), plan.kernel)
     report("filter", 0.0)
 
     def progress(done: int, total: int) -> None:

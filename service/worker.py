@@ -22,6 +22,7 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+from .schemas import Estimate as EstimateAnswer
 from .store import write_progress
 
 STATUS_FILE = "status.json"
@@ -84,9 +85,9 @@ def estimate_of(cost: Any, notes: list[str], faces: int) -> dict[str, Any]:
     """An :class:`~pymeshlab_filters.pipeline.Estimate` as the JSON ``/v1/estimate`` answers;
     ``faces``: the faces of the mesh as loaded and cleaned (a PLY's triangle strips are
     faces only once read)."""
-    from .schemas import Estimate  # the answer's fields: the schema's, those the cost has
-
-    shared = {name: getattr(cost, name) for name in Estimate.model_fields if hasattr(cost, name)}
+    # the answer's fields: the schema's, those the cost has
+    shared = {name: getattr(cost, name) for name in EstimateAnswer.model_fields
+              if hasattr(cost, name)}
     return {**shared, "faces": faces, "summary": cost.describe(), "warnings": notes}
 
 

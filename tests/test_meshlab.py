@@ -261,8 +261,9 @@ def test_the_parameter_model_and_the_engine_take_the_same_choices():
 
 
 def test_every_run_parameter_reaches_the_run():
-    """A field of RunParams is either a keyword of a filter (passed by name by
-    ``pipeline.run``) or one of the few the pipeline itself uses: none is dropped."""
+    """A field of RunParams is either a keyword of a filter (which ``pipeline.run`` hands on
+    through the plan or by name) or one of the few the pipeline itself uses: none is
+    dropped."""
     import inspect
 
     from mahf.params import RunParams

@@ -27,9 +27,9 @@ from mahf.choices import DEFAULT_TOL, MAX_ORDER, VARIANTS
 from . import laguerre
 from .frames import planar_differences, tangent_frames, unit_normals
 from .geometry import as_vertices
-from .heat import HeatKernel, KernelBlock, as_times
+from .heat import HeatKernel, as_times
 from .parallel import map_patches
-from .spectral import PatchWork, patch_block
+from .spectral import KernelBlock, PatchWork, patch_block
 
 
 def check_order(k: int) -> int:

@@ -54,14 +54,7 @@ from .parallel import default_workers, is_client, map_patches
 from .patches import Patch, spatial_clusters
 from .spectral import (
     CLUSTER_SIZES,
-    DIFFUSION_ACCURACY,
-    DIFFUSION_NODES,
-    EXACT_MAX_VERTICES,
-    HALO_EDGE,
-    HALO_GROWTH,
-    HALO_LEAK,
     HALO_MARGIN,
-    MAX_DIFFUSION_DEGREE,
     KernelBlock,
     PatchWork,
     diffuse_nodes,
@@ -76,12 +69,8 @@ from .spectral import (
     submatrix,
 )
 
-__all__ = [
-    "ACCURACY", "AUTO_EXACT_VERTICES", "CLUSTER_SIZES", "DIFFUSION_ACCURACY", "DIFFUSION_NODES",
-    "EXACT_MAX_VERTICES", "HALO_EDGE", "HALO_GROWTH", "HALO_LEAK", "HALO_MARGIN",
-    "LAPLACIANS", "MAX_CHEBYSHEV_DEGREE", "MAX_DIFFUSION_DEGREE", "METHODS", "HeatKernel",
-    "KernelBlock", "PatchWork", "as_times", "heat_operator",
-]
+__all__ = ["ACCURACY", "AUTO_EXACT_VERTICES", "LAPLACIANS", "MAX_CHEBYSHEV_DEGREE", "METHODS",
+           "HeatKernel", "KernelBlock", "PatchWork", "as_times", "heat_operator"]
 
 MAX_CHEBYSHEV_DEGREE = 300
 AUTO_EXACT_VERTICES = 400
