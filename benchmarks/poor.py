@@ -32,7 +32,7 @@ from pymeshlab_filters import engine
 from pymeshlab_filters.filters import compute_scalar_by_mahf_per_vertex, mesh_arrays
 from pymeshlab_filters.io import load_mesh
 from pymeshlab_filters.plan import estimate
-from pymeshlab_filters.preprocess import preprocess
+from pymeshlab_filters.cleaning import preprocess
 path, before, t, unit = sys.argv[1], sys.argv[2] == "1", float(sys.argv[3]), sys.argv[4]
 ms = load_mesh(path)
 preprocess(ms, min_component_faces=0)

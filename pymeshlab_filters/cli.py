@@ -11,12 +11,11 @@ import os
 import sys
 import warnings
 
+from mahf.choices import DEFAULT_MESH, VIEWS
 from mahf.formats import CLOUD_SUFFIXES, MESH_SUFFIXES, OUTPUT_SUFFIXES
 
 from .cli_options import add_run_options
 from .outputs import Parser, UsageError
-from .render import VIEWS
-from .samples import DEFAULT_MESH
 
 
 def parser() -> argparse.ArgumentParser:

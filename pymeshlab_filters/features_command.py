@@ -7,9 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from mahf.choices import FEATURE_T
+from mahf.choices import FEATURE_T, VIEWS
 
 from .outputs import (
     Parser,
@@ -19,16 +17,10 @@ from .outputs import (
     render_features,
     textures_written,
 )
-from .render import VIEWS
 
 
 def features_command(argv: list[str]) -> int:
     """``mahf features INPUT``: label the vertices on sharp features and trace the lines."""
-    from .filters import compute_selection_by_mahf_features_per_vertex
-    from .io import load_mesh
-    from .preprocess import preprocess
-    from .results import save_lines, save_result
-
     p = Parser(prog="mahf features",
                description="Sharp features: the vertices on creases (a PLY property "
                            "mahf_feature, 1 or 0) and the crease lines (a PLY with edges), from "
@@ -52,6 +44,11 @@ def features_command(argv: list[str]) -> int:
     p.add_argument("--force", action="store_true",
                    help="overwrite existing output files (never the input's own files)")
     args = p.parse_args(argv)
+    from .cleaning import preprocess
+    from .filters import compute_selection_by_mahf_features_per_vertex
+    from .io import load_mesh
+    from .results import save_lines, save_result
+
     if any(not t > 0 for t in args.t):
         print("mahf features: error: --t: every t must be positive", file=sys.stderr)
         return 2
@@ -69,6 +66,8 @@ def features_command(argv: list[str]) -> int:
                           *([] if output.suffix.lower() == ".glb" else
                             textures_written(source, output.parent))], args.force)
     output.parent.mkdir(parents=True, exist_ok=True)
+    import numpy as np
+
     started = time.perf_counter()
     ms = load_mesh(source)
     preprocess(ms)

@@ -14,8 +14,8 @@ import pymeshlab
 from numpy.typing import NDArray
 
 from . import engine
+from .cleaning import preprocess
 from .filters import mesh_arrays
-from .preprocess import preprocess
 from .render import render
 from .samples import bundled_mesh
 from .signals import luminance

@@ -10,11 +10,7 @@ import re
 from pathlib import Path
 from typing import NoReturn
 
-import numpy as np
-
 from mahf.formats import OUTPUT_SUFFIXES
-
-from .render import render
 
 
 class UsageError(ValueError):
@@ -99,6 +95,10 @@ def render_features(mesh, lines: list, path: Path, title: str, view: str, decide
     """The features' picture: labelled vertices red on grey with the lines black, or, where
     a mesh's sharp edges decided (every vertex of a CAD tessellation may lie on one), the
     crease lines red on a grey surface; a legend of the counts."""
+    import numpy as np
+
+    from .render import render
+
     label = mesh.vertex_custom_scalar_attribute_array("mahf_feature")
     faces = mesh.face_matrix() if mesh.face_number() else None
     title += f"{int(label.sum())} feature vertices, {len(lines)} lines"

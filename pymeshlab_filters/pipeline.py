@@ -18,13 +18,13 @@ from mahf.choices import FEATURE_T
 from mahf.params import RunParams
 from mahf.results import RunResult
 
+from .cleaning import preprocess
 from .colors import has_colors
 from .engine.parallel import Workers
 from .filters import apply_features, apply_mahf, apply_mhw
 from .io import PLACEHOLDER, load_mesh
 from .notes import LoadWarning, TextureWarning
 from .plan import Estimate, Plan, cpu_share, resolve
-from .preprocess import preprocess
 from .results import save_lines, save_result
 
 

@@ -8,20 +8,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mahf.choices import VIEWS
+
 from .engine import mean_edge_length
-
-VIEWS = {
-    # name: (direction towards the camera, up); "auto" is chosen from the shape
-    "auto": None,
-    "front": ((0, 0, 1), (0, 1, 0)),
-    "back": ((0, 0, -1), (0, 1, 0)),
-    "left": ((-1, 0, 0), (0, 1, 0)),
-    "right": ((1, 0, 0), (0, 1, 0)),
-    "top": ((0, 1, 0), (0, 0, -1)),
-    "bottom": ((0, -1, 0), (0, 0, 1)),
-    "iso": ((1, 0.6, 1), (0, 1, 0)),
-}
-
 
 # a point's disc, in point spacings: over √2, so that a square grid of points is covered
 DISC_SPACINGS = 1.5

@@ -14,9 +14,10 @@ import numpy as np
 import pymeshlab
 from numpy.typing import NDArray
 
+from mahf.choices import DEFAULT_MESH
+
 from .engine import mean_edge_length
 
-DEFAULT_MESH = "bunny10k_textured.obj"
 SAMPLES = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes"
 
 

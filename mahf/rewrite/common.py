@@ -15,6 +15,8 @@ from ..formats import TEXTURE_FORMATS, TEXTURE_NAMES
 CHUNK = 1 << 20
 MAX_LINE = 8192          # bytes of one OBJ or MTL line
 CONTROL = re.compile(rb"[\x00-\x08\x0a-\x1f\x7f]")
+# what a plain block of lines is made of: printable ASCII, tabs and line breaks
+PLAIN = bytes(range(0x20, 0x7f)) + b"\t\n"
 NUMBER = re.compile(r"^[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?$")
 INDEX = re.compile(r"^-?[0-9]{1,10}$")
 COUNT = re.compile(r"^[0-9]{1,12}$")
@@ -81,12 +83,18 @@ class LocalReferences(References):
 
 # -- lines ---------------------------------------------------------------------------------
 
-def text_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
-    """The lines of a text file, numbered from 1, read in chunks (memory stays bounded).
+def text_blocks(path: Path, what: str
+                ) -> Iterator[tuple[int, list[str] | Iterator[str], bool]]:
+    """The lines of a text file in blocks of about :data:`CHUNK` bytes: ``(number of the
+    first, lines, plain)``, memory bounded by the block.
 
-    Raises UploadError for a line over :data:`MAX_LINE` bytes or with a control character
-    (anything below space but tab, and DEL): readers cut words at them in ways no checker
-    can follow.
+    Every line is checked as :func:`text_lines` says (the refusals are the same, at the same
+    line). The lines of a block that is not plain come one at a time, each checked when it is
+    read (so that an earlier line's refusal comes first), a blank one or one of white space
+    as ``""``, so that the numbers run on. ``plain``: the block is ASCII without any control
+    character (tab aside), so its words are what ``str.split`` finds between spaces and tabs,
+    which a reader of whole blocks (one regular expression over the block, not one per word)
+    relies on; its blank lines may be spaces and tabs.
     """
     number = 0
     carry = b""
@@ -98,22 +106,50 @@ def text_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
             if len(carry) > MAX_LINE:
                 raise UploadError(400, f"{what} line {number + len(pieces) + 1} is longer than "
                                        f"{MAX_LINE} bytes")
-            for raw in pieces:
-                number += 1
-                if not raw.strip(b" \t\r"):  # blank, or white space only
-                    continue
-                if raw.endswith(b"\r"):
-                    raw = raw[:-1]
-                if len(raw) > MAX_LINE:
-                    raise UploadError(400, f"{what} line {number} is longer than {MAX_LINE} "
-                                           "bytes")
-                if CONTROL.search(raw):
-                    raise UploadError(400, f"{what} line {number} has a control character")
-                text = raw.decode("utf-8", "surrogateescape")
-                if text.split():  # not only white space (U+0085 and U+00A0 are, to split)
-                    yield number, text
+            if pieces:
+                block = b"\n".join(pieces).replace(b"\r\n", b"\n")
+                plain = (not block.translate(None, PLAIN)
+                         and max(map(len, pieces)) <= MAX_LINE)
+                if plain:
+                    lines = block.decode("ascii").split("\n")
+                else:  # checked as they are read: a refusal comes at its line
+                    lines = _checked_lines(pieces, what, number + 1)
+                yield number + 1, lines, plain
+                number += len(pieces)
             if not chunk:
                 return
+
+
+def _checked_lines(pieces: list[bytes], what: str, first: int) -> Iterator[str]:
+    for at, raw in enumerate(pieces):
+        yield _checked(raw, what, first + at)
+
+
+def _checked(raw: bytes, what: str, number: int) -> str:
+    """One line as :func:`text_lines` checks it: ``""`` if blank or white space only."""
+    if not raw.strip(b" \t\r"):
+        return ""
+    if raw.endswith(b"\r"):
+        raw = raw[:-1]
+    if len(raw) > MAX_LINE:
+        raise UploadError(400, f"{what} line {number} is longer than {MAX_LINE} bytes")
+    if CONTROL.search(raw):
+        raise UploadError(400, f"{what} line {number} has a control character")
+    text = raw.decode("utf-8", "surrogateescape")
+    return text if text.split() else ""  # U+0085 and U+00A0 are white space to split
+
+
+def text_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
+    """The lines of a text file, numbered from 1, read in chunks (memory stays bounded).
+
+    Raises UploadError for a line over :data:`MAX_LINE` bytes or with a control character
+    (anything below space but tab, and DEL): readers cut words at them in ways no checker
+    can follow. Blank lines, and lines of white space only, are left out.
+    """
+    for first, lines, _ in text_blocks(path, what):
+        for at, line in enumerate(lines):
+            if line and not line.isspace():
+                yield first + at, line
 
 
 class Writer:
