@@ -135,3 +135,17 @@ def test_every_block_of_a_real_mesh_is_taken_whole(tmp_path):
                        tmp_path, "fast.obj", Limits())
         slow = outcome(reference_obj, source, tmp_path, "slow.obj", Limits())
         assert fast == slow and fast[1] == ((28088, 56172) if name == "bunny.obj" else (5051, 9999))
+
+
+@pytest.mark.parametrize("faces", [
+    "f 1 2/1/1 3", "f 1/1 2/1 3/1", "f 1//1 2//1 3//1", "f 1/1/1 2/1/1 3/1/1", "f 1/1 2 3/1",
+    "f 1// 2// 3//", "f 1/ 2/ 3/", "f 1//1 2/1/1 3//1", "f 1/1/1 2/1/ 3/1/1", "f 1/2 2/1 3/1",
+    "f 1//2 2//1 3//1", "f 1/1/2 2/1/1 3/1/1", "f 1/1 2/1 3/1\nf 1 2 3", "f -3/-1 -2/-1 -1/-1",
+    "f 1/1/1 2//1 3/1/1", "f 1 2 3/1/1/1"])
+def test_faces_written_alike_or_mixed_get_the_references_answer(tmp_path, faces):
+    source = tmp_path / "m.obj"
+    source.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\n" + faces + "\n")
+    fast = outcome(lambda s, t, c: rewrite_obj(s, t, LocalReferences(), c), source, tmp_path,
+                   "fast.obj", Limits())
+    slow = outcome(reference_obj, source, tmp_path, "slow.obj", Limits())
+    assert fast == slow

@@ -7,9 +7,6 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from numpy.typing import NDArray
-
 from ..errors import UploadError
 from ..formats import map_file, mtllib_names
 from .common import INDEX, Caps, References, Writer, numbers, text_blocks, text_lines
@@ -96,7 +93,7 @@ def rewrite_obj(source: Path, target: Path | None, refs: References,
 
 
 def _line(number: int, line: str, counts: _Counts, out: Writer, refs: References,
-          settings: Caps, name: str) -> None:
+          settings: Caps, who: str) -> None:
     """Check and write one OBJ line (the reference the block checks are held to)."""
     words = line.split()
     key = words[0]
@@ -125,7 +122,7 @@ def _line(number: int, line: str, counts: _Counts, out: Writer, refs: References
             raise UploadError(400, f"OBJ line {number}: more than {MAX_MTLLIB} 'mtllib' "
                                    "statements")
         rest = line.split(None, 1)[1] if len(words) > 1 else ""
-        listed = [refs.resolve(name, name, "material library", {".mtl"})
+        listed = [refs.resolve(name, who, "material library", {".mtl"})
                   for name in mtllib_names(rest, set(refs.names))]
         out.write("mtllib " + " ".join(listed))
         return
@@ -194,10 +191,13 @@ def _plain_block(lines: list[str], counts: _Counts, out: Writer | None,
         # indices against what was declared before the block's first face (enough for a
         # file that declares before it refers; the reference decides the others)
         faces = "\n".join(line[2:] for line in lines if line[:2] == "f ")
-        for index, key, count in zip(_face_parts(faces), ("v", "vt", "vn"),
-                                     (counts.vertices, counts.textures, counts.normals),
-                                     strict=True):
-            if not _in_range(index, count + declared[key]):
+        parts = _face_parts(faces)
+        if parts is None:
+            return False
+        for index, count in zip(parts, (counts.vertices + declared["v"],
+                                        counts.textures + declared["vt"],
+                                        counts.normals + declared["vn"]), strict=True):
+            if index and (0 in index or max(map(abs, index)) > count):
                 return False
     counts.vertices += added["v"]
     counts.textures += added["vt"]
@@ -211,23 +211,26 @@ def _plain_block(lines: list[str], counts: _Counts, out: Writer | None,
     return True
 
 
-def _face_parts(faces: str) -> list[NDArray[np.int64]]:
-    """The vertex, texture and normal indices of face vertices ``a/b/c`` (checked words),
-    where given."""
-    chars = np.frombuffer(faces.encode("ascii"), np.uint8)
-    slash = chars == ord("/")
-    if not slash.any():
-        return [np.array(faces.split(), dtype=np.int64), np.zeros(0, np.int64),
-                np.zeros(0, np.int64)]
-    space = (chars == ord(" ")) | (chars == ord("\t")) | (chars == ord("\n"))
-    slashes = np.cumsum(slash, dtype=np.int32)
-    # slashes before each character within its word
-    within = slashes - np.maximum.accumulate(np.where(space, slashes, 0))
-    digits = ~slash & ~space
-    return [np.array(np.where(digits & (within == part), chars, ord(" ")).astype(np.uint8)
-                     .tobytes().split(), dtype=np.int64) for part in range(3)]
-
-
-def _in_range(index: NDArray[np.int64], count: NDArray[np.int64] | int) -> bool:
-    """Whether every OBJ index is one of ``1..count`` or ``-count..-1``."""
-    return bool(((index != 0) & (np.abs(index) <= count)).all())
+def _face_parts(faces: str) -> list[list[int]] | None:
+    """The vertex, texture and normal indices of face vertices (checked words) where every
+    one is written alike, ``a``, ``a/b``, ``a//c`` or ``a/b/c``; ``None`` for a mixture or an
+    empty part (``a/``), which the reference reads."""
+    words = faces.split()
+    slashes, doubles = faces.count("/"), faces.count("//")
+    if not slashes:
+        return [list(map(int, words)), [], []]
+    if ("/ " in faces or "/\t" in faces or "/\n" in faces or faces.endswith("/")
+            or sum("/" in word for word in words) < len(words)):
+        return None  # an empty last part, or words without a slash among others
+    # every word has one or two slashes (two at most: the expression says so)
+    if slashes == 2 * len(words) and doubles == len(words):        # a//c
+        numbers = list(map(int, faces.replace("//", " ").split()))
+        return [numbers[0::2], [], numbers[1::2]]
+    if doubles:
+        return None
+    numbers = list(map(int, faces.replace("/", " ").split()))
+    if slashes == len(words):                                      # a/b
+        return [numbers[0::2], numbers[1::2], []]
+    if slashes == 2 * len(words):                                  # a/b/c
+        return [numbers[0::3], numbers[1::3], numbers[2::3]]
+    return None

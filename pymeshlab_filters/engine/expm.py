@@ -190,21 +190,34 @@ def _row_prefix(A: sp.csr_matrix, rows: int) -> sp.csr_matrix:
                          shape=(rows, A.shape[1]))
 
 
-def _step(A: sp.csr_matrix, rows: int, x: NDArray[np.float32], y: NDArray[np.float32]) -> None:
-    """``y[:rows] = A[:rows] @ x - y[:rows]`` in place: one Chebyshev (or Clenshaw) step.
+class _Steps:
+    """Chebyshev (or Clenshaw) steps ``y <- A x - y`` on the first rows of a patch's vectors,
+    in place, by scipy's own CSR kernel called on the arrays as they are (a patch's steps are
+    many and small: the face scan has 78,000 of them, and building a matrix and dispatching
+    its product cost a quarter of a step).
 
-    With scipy's own CSR kernel, called on the arrays as they are: a patch's steps are many
-    and small (the face scan: 78,000 of them), and building a matrix and dispatching its
-    product cost a quarter of a step there. ``x``, ``y`` C-contiguous, of ``A``'s dtype.
+    The kernel only adds (``y += M x``), so the vectors are kept up to a sign, ``y`` holding
+    ``sign(y) * b``: the step is ``y += (-sign(y) sign(x) A) x``, with ``A`` or ``-A`` as its
+    matrix, and ``y``'s sign flips. Sign flips commute with rounding: every value is the one
+    a negation and an addition would give, with one pass over ``y`` less per step.
     """
-    target = y[:rows]
-    if _csr_matvecs is None or not (x.flags.c_contiguous and y.flags.c_contiguous
-                                    and x.dtype == y.dtype == A.dtype):
-        np.subtract(_row_prefix(A, rows) @ x, target, out=target)
-        return
-    np.negative(target, out=target)
-    _csr_matvecs(rows, A.shape[1], x.shape[1], A.indptr, A.indices, A.data, x.ravel(),
-                 target.ravel())
+
+    def __init__(self, A: sp.csr_matrix) -> None:
+        self.A = A
+        self.data = {1.0: A.data, -1.0: -A.data}
+
+    def __call__(self, rows: int, x: NDArray, x_sign: float, y: NDArray, y_sign: float
+                 ) -> float:
+        """One step on ``y[:rows]``; returns ``y``'s new sign."""
+        A = self.A
+        matrix_sign = -y_sign * x_sign
+        if _csr_matvecs is None or not (x.flags.c_contiguous and y.flags.c_contiguous
+                                        and x.dtype == y.dtype == A.dtype):
+            np.add(y[:rows], matrix_sign * (_row_prefix(A, rows) @ x), out=y[:rows])
+        else:
+            _csr_matvecs(rows, A.shape[1], x.shape[1], A.indptr, A.indices,
+                         self.data[matrix_sign], x.ravel(), y[:rows].ravel())
+        return -y_sign
 
 
 def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
@@ -216,13 +229,14 @@ def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
     (the patch ordered by them): a degree-``m`` term of a unit column reaches ``m`` hops, so
     each step multiplies only the rows it can reach — exact, and the early steps are cheap.
     For one time, Clenshaw's recurrence ``b_k = c_k E + A b_{k+1} - b_{k+2}`` (``A = 2Y``,
-    ``E`` the unit columns): a step is one sparse product and one subtraction.
+    ``E`` the unit columns): a step is one sparse product (:class:`_Steps`).
     """
     P, width = S.shape[0], len(local)
     columns = np.arange(width)
     coeffs = chebyshev_coefficients(times, bound, accuracy).astype(np.float32)
     degree = coeffs.shape[1] - 1
     A = ((4.0 / bound) * S - 2.0 * sp.identity(P)).astype(np.float32).tocsr()
+    step = _Steps(A)
     if levels is None:
         reach = np.full(degree + 2, P)
     else:
@@ -233,25 +247,26 @@ def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
         cur = np.zeros_like(prev)
         cur[: reach[1]] = 0.5 * (_row_prefix(A, reach[1]) @ prev)
         out = coeffs[:, 0, None, None] * prev[None] + coeffs[:, 1, None, None] * cur[None]
+        prev_sign = cur_sign = 1.0
         for m in range(2, degree + 1):
             rows = reach[m]
             # prev's buffer (m - 2 hops) becomes T_m: rows beyond `rows` are still zero
-            _step(A, rows, cur, prev)
-            prev, cur = cur, prev
+            prev_sign = step(rows, cur, cur_sign, prev, prev_sign)
+            prev, cur, prev_sign, cur_sign = cur, prev, cur_sign, prev_sign
             for s in range(len(times)):
-                out[s, :rows] += coeffs[s, m] * cur[:rows]
+                out[s, :rows] += (cur_sign * coeffs[s, m]) * cur[:rows]
         return out
     c = coeffs[0]
     later = np.zeros((P, width), np.float32)    # b_{k+2}
     current = np.zeros_like(later)              # b_{k+1}
-    for step, k in enumerate(range(degree, 0, -1)):
-        rows = reach[step]
-        # later's buffer (step - 2 hops) becomes b_k
-        _step(A, rows, current, later)
-        later[local, columns] += c[k]
-        later, current = current, later
-    out = 0.5 * (A @ current)
-    out -= later
+    later_sign = current_sign = 1.0
+    for at, k in enumerate(range(degree, 0, -1)):
+        # later's buffer (at - 2 hops) becomes b_k
+        later_sign = step(reach[at], current, current_sign, later, later_sign)
+        later[local, columns] += later_sign * c[k]
+        later, current, later_sign, current_sign = current, later, current_sign, later_sign
+    out = (0.5 * current_sign) * (A @ current)
+    out -= later_sign * later
     out[local, columns] += c[0]
     return out[None]
 

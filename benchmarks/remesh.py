@@ -1,0 +1,206 @@
+"""R² of normals on poor meshes against their own isotropic remeshes (issue 27).
+
+For each input, pymeshlab's isotropic explicit remeshing at the input's mean edge length
+makes the good mesh of the same surface; R² of the normals at ``t = 10 h²`` (the remesh's
+``h``, the same absolute ``t`` on both) is computed on both, the remesh's carried to the
+input's vertices by libigl's closest points and barycentric coordinates, and compared:
+relative L2 and correlation, beside the time. Each setting is run on the input, so that the
+step which costs accuracy shows: the default, the stiff-edge merging off, the Laplacian forced
+to cotan or to robust. Usage::
+
+    python benchmarks/remesh.py                 # every case, the default and the variants
+    python benchmarks/remesh.py --cases airplane --settings default
+
+The inputs are pymeshlab's bundled meshes (public meshes nobody here made: the airplane, a
+CAD-like model of 7k vertices, the cow, the bone, the textured bunny) and poor meshes
+generated from the bunny and a torus: decimated unevenly, stretched to obtuse triangles, cut
+in long strips as CAD exports are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+SETTINGS = {"default": {}, "no merging": {"stiffness_limit": math.inf},
+            "cotan": {"kind": "cotan"}, "robust": {"kind": "robust"}}
+
+
+def _from(vertices, faces):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, float), np.asarray(faces, np.int32)))
+    return ms
+
+
+def uneven_bunny():
+    """The 28k bunny decimated to about 8k vertices, its left half six times more than its
+    right: density steps across the middle, slivers where the two meet."""
+    import pymeshlab
+
+    from pymeshlab_filters.samples import bundled_mesh
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(bundled_mesh("bunny.obj")))
+    centre = float(np.median(ms.current_mesh().vertex_matrix()[:, 0]))
+    ms.compute_selection_by_condition_per_face(condselect=f"(x0 < {centre}) && (x1 < {centre})"
+                                                          f" && (x2 < {centre})")
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=20000, selected=True,
+                                                qualitythr=0.0, preservetopology=True)
+    ms.set_selection_none()
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=16000, qualitythr=0.1,
+                                                preservetopology=True)
+    return ms
+
+
+def obtuse_bunny():
+    """The bunny remeshed to about 8k vertices, then stretched 2.5 times along x: most of its
+    triangles obtuse."""
+    import pymeshlab
+
+    from pymeshlab_filters import engine
+    from pymeshlab_filters.samples import bundled_mesh
+
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(bundled_mesh("bunny.obj")))
+    mesh = ms.current_mesh()
+    h = engine.mean_edge_length(mesh.vertex_matrix(), mesh.face_matrix())
+    ms.meshing_isotropic_explicit_remeshing(iterations=4, targetlen=pymeshlab.PureValue(1.9 * h))
+    mesh = ms.current_mesh()
+    return _from(mesh.vertex_matrix() * [2.5, 1.0, 1.0], mesh.face_matrix())
+
+
+def strip_torus(around: int = 24, along: int = 320):
+    """A torus (radii 3 and 1) cut in long strips, as a CAD export cuts a swept surface:
+    ``around`` x ``along`` vertices, triangles 40 times longer than wide."""
+    u = 2 * np.pi * np.arange(along) / along
+    v = 2 * np.pi * np.arange(around) / around
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    points = np.stack([(3 + np.cos(vv)) * np.cos(uu), (3 + np.cos(vv)) * np.sin(uu),
+                       np.sin(vv)], axis=-1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(along), np.arange(around), indexing="ij")
+    a = i * around + j
+    b = ((i + 1) % along) * around + j
+    c = ((i + 1) % along) * around + (j + 1) % around
+    d = i * around + (j + 1) % around
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
+                            np.stack([a, c, d], -1).reshape(-1, 3)])
+    return _from(points, faces)
+
+
+def bundled(name: str):
+    def load():
+        import pymeshlab
+
+        from pymeshlab_filters.samples import bundled_mesh
+
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(bundled_mesh(name)))
+        return ms
+    return load
+
+
+CASES = {"airplane": bundled("airplane.obj"), "cow": bundled("cow.obj"),
+         "bone": bundled("bone.ply"), "textured bunny": bundled("bunny10k_textured.obj"),
+         "uneven bunny": uneven_bunny, "obtuse bunny": obtuse_bunny,
+         "strip torus": strip_torus}
+
+
+def prepared(ms):
+    """Cleaned, with angle-weighted normals: ``(vertices, faces, normals)``."""
+    import pymeshlab_filters
+    from pymeshlab_filters.filters import mesh_arrays
+
+    pymeshlab_filters.preprocess(ms)
+    return mesh_arrays(ms.current_mesh())
+
+
+def remeshed(ms):
+    """The input remeshed isotropically at its own mean edge length."""
+    import pymeshlab
+
+    from pymeshlab_filters import engine
+
+    mesh = ms.current_mesh()
+    h = engine.mean_edge_length(mesh.vertex_matrix(), mesh.face_matrix())
+    out = pymeshlab.MeshSet()
+    out.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(), mesh.face_matrix()))
+    out.meshing_isotropic_explicit_remeshing(iterations=6, targetlen=pymeshlab.PureValue(h))
+    return out
+
+
+def carried(values, vertices, faces, points):
+    """Per-vertex ``values`` of a mesh at the closest points of its surface to ``points``."""
+    import igl
+
+    _, face, closest = igl.point_mesh_squared_distance(points, vertices, faces)
+    corners = faces[face]
+    weights = igl.barycentric_coordinates(closest, *(vertices[corners[:, c]]
+                                                     for c in range(3)))
+    return (weights * values[corners]).sum(axis=1)
+
+
+def agreement(values, reference) -> tuple[float, float]:
+    """Relative L2 and correlation of ``values`` against ``reference``."""
+    return (float(np.linalg.norm(values - reference) / np.linalg.norm(reference)),
+            float(np.corrcoef(values, reference)[0, 1]))
+
+
+def r2(vertices, faces, normals, t, variant="paper", **options):
+    """R² of the normals and the filter's seconds."""
+    from pymeshlab_filters import engine
+
+    started = time.perf_counter()
+    solver = engine.MahfSolver(vertices, faces, normals, **options)
+    out = solver.response(normals, t, variant=variant)
+    return engine.squared_modulus(out), time.perf_counter() - started
+
+
+def measure(name: str, settings: list[str], variants: list[str]) -> list[dict]:
+    from pymeshlab_filters import engine
+
+    ms = CASES[name]()
+    good = remeshed(ms)
+    vertices, faces, normals = prepared(ms)
+    good_v, good_f, good_n = prepared(good)
+    h = engine.mean_edge_length(good_v, good_f)
+    t = 10 * h * h
+    rows = []
+    for variant in variants:
+        reference = carried(r2(good_v, good_f, good_n, t, variant)[0], good_v, good_f,
+                            vertices)
+        for setting in settings:
+            values, seconds = r2(vertices, faces, normals, t, variant, **SETTINGS[setting])
+            error, correlation = agreement(values, reference)
+            rows.append({"case": name, "vertices": len(vertices), "variant": variant,
+                         "setting": setting, "error": error, "correlation": correlation,
+                         "seconds": seconds})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS))
+    parser.add_argument("--variants", nargs="*", default=["paper", "laguerre"],
+                        choices=["paper", "laguerre"])
+    args = parser.parse_args()
+    print("| input | vertices | variant | setting | relative L2 | correlation | filter s |")
+    print("|---|---:|---|---|---:|---:|---:|")
+    for name in args.cases:
+        for row in measure(name, args.settings, args.variants):
+            print(f"| {row['case']} | {row['vertices']} | {row['variant']} | {row['setting']} "
+                  f"| {row['error']:.3f} | {row['correlation']:.4f} | {row['seconds']:.2f} |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
