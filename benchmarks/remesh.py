@@ -2,7 +2,8 @@
 
 For each input, pymeshlab's isotropic explicit remeshing at the input's mean edge length
 makes the good mesh of the same surface; R² of the normals at ``t = 10 h²`` (the remesh's
-``h``, the same absolute ``t`` on both) is computed on both, the remesh's carried to the
+``h``, the same absolute ``t`` on both) is computed on both (on the remesh with nothing
+merged), the remesh's carried to the
 input's vertices by libigl's closest points and barycentric coordinates, and compared:
 relative L2 and correlation, beside the time. Each setting is run on the input, so that the
 step which costs accuracy shows: the default, the stiff-edge merging off, the Laplacian forced
@@ -26,6 +27,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from pymeshlab_filters.samples import strip_torus
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -78,24 +81,6 @@ def obtuse_bunny():
     return _from(mesh.vertex_matrix() * [2.5, 1.0, 1.0], mesh.face_matrix())
 
 
-def strip_torus(around: int = 24, along: int = 320):
-    """A torus (radii 3 and 1) cut in long strips, as a CAD export cuts a swept surface:
-    ``around`` x ``along`` vertices, triangles 40 times longer than wide."""
-    u = 2 * np.pi * np.arange(along) / along
-    v = 2 * np.pi * np.arange(around) / around
-    uu, vv = np.meshgrid(u, v, indexing="ij")
-    points = np.stack([(3 + np.cos(vv)) * np.cos(uu), (3 + np.cos(vv)) * np.sin(uu),
-                       np.sin(vv)], axis=-1).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(along), np.arange(around), indexing="ij")
-    a = i * around + j
-    b = ((i + 1) % along) * around + j
-    c = ((i + 1) % along) * around + (j + 1) % around
-    d = i * around + (j + 1) % around
-    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
-                            np.stack([a, c, d], -1).reshape(-1, 3)])
-    return _from(points, faces)
-
-
 def bundled(name: str):
     def load():
         import pymeshlab
@@ -111,7 +96,7 @@ def bundled(name: str):
 CASES = {"airplane": bundled("airplane.obj"), "cow": bundled("cow.obj"),
          "bone": bundled("bone.ply"), "textured bunny": bundled("bunny10k_textured.obj"),
          "uneven bunny": uneven_bunny, "obtuse bunny": obtuse_bunny,
-         "strip torus": strip_torus}
+         "strip torus": lambda: _from(*strip_torus())}
 
 
 def prepared(ms):
@@ -175,8 +160,9 @@ def measure(name: str, settings: list[str], variants: list[str]) -> list[dict]:
     t = 10 * h * h
     rows = []
     for variant in variants:
-        reference = carried(r2(good_v, good_f, good_n, t, variant)[0], good_v, good_f,
-                            vertices)
+        # the remesh's own R², nothing merged (the reference does not move with the merging)
+        reference = carried(r2(good_v, good_f, good_n, t, variant, stiffness_limit=math.inf)[0],
+                            good_v, good_f, vertices)
         for setting in settings:
             values, seconds = r2(vertices, faces, normals, t, variant, **SETTINGS[setting])
             error, correlation = agreement(values, reference)

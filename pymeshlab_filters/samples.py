@@ -108,3 +108,22 @@ def stepped_cloud(ms: pymeshlab.MeshSet, rng: np.random.Generator, jitter: float
                     c.vertex_normal_matrix()[cv[:, 0] <= cut]]
     h = mean_edge_length(cv, c.face_matrix())
     return points + rng.normal(scale=jitter * h, size=points.shape), normals
+
+
+def strip_torus(around: int = 24, along: int = 320) -> tuple[NDArray, NDArray]:
+    """A torus (radii 3 and 1) cut in long strips, as a CAD export cuts a swept surface:
+    ``around`` x ``along`` vertices, triangles 3.3 to 4.4 times longer than wide, every short
+    edge stiff (``(vertices (around * along, 3), faces (2 around along, 3))``)."""
+    u = 2 * np.pi * np.arange(along) / along
+    v = 2 * np.pi * np.arange(around) / around
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    points = np.stack([(3 + np.cos(vv)) * np.cos(uu), (3 + np.cos(vv)) * np.sin(uu),
+                       np.sin(vv)], axis=-1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(along), np.arange(around), indexing="ij")
+    a = i * around + j
+    b = ((i + 1) % along) * around + j
+    c = ((i + 1) % along) * around + (j + 1) % around
+    d = i * around + (j + 1) % around
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
+                            np.stack([a, c, d], -1).reshape(-1, 3)])
+    return points, faces

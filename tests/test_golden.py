@@ -4,6 +4,11 @@ behaviour passes this unchanged; one that changes a number must say why and rege
 
     python tests/test_golden.py --update
 
+Regenerated once since (issue 27): the weights out of merged nodes are softened (see
+:mod:`pymeshlab_filters.engine.coarsen`), which moves the textured bunny's numbers (708 of its
+5,051 vertices merge; R² by up to 3%, nearer its remesh's); the cloud, the sphere and the box
+merge nothing that softens, and kept theirs to the bit.
+
 Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
 and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre
 variants, fusion of normals and luminance, two scales), MHW (fusion, two scales), the engine

@@ -320,10 +320,13 @@ def test_auto_takes_robust_where_a_face_has_no_area():
 
 
 @pytest.mark.parametrize("kind", ["cotan", "robust"])
-def test_merged_operator_is_the_galerkin_product_of_its_labels(kind):
-    """The nodes' operator, carried on edge lists through the rounds, is ``Pᵀ L P`` and the
-    nodes' masses ``Pᵀ M`` for the prolongation ``P`` of the labels, where nodes of three or
-    more vertices took several rounds (cow.obj: 4 to 5)."""
+def test_merged_operator_is_the_galerkin_product_of_its_labels_softened(kind):
+    """The nodes' operator, carried on edge lists through the rounds, is ``Pᵀ L P`` for the
+    prolongation ``P`` of the labels, but for the weights out of merged nodes, which are
+    softened (:func:`aggregate_stiff`): the masses are ``Pᵀ M``, the rows still sum to zero,
+    the matrix is symmetric, no weight is above Galerkin's (the intrinsic Delaunay weights
+    stay positive), and the weights between vertices that no merge touched are Galerkin's.
+    Nodes of three or more vertices took several rounds (cow.obj: 4 to 5)."""
     import scipy.sparse as sp
 
     from pymeshlab_filters.engine.coarsen import aggregate_stiff
@@ -335,9 +338,47 @@ def test_merged_operator_is_the_galerkin_product_of_its_labels(kind):
     assert np.bincount(label).max() >= 3
     P = sp.csr_matrix((np.ones(len(label)), (np.arange(len(label)), label)))
     galerkin = (P.T @ L @ P).tocsr()
-    assert sp.linalg.norm(aggregation.L - galerkin) < 1e-13 * sp.linalg.norm(galerkin)
+    merged = aggregation.L.tocsr()
     np.testing.assert_allclose(aggregation.M, P.T @ M, rtol=1e-13)
-    assert abs(aggregation.L - aggregation.L.T).max() == 0.0
+    assert abs(merged - merged.T).max() == 0.0
+    np.testing.assert_allclose(np.asarray(merged.sum(axis=1)).ravel(), 0.0,
+                               atol=1e-12 * abs(merged).max())
+    off = sp.triu(galerkin, k=1).tocoo()
+    softened = np.asarray(merged[off.row, off.col]).ravel()
+    # entries of L: -w, softened towards zero
+    assert (softened >= off.data - 1e-12 * abs(off.data).max()).all()
+    if kind == "robust":
+        assert (softened <= 0).all()
+    # nodes of one vertex (the cow has no two-vertex node's edge to a third node unsoftened)
+    size = np.bincount(label)
+    alone = (size[off.row] == 1) & (size[off.col] == 1)
+    np.testing.assert_array_equal(softened[alone], off.data[alone])
+    assert alone.any() and (softened > off.data + 1e-9 * abs(off.data).max()).any()
+
+
+def test_a_mesh_merged_along_its_long_strips_diffuses_as_fast_as_unmerged():
+    """A flat triangular lattice squeezed ten times along x (as a CAD export's strips are):
+    every short edge is stiff and merges (1,920 vertices, 780 nodes), but heat must spread
+    as it does on the plane, variance 2t along each axis. The weights out of merged nodes are
+    softened in series with the merged edges (along their direction): variance 1.03-1.05 of
+    2t along x and 1.00 along y (Galerkin's ``Pᵀ L P`` alone: 2.35-2.39 along x, heat ran
+    more than twice as fast along the strips)."""
+    vertices, faces = grid_mesh(80)
+    rows = 24
+    faces = faces[(faces < rows * 80).all(axis=1)]
+    vertices = vertices[: rows * 80] * [0.1, 0.6 / (np.sqrt(3) / 2), 1.0]
+    t = 0.5
+    kernel = HeatKernel(vertices, faces, kind="cotan", method="exact", tol=0.0)
+    assert len(kernel.nodes) < 0.5 * len(vertices)
+    centre = np.flatnonzero((np.abs(vertices[:, 0] - 4) < 0.3)
+                            & (np.abs(vertices[:, 1] - 6.6) < 0.7))
+    block = kernel.block(centre, [t])
+    H = np.zeros((len(centre), len(vertices)))
+    H[:, block.cols] = block.values[0]
+    offset = vertices[None, :, :2] - vertices[centre][:, None, :2]
+    variance = (H[..., None] * offset**2).sum(axis=1) / (2 * t)
+    assert variance[:, 0].min() > 0.97 and variance[:, 0].max() < 1.07, variance[:, 0]
+    np.testing.assert_allclose(variance[:, 1], 1.0, atol=0.01)
 
 
 def _state(kernel: HeatKernel) -> tuple[list[str], bytes]:

@@ -20,7 +20,7 @@ from conftest import SAMPLES, grid_mesh, load_sample
 
 from pymeshlab_filters import engine
 from pymeshlab_filters.filters import mesh_arrays
-from pymeshlab_filters.samples import fan_strips, sliver_bunny, stepped_cloud
+from pymeshlab_filters.samples import fan_strips, sliver_bunny, stepped_cloud, strip_torus
 
 
 def _arrays(ms: pymeshlab.MeshSet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -106,6 +106,32 @@ def test_the_laguerre_variant_and_mhw_on_a_sliver_mesh_use_the_fast_diffusion(go
     error, correlation = _agreement((w**2).sum(axis=1),
                                     _at({**g, "r2": (g_w**2).sum(axis=1)}, vertices))
     assert error <= 0.08 and correlation >= 0.985, (error, correlation)
+
+
+@pytest.mark.parametrize("variant", ["paper", "laguerre"])
+def test_a_torus_in_long_strips_gives_its_remeshes_r2(variant):
+    """A CAD export's strips (issue 27): every short edge of the torus is stiff and its ends
+    merge; the weights out of the merged nodes are softened in series with the merged edges,
+    so heat spreads as on the remesh. Against the isotropic remesh (nothing merged there):
+    relative L2 0.009 and 0.003, correlation 0.9998 and 0.9999 (paper, Laguerre); with
+    Galerkin's weights alone they were 0.093 and 0.219, correlation 0.904 and 0.974."""
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(*strip_torus()))
+    vertices, faces, normals = _arrays(ms)
+    h = engine.mean_edge_length(vertices, faces)
+    good = pymeshlab.MeshSet()
+    good.add_mesh(pymeshlab.Mesh(vertices, faces))
+    good.meshing_isotropic_explicit_remeshing(iterations=6, targetlen=pymeshlab.PureValue(h))
+    good_v, good_f, good_n = _arrays(good)
+    t = 10 * engine.mean_edge_length(good_v, good_f) ** 2
+    solver = engine.MahfSolver(vertices, faces, normals)
+    assert len(solver.kernel.nodes) < 0.9 * len(vertices)
+    r2 = engine.squared_modulus(solver.response(normals, t, variant=variant))
+    reference = engine.squared_modulus(engine.MahfSolver(
+        good_v, good_f, good_n, stiffness_limit=np.inf).response(good_n, t, variant=variant))
+    error, correlation = _agreement(r2, _at({"vertices": good_v, "faces": good_f,
+                                              "r2": reference}, vertices))
+    assert error <= 0.03 and correlation >= 0.999, (error, correlation)
 
 
 def _plane_in_fans(n: int = 90) -> tuple:

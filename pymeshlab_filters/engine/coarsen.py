@@ -9,7 +9,15 @@ Delaunay ones, against 21.6 on the clean 28k bunny.
 
 Merging the two ends of every such edge into one node (mass ``M_i + M_j``, Galerkin operator
 ``Pᵀ L P`` with ``P`` the piecewise-constant prolongation) removes the fast mode and keeps the
-slow ones: a node's value is what its vertices share once the fast mode has decayed. Rounds
+slow ones: a node's value is what its vertices share once the fast mode has decayed. Galerkin's
+weights alone are too stiff where merges line up: a chain merged in pairs keeps its weight
+``w`` over twice the length, so heat runs twice as fast along it (a CAD export's long strips,
+whose every short edge is stiff: R² 0.093 off the remesh instead of 0.009 on a torus in
+strips, ``tests/test_poor_meshes.py``). A weight out of a node merged in a round is therefore
+put in series with half the merged edge's resistance ``1 / w_ij`` at each end, in the share
+``cos²`` of the angle between the two edges (an edge across the merged one keeps its length
+and its weight): the chain's ``w/2``, and variance ``2t`` along a squeezed lattice to 5%
+(Galerkin's: 2.4 times; ``tests/test_heat.py``). Rows still sum to zero. Rounds
 of greedy pairwise matching, stiffest edges first, run until no edge that may merge (short,
 or with an end of small mass: see :func:`aggregate_stiff`) is stiffer than ``limit`` times
 the median edge. Measured with intrinsic Delaunay weights: the stiffest edge
@@ -159,6 +167,9 @@ def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.f
     # the nodes' graph as edges i < j with weights w = -L_ij, and the diagonal: Pᵀ L P is
     # carried on them, an edge's weight summed where merged edges meet
     diagonal = L.diagonal()
+    # softening keeps a Laplacian of positive weights positive semi-definite; one with
+    # negative weights (cotan's on obtuse triangles) is merged as Galerkin merges it
+    soften = bool((weight >= 0).all())
     Mc, centers, merged = M, points, False
     for _ in range(MAX_ROUNDS):
         stiff = np.flatnonzero(stiffness > threshold)
@@ -168,7 +179,9 @@ def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.f
             break
         # stiffest first; ties in the order of the rows (as a sparse matrix lists them)
         stiff = stiff[np.lexsort((j[stiff], i[stiff], -stiffness[stiff]))]
-        node = _match(i, j, stiff, len(Mc))
+        node, inner = _match(i, j, weight, stiff, len(Mc))
+        if soften:
+            weight, diagonal = _softened(i, j, weight, diagonal, node, inner, centers)
         count = int(node.max()) + 1
         mass = np.bincount(node, weights=Mc, minlength=count)
         centers = np.stack([np.bincount(node, weights=Mc * centers[:, k], minlength=count)
@@ -202,13 +215,55 @@ def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.f
     return Aggregation(label, L, Mc, M)
 
 
-def _match(i: NDArray[np.int64], j: NDArray[np.int64], edges: NDArray[np.int64], n: int
-           ) -> NDArray[np.int64]:
-    """Greedy matching over ``edges`` in the given order; each vertex's new node number."""
+def _softened(i: NDArray[np.int64], j: NDArray[np.int64], weight: NDArray[np.float64],
+              diagonal: NDArray[np.float64], node: NDArray[np.int64],
+              inner: NDArray[np.float64], centers: NDArray[np.float64]
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The edges' weights after a round's matching (``node``, each vertex's matched edge's
+    weight ``inner``), softened in series with the merged edges, and the diagonal that keeps
+    the rows' sums."""
+    n = len(diagonal)
+    # an edge out of a node made in this round runs in series with half the merged
+    # edge's resistance at each end, in the share of it along the merged edge (a chain
+    # merged in pairs: w/2 over twice the length, not Galerkin's w, which would diffuse
+    # twice as fast along it; an edge across the merged one keeps its length, and w)
+    partner = node_partner(node, n)
+    along = centers[partner] - centers
+    span = np.linalg.norm(along, axis=1)
+    along = along / np.where(span > 0, span, 1.0)[:, None]
+    resistance = np.where(inner > 0, 1.0 / np.where(inner > 0, inner, 1.0), 0.0)
+    direction = centers[j] - centers[i]
+    direction /= np.maximum(np.linalg.norm(direction, axis=1), 1e-300)[:, None]
+    series = 0.5 * (resistance[i] * np.einsum("ij,ij->i", direction, along[i]) ** 2
+                    + resistance[j] * np.einsum("ij,ij->i", direction, along[j]) ** 2)
+    softened = weight / (1.0 + weight * series)  # weights are not negative here
+    diagonal = diagonal - (np.bincount(i, weight - softened, n)
+                           + np.bincount(j, weight - softened, n))
+    return softened, diagonal
+
+
+def node_partner(node: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """Each of ``n`` vertices' partner in its new node of two (itself if alone)."""
+    order = np.argsort(node, kind="stable")
+    partner = np.arange(n)
+    first, second = order[:-1], order[1:]
+    pair = node[first] == node[second]
+    partner[first[pair]] = second[pair]
+    partner[second[pair]] = first[pair]
+    return partner
+
+
+def _match(i: NDArray[np.int64], j: NDArray[np.int64], weight: NDArray[np.float64],
+           edges: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Greedy matching over ``edges`` in the given order: each vertex's new node number, and
+    each vertex's matched edge's weight (0 if unmatched)."""
     partner = np.arange(n)
     taken = np.zeros(n, bool)
-    for a, b in zip(i[edges].tolist(), j[edges].tolist(), strict=True):
+    inner = np.zeros(n)
+    for a, b, w in zip(i[edges].tolist(), j[edges].tolist(), weight[edges].tolist(),
+                       strict=True):
         if not (taken[a] or taken[b]):
             taken[a] = taken[b] = True
             partner[b] = a
-    return np.unique(partner, return_inverse=True)[1].astype(np.int64)
+            inner[a] = inner[b] = w
+    return np.unique(partner, return_inverse=True)[1].astype(np.int64), inner
