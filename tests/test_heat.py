@@ -322,11 +322,12 @@ def test_auto_takes_robust_where_a_face_has_no_area():
 @pytest.mark.parametrize("kind", ["cotan", "robust"])
 def test_merged_operator_is_the_galerkin_product_of_its_labels_softened(kind):
     """The nodes' operator, carried on edge lists through the rounds, is ``Pᵀ L P`` for the
-    prolongation ``P`` of the labels, but for the weights out of merged nodes, which are
-    softened (:func:`aggregate_stiff`): the masses are ``Pᵀ M``, the rows still sum to zero,
-    the matrix is symmetric, no weight is above Galerkin's (the intrinsic Delaunay weights
-    stay positive), and the weights between vertices that no merge touched are Galerkin's.
-    Nodes of three or more vertices took several rounds (cow.obj: 4 to 5)."""
+    prolongation ``P`` of the labels and the masses ``Pᵀ M``; where every weight is positive
+    (intrinsic Delaunay), the weights out of merged nodes are softened
+    (:func:`aggregate_stiff`): the rows still sum to zero, the matrix is symmetric, no weight
+    is above Galerkin's nor negative, and the weights between vertices that no merge touched
+    are Galerkin's. The cow's cotangent weights have negative ones: its nodes' operator is
+    Galerkin's. Nodes of three or more vertices took several rounds (cow.obj: 4 to 5)."""
     import scipy.sparse as sp
 
     from pymeshlab_filters.engine.coarsen import aggregate_stiff
@@ -341,15 +342,18 @@ def test_merged_operator_is_the_galerkin_product_of_its_labels_softened(kind):
     merged = aggregation.L.tocsr()
     np.testing.assert_allclose(aggregation.M, P.T @ M, rtol=1e-13)
     assert abs(merged - merged.T).max() == 0.0
+    negative = (sp.triu(L, k=1).data > 0).any()
+    assert negative == (kind == "cotan")
+    if negative:
+        assert sp.linalg.norm(merged - galerkin) < 1e-13 * sp.linalg.norm(galerkin)
+        return
     np.testing.assert_allclose(np.asarray(merged.sum(axis=1)).ravel(), 0.0,
                                atol=1e-12 * abs(merged).max())
     off = sp.triu(galerkin, k=1).tocoo()
     softened = np.asarray(merged[off.row, off.col]).ravel()
-    # entries of L: -w, softened towards zero
+    # entries of L: -w, softened towards zero, never past it
     assert (softened >= off.data - 1e-12 * abs(off.data).max()).all()
-    if kind == "robust":
-        assert (softened <= 0).all()
-    # nodes of one vertex (the cow has no two-vertex node's edge to a third node unsoftened)
+    assert (softened <= 0).all()
     size = np.bincount(label)
     alone = (size[off.row] == 1) & (size[off.col] == 1)
     np.testing.assert_array_equal(softened[alone], off.data[alone])
