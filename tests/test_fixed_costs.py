@@ -80,3 +80,15 @@ def test_the_public_names_are_the_modules_own():
     assert set(pymeshlab_filters.__all__) <= set(dir(pymeshlab_filters))
     with pytest.raises(AttributeError, match="has no attribute 'nothing'"):
         pymeshlab_filters.nothing  # noqa: B018
+
+
+@pytest.mark.parametrize("text, found", [(b"v 1 2 3\nMtlLib a.mtl\n", True),
+                                         (b"v 1 2 3\nmtllib a.mtl\n", True),
+                                         (b"v 1 2 3\nmtl lib a.mtl\n", False)])
+def test_the_word_search_before_an_objs_lines_finds_it_across_chunks(text, found):
+    """The case-blind search that spares reading an OBJ's lines for ``mtllib`` when none is
+    there: found whatever its case, wherever the chunks are cut."""
+    from pymeshlab_filters.io import _mentions
+
+    for chunk in range(1, len(text) + 1):
+        assert _mentions(text, b"mtllib", chunk) is found, chunk
