@@ -180,9 +180,9 @@ def finish(kernel: KernelData, rows: NDArray, cols: NDArray, columns: NDArray) -
     """From columns of ``exp(-tS)`` ``(T, P, C)`` at nodes to the block of thresholded rows
     of ``H`` at vertices, without the columns that no row reaches."""
     mass = kernel.node_mass
-    values = np.swapaxes(columns, 1, 2).astype(np.float64)
-    values *= (1.0 / np.sqrt(mass[rows]))[None, :, None]
-    values *= np.sqrt(mass[cols])[None, None, :]
+    # H[i, j] = exp(-tS)[j, i] sqrt(M_j / M_i): one pass, from the columns to float64 rows
+    scale = np.sqrt(mass[cols])[None, :] / np.sqrt(mass[rows])[:, None]
+    values = np.multiply(np.swapaxes(columns, 1, 2), scale[None], dtype=np.float64)
     aggregation = kernel.aggregation
     if aggregation.merged:
         # a node's row is its vertices' row; a node's column is shared by mass
@@ -193,7 +193,8 @@ def finish(kernel: KernelData, rows: NDArray, cols: NDArray, columns: NDArray) -
         rows, cols = row_vertices, col_vertices
     if kernel.tol > 0:
         magnitude = np.abs(values)
-        values[magnitude < kernel.tol * magnitude.max(axis=2, keepdims=True)] = 0.0
+        np.multiply(values, magnitude >= kernel.tol * magnitude.max(axis=2, keepdims=True),
+                    out=values)
         reached = values.any(axis=(0, 1))
         if not reached.all():
             return KernelBlock(rows, cols[reached], np.ascontiguousarray(values[:, :, reached]))
