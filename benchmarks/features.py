@@ -140,17 +140,29 @@ def main() -> None:
               f"{median[3]:6.3f}")
     print(f"cost of the features over the filter alone: {np.median(costs):.2f}x (median)")
 
-    # noise: 4% of the mean spacing on the positions, normals estimated from the points
-    points, _, truth = ground_truth(files[0])
-    spacing = engine.mean_edge_length(points, None)
+    positions_only(files)
+
+
+def positions_only(files: list[Path]) -> None:
+    """The median MCC and Dice from the positions alone, as the published detectors are
+    measured: normals estimated by this project (multi-scale PCA) or by pymeshlab (10
+    neighbours), without and with noise of 4% of the mean spacing on the positions."""
     rng = np.random.default_rng(0)
-    for label, noisy in (("no noise", points),
-                         ("noise 4%", points + rng.normal(scale=0.04 * spacing,
-                                                          size=points.shape))):
-        r2, direction, _ = response(noisy, estimated_normals(noisy))
-        row = scores(sharp_features(noisy, r2, direction).label, truth)
-        print(f"{files[0].stem} ({label}, estimated normals): MCC {row[2]:.3f}, "
-              f"Dice {row[3]:.3f}")
+    rows: dict[str, list] = {}
+    for path in files:
+        points, _, truth = ground_truth(path)
+        spacing = engine.mean_edge_length(points, None)
+        noisy = points + rng.normal(scale=0.04 * spacing, size=points.shape)
+        for label, cloud in (("", points), (", noise 4%", noisy)):
+            for name, normals in (("multi-scale PCA", engine.estimate_normals(cloud)),
+                                  ("pymeshlab, 10 neighbours", estimated_normals(cloud))):
+                r2, direction, _ = response(cloud, normals)
+                rows.setdefault(name + label, []).append(
+                    scores(sharp_features(cloud, r2, direction).label, truth))
+    for name, found in rows.items():
+        median = np.median(np.array(found), axis=0)
+        print(f"positions only, normals by {name}: median MCC {median[2]:.3f}, "
+              f"Dice {median[3]:.3f}")
 
 
 if __name__ == "__main__":

@@ -47,3 +47,14 @@ def set_vertex_colors(ms: pymeshlab.MeshSet, rgb: ArrayLike) -> None:
         names.append(f"mahf_scratch_{next(_scratch)}")
         set_vertex_attribute(ms, names[-1], 255.0 * array[:, channel])
     ms.compute_color_by_function_per_vertex(x=names[0], y=names[1], z=names[2], a="255")
+
+
+def set_vertex_normals(ms: pymeshlab.MeshSet, normals: ArrayLike) -> None:
+    """Set the current mesh's vertex normals from an ``(N, 3)`` array (through scratch
+    attributes and MeshLab's per-vertex normal expression, which copies them exactly)."""
+    array = np.asarray(normals, dtype=np.float64)
+    names = []
+    for channel in range(3):
+        names.append(f"mahf_scratch_{next(_scratch)}")
+        set_vertex_attribute(ms, names[-1], array[:, channel])
+    ms.compute_normal_by_function_per_vertex(x=names[0], y=names[1], z=names[2])

@@ -8,8 +8,11 @@ from typing import Any
 import numpy as np
 import pymeshlab
 
+from .attributes import set_vertex_normals
+from .engine import estimate_normals
+from .engine.normals import SCALES
+
 # neighbours of the plane fitted to estimate a point cloud's normals
-NORMAL_NEIGHBOURS = 10
 
 
 def _counts(ms: pymeshlab.MeshSet) -> tuple[int, int]:
@@ -25,8 +28,8 @@ def preprocess(ms: pymeshlab.MeshSet, *, min_component_faces: int = 0,
     and duplicate faces; repair non-manifold edges (removing faces) and vertices (splitting
     them); with ``min_component_faces > 0`` drop connected components with fewer faces; then
     angle-weighted vertex normals; a point cloud keeps the normals its file has, else they are
-    estimated (``compute_normal_for_point_clouds``, :data:`NORMAL_NEIGHBOURS` neighbours) and
-    the report says which.
+    estimated from its positions (:func:`.engine.normals.estimate_normals`: multi-scale PCA,
+    oriented consistently) and the report says which.
 
     Parameters
     ----------
@@ -87,8 +90,9 @@ def preprocess(ms: pymeshlab.MeshSet, *, min_component_faces: int = 0,
             if (given > 1e-12).all():
                 step = "point cloud normals from the file"
             else:
-                ms.compute_normal_for_point_clouds(k=NORMAL_NEIGHBOURS, smoothiter=0)
-                step = f"point cloud normals estimated ({NORMAL_NEIGHBOURS} neighbours)"
+                set_vertex_normals(ms, estimate_normals(ms.current_mesh().vertex_matrix()))
+                step = (f"point cloud normals estimated (multi-scale PCA, {min(SCALES)} to "
+                        f"{max(SCALES)} neighbours)")
             report.append({"step": step, "removed_vertices": 0, "removed_faces": 0})
         else:
             ms.compute_normal_per_vertex(weightmode="By Angle")

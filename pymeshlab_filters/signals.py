@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import tempfile
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from numpy.typing import NDArray
 from mahf.choices import SIGNALS
 
 from .colors import has_colors
-from .engine import face_areas
+from .engine import estimate_normals, face_areas
 
 # Rec. 709 luma weights of gamma-encoded R, G, B.
 REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -142,11 +143,16 @@ def tangent_normals(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
     """The mesh's vertex normals ``(N, 3)``, as pymeshlab holds them (any length: its loaded
     normals are area- or angle-weighted, 2π long inside), where the angle-weighted normals of
     a vertex cancel (two faces folded back on each other along an edge) the normal of its
-    largest face, so that every vertex of a surface has a tangent plane."""
+    largest face, so that every vertex of a surface has a tangent plane. A point cloud
+    without any normal gets them from its positions (:func:`.engine.normals.estimate_normals`)
+    instead of a refusal."""
     normals = mesh.vertex_normal_matrix().copy()
     if normals.shape[0] != mesh.vertex_number():
         raise ValueError("the mesh has no vertex normals")
     weak = ~(np.linalg.norm(normals, axis=1) > 1e-12)
+    if mesh.face_number() == 0 and weak.all() and mesh.vertex_number() >= 4:
+        # a point cloud without normals: the filter's business (as preprocess does)
+        return _estimated(np.ascontiguousarray(mesh.vertex_matrix(), np.float64).tobytes())
     if weak.any() and mesh.face_number() > 0:
         vertices, faces = mesh.vertex_matrix(), mesh.face_matrix()
         corners = vertices[faces]
@@ -157,6 +163,19 @@ def tangent_normals(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:
             best[faces[order, corner]] = face_normal[order]
         normals[weak] = best[weak]
     return normals
+
+
+@functools.lru_cache(maxsize=2)
+def _estimated_normals(points: bytes) -> NDArray[np.float64]:
+    normals = estimate_normals(np.frombuffer(points).reshape(-1, 3))
+    normals.flags.writeable = False
+    return normals
+
+
+def _estimated(points: bytes) -> NDArray[np.float64]:
+    """A cloud's normals from its positions (``(N, 3)`` as bytes), estimated once for the
+    few calls of one run (the signal, the frames)."""
+    return _estimated_normals(points).copy()
 
 
 def unit_normals(mesh: pymeshlab.Mesh) -> NDArray[np.float64]:

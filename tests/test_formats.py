@@ -242,7 +242,8 @@ def test_xyz_with_and_without_normals(tmp_path, rng):
     np.savetxt(tmp_path / "bare.xyz", points)
     np.savetxt(tmp_path / "normals.xyz", np.hstack([points, normals]), delimiter=",")
     _, bare = run(tmp_path / "bare.xyz", tmp_path / "bare.ply", RunParams(t=[3.0]))
-    assert bare.cleaning[-1].step == "point cloud normals estimated (10 neighbours)"
+    assert bare.cleaning[-1].step == ("point cloud normals estimated (multi-scale PCA, 10 to 40 "
+                                      "neighbours)")
     _, given = run(tmp_path / "normals.xyz", tmp_path / "normals.ply", RunParams(t=[3.0]))
     assert given.cleaning[-1].step == "point cloud normals from the file"
     vertex = PlyData.read(str(tmp_path / "normals.ply"))["vertex"]

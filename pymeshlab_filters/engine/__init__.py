@@ -17,12 +17,14 @@ from .harmonic import (
 )
 from .heat import LAPLACIANS, METHODS, HeatKernel, as_times, heat_operator
 from .laplacian import KINDS, face_areas, laplacian
+from .normals import estimate_normals
 from .parallel import default_workers
 
 __all__ = [
     "KINDS", "LAPLACIANS", "MAX_ORDER", "METHODS", "VARIANTS", "Features", "HeatKernel",
     "MahfSolver", "Responses",
     "as_times", "azimuths", "chebyshev_degree", "check_order", "default_workers", "direction",
+    "estimate_normals",
     "face_areas", "heat_operator", "laplacian", "lattice_spacing", "length_scales", "length_unit",
     "mahf",
     "mean_edge_length", "mhw",
