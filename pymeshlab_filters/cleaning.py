@@ -89,6 +89,9 @@ def preprocess(ms: pymeshlab.MeshSet, *, min_component_faces: int = 0,
             given = np.linalg.norm(ms.current_mesh().vertex_normal_matrix(), axis=1)
             if (given > 1e-12).all():
                 step = "point cloud normals from the file"
+            elif len(given) < 4:
+                # too few points for a tangent plane: the filter refuses the cloud, saying why
+                return report
             else:
                 set_vertex_normals(ms, estimate_normals(ms.current_mesh().vertex_matrix()))
                 step = (f"point cloud normals estimated (multi-scale PCA, {min(SCALES)} to "
