@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 import pymeshlab
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 _scratch = itertools.count()
 
@@ -42,19 +42,21 @@ def set_vertex_attribute(ms: pymeshlab.MeshSet, name: str, values: ArrayLike) ->
 def set_vertex_colors(ms: pymeshlab.MeshSet, rgb: ArrayLike) -> None:
     """Set the current mesh's vertex colours from an ``(N, 3)`` array in ``[0, 1]``."""
     array = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
-    names = []
-    for channel in range(3):
-        names.append(f"mahf_scratch_{next(_scratch)}")
-        set_vertex_attribute(ms, names[-1], 255.0 * array[:, channel])
-    ms.compute_color_by_function_per_vertex(x=names[0], y=names[1], z=names[2], a="255")
+    x, y, z = _scratch_columns(ms, 255.0 * array)
+    ms.compute_color_by_function_per_vertex(x=x, y=y, z=z, a="255")
 
 
 def set_vertex_normals(ms: pymeshlab.MeshSet, normals: ArrayLike) -> None:
     """Set the current mesh's vertex normals from an ``(N, 3)`` array (through scratch
     attributes and MeshLab's per-vertex normal expression, which copies them exactly)."""
-    array = np.asarray(normals, dtype=np.float64)
-    names = []
-    for channel in range(3):
-        names.append(f"mahf_scratch_{next(_scratch)}")
-        set_vertex_attribute(ms, names[-1], array[:, channel])
-    ms.compute_normal_by_function_per_vertex(x=names[0], y=names[1], z=names[2])
+    x, y, z = _scratch_columns(ms, np.asarray(normals, dtype=np.float64))
+    ms.compute_normal_by_function_per_vertex(x=x, y=y, z=z)
+
+
+def _scratch_columns(ms: pymeshlab.MeshSet, array: NDArray) -> list[str]:
+    """The columns of an ``(N, 3)`` array as fresh scratch attributes of the current mesh,
+    for MeshLab's per-vertex expressions to read: their names."""
+    names = [f"mahf_scratch_{next(_scratch)}" for _ in range(3)]
+    for channel, name in enumerate(names):
+        set_vertex_attribute(ms, name, array[:, channel])
+    return names

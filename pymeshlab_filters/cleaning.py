@@ -12,8 +12,6 @@ from .attributes import set_vertex_normals
 from .engine import estimate_normals
 from .engine.normals import SCALES
 
-# neighbours of the plane fitted to estimate a point cloud's normals
-
 
 def _counts(ms: pymeshlab.MeshSet) -> tuple[int, int]:
     mesh = ms.current_mesh()

@@ -442,7 +442,7 @@ def apply_features(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKer
 
 def register() -> None:
     """Bind the filters onto ``pymeshlab.MeshSet`` as pymeshlab binds its own."""
-    pymeshlab.MeshSet.compute_scalar_by_mahf_per_vertex = compute_scalar_by_mahf_per_vertex
-    pymeshlab.MeshSet.compute_scalar_by_mhw_per_vertex = compute_scalar_by_mhw_per_vertex
-    pymeshlab.MeshSet.compute_selection_by_mahf_features_per_vertex = \
-        compute_selection_by_mahf_features_per_vertex
+    from ._binding import FILTERS
+
+    for name in FILTERS:
+        setattr(pymeshlab.MeshSet, name, globals()[name])

@@ -72,9 +72,9 @@ def rewrite_obj(source: Path, target: Path | None, refs: References,
     in range, ``mtllib`` naming uploaded ``.mtl`` files, ``usemtl``/``o``/``g``/``s``; every
     other line is dropped (``call``/``csh`` refuse the upload). Returns (vertices, faces).
 
-    A block of plain lines is checked whole (:func:`_plain_block`: a regular expression per
-    kind of line, the indices as arrays); a block it does not take, and every refusal, goes
-    line by line (:func:`_line`), which says where and what is wrong.
+    A block of plain lines is checked whole (:func:`_plain_block`: one regular expression
+    over the block, the face indices as lists of integers); a block it does not take, and
+    every refusal, goes line by line (:func:`_line`), which says where and what is wrong.
     """
     counts = _Counts()
     with Writer(target) as out:

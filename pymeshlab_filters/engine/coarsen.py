@@ -227,7 +227,7 @@ def _softened(i: NDArray[np.int64], j: NDArray[np.int64], weight: NDArray[np.flo
     # edge's resistance at each end, in the share of it along the merged edge (a chain
     # merged in pairs: w/2 over twice the length, not Galerkin's w, which would diffuse
     # twice as fast along it; an edge across the merged one keeps its length, and w)
-    partner = node_partner(node, n)
+    partner = _partner(node, n)
     along = centers[partner] - centers
     span = np.linalg.norm(along, axis=1)
     along = along / np.where(span > 0, span, 1.0)[:, None]
@@ -242,7 +242,7 @@ def _softened(i: NDArray[np.int64], j: NDArray[np.int64], weight: NDArray[np.flo
     return softened, diagonal
 
 
-def node_partner(node: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+def _partner(node: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     """Each of ``n`` vertices' partner in its new node of two (itself if alone)."""
     order = np.argsort(node, kind="stable")
     partner = np.arange(n)
