@@ -1,7 +1,7 @@
 """The filters bound onto ``pymeshlab.MeshSet`` without importing them (nor pymeshlab) first.
 
-Each filter is a descriptor on the class until it is first used, then the function itself
-(:func:`.filters.register`): ``ms.compute_scalar_by_mahf_per_vertex(...)``,
+Each filter is a descriptor on the class until it is first used, then the function itself:
+``ms.compute_scalar_by_mahf_per_vertex(...)``,
 ``inspect.signature`` and ``help`` see the filter. Where pymeshlab is not imported yet, a
 finder on ``sys.meta_path`` binds them as soon as it is (once, then it removes itself).
 """
@@ -26,9 +26,12 @@ class _Filter:
         self.name = name
 
     def __get__(self, instance: Any, owner: type | None = None) -> Any:
+        import pymeshlab
+
         from . import filters
 
-        filters.register()  # the functions replace these descriptors
+        for name in FILTERS:  # the functions replace these descriptors
+            setattr(pymeshlab.MeshSet, name, getattr(filters, name))
         function = getattr(filters, self.name)
         return function if instance is None else function.__get__(instance, owner)
 

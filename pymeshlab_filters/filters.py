@@ -438,11 +438,3 @@ def apply_features(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKer
         "lines": [line.tolist() for line in found.lines], "spacing": found.spacing,
         "seconds": time.perf_counter() - started, "attributes": sorted(attributes),
     }
-
-
-def register() -> None:
-    """Bind the filters onto ``pymeshlab.MeshSet`` as pymeshlab binds its own."""
-    from ._binding import FILTERS
-
-    for name in FILTERS:
-        setattr(pymeshlab.MeshSet, name, globals()[name])
