@@ -1,10 +1,13 @@
-"""Sharp features on the PCEDNet benchmark sample (``../shared/bench/pced-default``, 7 point
-clouds with sharp-edge ground truth, CC BY 3.0): per-model precision, recall, MCC and Dice
-and their medians, as the sample's README defines them, for ``mahf features`` and for the plain
-threshold on R² (the same automatic high threshold, without suppression or hysteresis); then
-the cost against the plain filter, and noise.
+"""Sharp features from positions alone, as the published detectors are measured, on the
+PCEDNet benchmark sample (``../shared/bench/pced-default``, 7 point clouds with sharp-edge
+ground truth, CC BY 3.0) and on generated CAD parts (boolean solids sampled evenly and
+unevenly, labelled in the benchmark's convention), each clean and with noise on the positions:
+per-model precision, recall, MCC and Dice, the cost per point (the features step, and all of
+normals, filter and features), and their medians. The default set is also scored with the
+files' normals, against the plain threshold on R².
 
-    python benchmarks/features.py [--bench ../shared/bench/pced-default] [--pictures docs]
+    python benchmarks/features.py [--bench ../shared/bench/pced-default] [--noise 0.1]
+                                  [--points 10000] [--pictures docs]
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from plyfile import PlyData
+from scipy.spatial import cKDTree
 
 from pymeshlab_filters import engine
 from pymeshlab_filters.engine.features import FLOOR, MIN_ANGLE, crease_r2, otsu, sharp_features
@@ -104,65 +108,101 @@ def pictures(folder: Path) -> None:
             shutil.copy(output.with_suffix(".png"), folder / f"{name}.png")
 
 
+def generated(count: int = 10000, seed: int = 1):
+    """The generated CAD parts (:data:`pymeshlab_filters.samples.CAD_PARTS`), each sampled
+    evenly and unevenly: ``(name, points, truth)``."""
+    from pymeshlab_filters.samples import CAD_PARTS, cad_part, labelled_cloud
+
+    for part in CAD_PARTS:
+        vertices, faces = cad_part(part)
+        for uneven in (False, True):
+            points, truth = labelled_cloud(vertices, faces, count, uneven=uneven, seed=seed)
+            yield f"{part}, {'uneven' if uneven else 'even'}", points, truth
+
+
+def positions_only(models, noise: float, rows: dict, *, pymeshlab_normals: bool = False,
+                   verbose: bool = True) -> None:
+    """Score each ``(name, points, truth)`` from its positions alone, clean and with Gaussian
+    noise of ``noise`` spacings: normals by :func:`engine.estimate_normals` (and by
+    pymeshlab's 10 neighbours too, if asked), the filter's defaults. Appends ``(precision,
+    recall, MCC, Dice, µs a point of the features step, µs a point in all)`` to
+    ``rows[setting]``."""
+    rng = np.random.default_rng(0)
+    for name, points, truth in models:
+        spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+        noisy = points + rng.normal(scale=noise * spacing, size=points.shape)
+        for label, cloud in (("clean", points), (f"noise {noise:.0%}", noisy)):
+            estimators = [("multi-scale PCA", engine.estimate_normals)]
+            if pymeshlab_normals:
+                estimators.append(("pymeshlab k=10", estimated_normals))
+            for how, estimate in estimators:
+                started = time.perf_counter()
+                normals = estimate(cloud)
+                r2, direction, _ = response(cloud, normals)
+                step = time.perf_counter()
+                found = sharp_features(cloud, r2, direction, normals=normals)
+                done = time.perf_counter()
+                row = (*scores(found.label, truth), 1e6 * (done - step) / len(cloud),
+                       1e6 * (done - started) / len(cloud))
+                rows.setdefault(f"{label}, normals by {how}", []).append(row)
+                if verbose and how == "multi-scale PCA":
+                    print(f"{name:28} {label:10} " + " ".join(f"{v:6.3f}" for v in row[:4]) +
+                          f" {row[4]:7.1f} {row[5]:7.1f}")
+
+
+def medians(title: str, rows: dict) -> None:
+    print(f"\n{title}: medians")
+    for setting, found in rows.items():
+        m = np.median(np.array(found), axis=0)
+        print(f"  {setting:40} P {m[0]:.3f} R {m[1]:.3f} MCC {m[2]:.3f} Dice {m[3]:.3f} "
+              f"features {m[4]:.1f} µs/point, all {m[5]:.0f} µs/point")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bench", type=Path, default=DEFAULT)
     parser.add_argument("--pictures", type=Path, help="also write the README's pictures here")
+    parser.add_argument("--noise", type=float, default=0.1,
+                        help="noise on the positions, a share of the spacing (default 0.1)")
+    parser.add_argument("--points", type=int, default=10000,
+                        help="points of each generated part (default 10000)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     if args.pictures:
         pictures(args.pictures)
     files = sorted(args.bench.glob("*.ply"))
+    header = (f"{'model':28} {'':10} {'P':>6} {'R':>6} {'MCC':>6} {'Dice':>6} "
+              f"{'feat µs':>7} {'all µs':>7}")
     if not files:
         # the sample is the project's shared benchmark data, beside a clone, not in it
         print(f"skipped: no PLY in {args.bench}. The 7 PCEDNet clouds with sharp-edge ground "
               "truth come from the shared benchmark data (../shared/bench/pced-default beside "
               "the repository, CC BY 3.0); pass --bench FOLDER where they are.")
-        return
-    header = f"{'model':24} {'':9} {'precision':>9} {'recall':>7} {'MCC':>6} {'Dice':>6}"
+    else:
+        print("The PCEDNet default set, with the files' normals (plain R²: the same high "
+              "threshold, no suppression or location)")
+        exact: dict = {}
+        for path in files:
+            points, normals, truth = ground_truth(path)
+            r2, direction, _ = response(points, normals)
+            found = sharp_features(points, r2, direction, normals=normals)
+            exact.setdefault("features", []).append((*scores(found.label, truth), 0, 0))
+            exact.setdefault("plain R²", []).append((*scores(plain_threshold(r2), truth), 0, 0))
+        for setting, found in exact.items():
+            m = np.median(np.array(found), axis=0)
+            print(f"  {setting:10} median P {m[0]:.3f} R {m[1]:.3f} MCC {m[2]:.3f} "
+                  f"Dice {m[3]:.3f}")
+        print("\nThe PCEDNet default set, positions only")
+        print(header)
+        rows: dict = {}
+        positions_only(((path.stem, *ground_truth(path)[::2]) for path in files), args.noise,
+                       rows, pymeshlab_normals=True)
+        medians("The PCEDNet default set, positions only", rows)
+    print("\nGenerated CAD parts (pymeshlab_filters.samples.cad_part), positions only")
     print(header)
-    ours, plain, costs = [], [], []
-    for path in files:
-        points, normals, truth = ground_truth(path)
-        r2, direction, filter_seconds = response(points, normals)
-        started = time.perf_counter()
-        found = sharp_features(points, r2, direction)
-        costs.append((filter_seconds + time.perf_counter() - started) / filter_seconds)
-        for name, labels, store in (("features", found.label, ours),
-                                    ("plain R²", plain_threshold(r2), plain)):
-            row = scores(labels, truth)
-            store.append(row)
-            print(f"{path.stem:24} {name:9} {row[0]:9.3f} {row[1]:7.3f} {row[2]:6.3f} "
-                  f"{row[3]:6.3f}")
-    for name, rows in (("features", ours), ("plain R²", plain)):
-        median = np.median(np.array(rows), axis=0)
-        print(f"{'median':24} {name:9} {median[0]:9.3f} {median[1]:7.3f} {median[2]:6.3f} "
-              f"{median[3]:6.3f}")
-    print(f"cost of the features over the filter alone: {np.median(costs):.2f}x (median)")
-
-    positions_only(files)
-
-
-def positions_only(files: list[Path]) -> None:
-    """The median MCC and Dice from the positions alone, as the published detectors are
-    measured: normals estimated by this project (multi-scale PCA) or by pymeshlab (10
-    neighbours), without and with noise of 4% of the mean spacing on the positions."""
-    rng = np.random.default_rng(0)
-    rows: dict[str, list] = {}
-    for path in files:
-        points, _, truth = ground_truth(path)
-        spacing = engine.mean_edge_length(points, None)
-        noisy = points + rng.normal(scale=0.04 * spacing, size=points.shape)
-        for label, cloud in (("", points), (", noise 4%", noisy)):
-            for name, normals in (("multi-scale PCA", engine.estimate_normals(cloud)),
-                                  ("pymeshlab, 10 neighbours", estimated_normals(cloud))):
-                r2, direction, _ = response(cloud, normals)
-                rows.setdefault(name + label, []).append(
-                    scores(sharp_features(cloud, r2, direction).label, truth))
-    for name, found in rows.items():
-        median = np.median(np.array(found), axis=0)
-        print(f"positions only, normals by {name}: median MCC {median[2]:.3f}, "
-              f"Dice {median[3]:.3f}")
+    rows = {}
+    positions_only(generated(args.points), args.noise, rows)
+    medians("Generated CAD parts, positions only", rows)
 
 
 if __name__ == "__main__":

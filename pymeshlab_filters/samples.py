@@ -127,3 +127,124 @@ def strip_torus(around: int = 24, along: int = 320) -> tuple[NDArray, NDArray]:
     faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
                             np.stack([a, c, d], -1).reshape(-1, 3)])
     return points, faces
+
+
+# -- labelled CAD parts: boolean solids sampled as point clouds (sharp-feature benchmarks) ----
+
+CAD_PARTS = ("bored block", "chamfered block", "rounded block", "ribbed plate", "thin plate",
+             "stepped shaft")
+SHARP_ANGLE = 20.0   # degrees: a part's edge this sharp or sharper is a sharp feature
+TRUTH_ROW = 0.75     # the truth: points within this many spacings of a sharp edge
+
+
+def cad_part(name: str) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """A CAD solid built by boolean operations (manifold3d), as ``(vertices (N, 3), faces
+    (F, 3))``, about 4 units across:
+
+    - ``"bored block"``: a 4 x 3 x 1 block, a round bore through it and a pocket in its top;
+    - ``"chamfered block"``: a 3 x 2 x 1 block with 45° chamfers along its four long edges;
+    - ``"rounded block"``: a 3 x 2 x 1 block rounded along every edge (fillets of radius
+      0.3, which are not sharp) with a bore through it (whose rims are);
+    - ``"ribbed plate"``: a 4 x 3 x 0.2 plate with three ribs 0.12 thick and 0.6 tall;
+    - ``"thin plate"``: a 3 x 2 plate 0.06 thick, with a slot through it;
+    - ``"stepped shaft"``: three coaxial cylinders of radii 1, 0.6 and 0.3.
+
+    Round surfaces have 128 segments a turn (2.8° between facets), fillets 64 (5.6°).
+    """
+    import manifold3d as m
+
+    box, cylinder = m.Manifold.cube, m.Manifold.cylinder
+    if name == "bored block":
+        solid = box((4, 3, 1), center=True) \
+            - cylinder(2, 0.5, quality=128, center=True).translate((1.0, 0.0, 0.0)) \
+            - box((1.6, 1.2, 1.0), center=True).translate((-0.9, 0.0, 0.5))
+    elif name == "chamfered block":
+        cut = box((3.2, 2.2, 2.2), center=True).rotate((45, 0, 0))
+        solid = box((3, 2, 1), center=True) ^ cut.scale((1, 1.06 / 2.2 * 2, 1.06 / 2.2 * 2))
+    elif name == "rounded block":
+        r = 0.3
+        corners = [m.Manifold.sphere(r, 64).translate((x * (1.5 - r), y * (1 - r),
+                                                       z * (0.5 - r)))
+                   for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
+        solid = m.Manifold.batch_hull(corners) - cylinder(2, 0.4, quality=128, center=True)
+    elif name == "ribbed plate":
+        solid = box((4, 3, 0.2), center=True)
+        for x in (-1.2, 0.0, 1.2):
+            solid = solid + box((0.12, 2.6, 0.6), center=True).translate((x, 0.0, 0.35))
+    elif name == "thin plate":
+        solid = box((3, 2, 0.06), center=True) - box((1.2, 0.3, 1.0), center=True)
+    elif name == "stepped shaft":
+        solid = cylinder(1.0, 1.0, quality=128) \
+            + cylinder(1.5, 0.6, quality=128).translate((0, 0, 1.0)) \
+            + cylinder(1.0, 0.3, quality=128).translate((0, 0, 2.5))
+    else:
+        raise ValueError(f"no CAD part {name!r}; choose from {', '.join(CAD_PARTS)}")
+    mesh = solid.to_mesh()
+    return (np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3],
+            np.asarray(mesh.tri_verts, dtype=np.int64))
+
+
+def labelled_cloud(vertices: NDArray, faces: NDArray, count: int = 10000, *,
+                   uneven: bool = False, noise: float = 0.0, seed: int = 0
+                   ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """A mesh sampled as a point cloud with its sharp-edge labels, in the convention of the
+    PCEDNet benchmark: one row of points along each edge of dihedral angle
+    :data:`SHARP_ANGLE` or more (the points within :data:`TRUTH_ROW` spacings of it, as in
+    the benchmark's two-plane model, measured: 0.76).
+
+    Evenly: Poisson-disk samples (pymeshlab). Unevenly: random samples whose density grows
+    eightfold from one end of the longest axis to the other. ``noise``: Gaussian noise on
+    the positions, its deviation that share of the median spacing, added after labelling.
+    The spacing is the median distance to the nearest neighbour, one for the whole cloud
+    (the benchmark's labels are a fixed distance from the edges, however dense the points).
+
+    Returns
+    -------
+    points : (count', 3) float, about ``count`` of them
+    sharp : (count',) bool
+    """
+    from scipy.spatial import cKDTree
+
+    from .engine.features import dihedral_angles
+
+    rng = np.random.default_rng(seed)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if uneven:
+        corner = vertices[faces]
+        area = 0.5 * np.linalg.norm(np.cross(corner[:, 1] - corner[:, 0],
+                                             corner[:, 2] - corner[:, 0]), axis=1)
+        axis = int(np.argmax(np.ptp(vertices, axis=0)))
+        low, high = vertices[:, axis].min(), vertices[:, axis].max()
+        pool = 4 * count
+        face = rng.choice(len(faces), size=pool, p=area / area.sum())
+        a, b = rng.random(pool), rng.random(pool)
+        flip = a + b > 1
+        a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+        points = corner[face, 0] + a[:, None] * (corner[face, 1] - corner[face, 0]) + \
+            b[:, None] * (corner[face, 2] - corner[face, 0])
+        density = 2.0 ** (3 * (points[:, axis] - low) / max(high - low, 1e-300))  # 1 to 8
+        keep = rng.random(pool) < density / density.sum() * count
+        points = points[keep]
+    else:
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(vertices, faces))
+        ms.generate_sampling_poisson_disk(samplenum=count, exactnumflag=True)
+        points = ms.current_mesh().vertex_matrix().copy()
+    edges, _, angle = dihedral_angles(vertices, faces)
+    sharp_edges = edges[angle >= SHARP_ANGLE]
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+    step = 0.05 * spacing
+    along = []
+    for a, b in vertices[sharp_edges]:
+        pieces = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
+        along.append(a + np.linspace(0, 1, pieces + 1)[:, None] * (b - a))
+    if along:
+        gap = cKDTree(np.concatenate(along)).query(points)[0]
+        sharp = gap <= TRUTH_ROW * spacing + 0.5 * step
+    else:
+        sharp = np.zeros(len(points), bool)
+    if noise:
+        points = points + rng.normal(scale=noise * spacing,
+                                     size=points.shape)
+    return points, sharp

@@ -444,3 +444,121 @@ def test_the_command_line_draws_a_parts_creases_from_its_top(tmp_path, capsys):
     # the pocket's and the bore's rims are inside the outline, seen from above
     inside = red[rows.min() + 20: rows.max() - 20, :]
     assert inside.any(axis=1).mean() > 0.5
+
+
+# -- creases located to one row, from positions alone (issue 28) -----------------------------
+
+def fold_cloud(count: int = 6000, seed: int = 4):
+    """Points drawn at random on two unit squares meeting at 90° along the y axis (the
+    benchmark's TwoPlane90, generated), their distance to the fold, and the spacing."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    half = count // 2
+    a, b = rng.random((half, 2)), rng.random((half, 2))
+    points = np.r_[np.c_[a[:, 0], a[:, 1], np.zeros(half)],
+                   np.c_[np.zeros(half), b[:, 1], b[:, 0]]]
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+    return points, np.hypot(points[:, 0], points[:, 2]), spacing
+
+
+def positions_only(points: np.ndarray) -> tuple[np.ndarray, dict]:
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points))    # no normals: the filter estimates them
+    figures = ms.compute_selection_by_mahf_features_per_vertex()
+    return ms.current_mesh().vertex_selection_array(), figures
+
+
+def test_a_crease_is_labelled_as_one_row_of_points_from_the_positions_alone():
+    points, gap, spacing = fold_cloud()
+    label, _ = positions_only(points)
+    inner = (points[:, 1] > 0.05) & (points[:, 1] < 0.95) & (gap < 0.9)   # off the borders
+    truth = gap <= 0.75 * spacing         # one row: the benchmark's convention
+    found = label & inner
+    # every label within the row's width of the fold (0.762 spacings when written); the old
+    # band reached 2.3 spacings, twice the truth's count
+    assert gap[found].max() <= 0.8 * spacing + 1e-12, gap[found].max() / spacing
+    assert 0.75 < found.sum() / (truth & inner).sum() <= 1.05, found.sum() / (truth & inner).sum()
+    assert mcc(found, truth & inner) > 0.8, mcc(found, truth & inner)   # 0.869
+
+
+def test_locate_creases_keeps_a_fold_and_leaves_a_cylinder():
+    """The two-plane test itself, with exact normals: on a 90° fold the points within 0.8
+    spacings of the intersection, on a cylinder of 8 spacings' radius none (two planes meet
+    at over 20° on its 20-point neighbourhoods, but a quadric fits them exactly)."""
+    from scipy.spatial import cKDTree
+
+    from pymeshlab_filters.engine.features import ROW, locate_creases
+
+    points, gap, spacing = fold_cloud()
+    normals = np.where(points[:, [2]] == 0, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    across = np.tile([[1.0, 0.0, -1.0]], (len(points), 1)) / np.sqrt(2)
+    inner = np.flatnonzero((points[:, 1] > 0.05) & (points[:, 1] < 0.95) & (gap < 5 * spacing))
+    on = locate_creases(points, inner, across[inner], spacing, normals=normals)
+    assert gap[inner][on].max() <= ROW * spacing + 1e-12
+    near = gap[inner] <= 0.6 * spacing
+    assert on[near].mean() > 0.9, on[near].mean()
+    assert not on[gap[inner] > 1.2 * spacing].any()
+
+    rng = np.random.default_rng(0)
+    angle, height = rng.uniform(0, 2 * np.pi, 4000), rng.uniform(0, 2, 4000)
+    radius = 0.065
+    cylinder = np.c_[radius * np.cos(angle), radius * np.sin(angle), height]
+    outward = np.c_[np.cos(angle), np.sin(angle), np.zeros(4000)]
+    tangent = np.c_[-np.sin(angle), np.cos(angle), np.zeros(4000)]
+    middle = np.flatnonzero((height > 0.2) & (height < 1.8))
+    spacing = float(np.median(cKDTree(cylinder).query(cylinder, k=2)[0][:, 1]))
+    assert 7 * spacing < radius < 10 * spacing, radius / spacing
+    assert not locate_creases(cylinder, middle, tangent[middle], spacing,
+                              normals=outward).any()
+
+
+@pytest.fixture(scope="module")
+def parts():
+    from pymeshlab_filters.samples import cad_part, labelled_cloud
+
+    return {name: labelled_cloud(*cad_part(name), count, seed=2)
+            for name, count in (("chamfered block", 6000), ("rounded block", 10000))}
+
+
+def precision_recall(found: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    hit = float((found & truth).sum())
+    return hit / max(found.sum(), 1), hit / truth.sum()
+
+
+def test_a_chamfered_block_gives_its_chamfers_edges_from_positions(parts):
+    points, truth = parts["chamfered block"]
+    label, figures = positions_only(points)
+    precision, recall = precision_recall(label, truth)
+    assert precision > 0.9 and recall > 0.85, (precision, recall)   # 0.962, 0.938
+    assert figures["lines"]
+
+
+def test_a_filleted_block_gives_its_bores_rims_and_not_its_fillets(parts):
+    """Fillets of radius 0.3 (8 spacings) on every edge; the bore's two rims are the only
+    sharp edges."""
+    points, truth = parts["rounded block"]
+    label, _ = positions_only(points)
+    precision, recall = precision_recall(label, truth)
+    assert precision > 0.8 and recall > 0.85, (precision, recall)
+    rim = np.abs(np.hypot(points[:, 0], points[:, 1]) - 0.4) < 0.05
+    assert label[~rim].mean() < 0.005, label[~rim].mean()
+
+
+def test_generated_parts_are_labelled_in_the_benchmarks_convention():
+    from scipy.spatial import cKDTree
+
+    from pymeshlab_filters.samples import TRUTH_ROW, cad_part, labelled_cloud
+
+    vertices, faces = cad_part("chamfered block")
+    points, truth = labelled_cloud(vertices, faces, 3000, uneven=True, seed=1)
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+    # the truth hugs the block's edges: it reaches its faces' extremes and no further
+    ends = np.abs(points[truth]).max(axis=0)
+    assert np.allclose(ends, [1.5, 1.0, 0.5], atol=TRUTH_ROW * spacing + 1e-9)
+    assert 0.03 < truth.mean() < 0.1, truth.mean()
+    # uneven: eight times denser at one end of the x axis than at the other
+    ends = np.histogram(points[:, 0], bins=[-1.5, -1.0, 1.0, 1.5])[0]
+    assert 4 < ends[2] / ends[0] < 12, ends
+    with pytest.raises(ValueError, match="no CAD part 'sphere'; choose from bored block"):
+        cad_part("sphere")

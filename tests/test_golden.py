@@ -9,6 +9,12 @@ Regenerated once since (issue 27): the weights out of merged nodes are softened 
 5,051 vertices merge; R² by up to 3%, nearer its remesh's); the cloud, the sphere and the box
 merge nothing that softens, and kept theirs to the bit.
 
+And once more (issue 28): the sharp-feature labels are located on the two planes that meet at
+a crease (:func:`pymeshlab_filters.engine.features.locate_creases`), one row of points
+instead of a band about twice as wide. Only the cloud's ``mahf_feature`` (1,111 labels
+become 563), its copy ``feature`` and its ``lines`` moved; its R², strength, ridge and
+corners, and every other case, kept theirs.
+
 Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
 and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre
 variants, fusion of normals and luminance, two scales), MHW (fusion, two scales), the engine
