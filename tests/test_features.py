@@ -479,7 +479,7 @@ def test_a_crease_is_labelled_as_one_row_of_points_from_the_positions_alone():
     # band reached 2.3 spacings, twice the truth's count
     assert gap[found].max() <= 0.8 * spacing + 1e-12, gap[found].max() / spacing
     assert 0.75 < found.sum() / (truth & inner).sum() <= 1.05, found.sum() / (truth & inner).sum()
-    assert mcc(found, truth & inner) > 0.8, mcc(found, truth & inner)   # 0.869
+    assert mcc(found, truth & inner) > 0.8, mcc(found, truth & inner)   # 0.871
 
 
 def test_locate_creases_keeps_a_fold_and_leaves_a_cylinder():
@@ -562,3 +562,27 @@ def test_generated_parts_are_labelled_in_the_benchmarks_convention():
     assert 4 < ends[2] / ends[0] < 12, ends
     with pytest.raises(ValueError, match="no CAD part 'sphere'; choose from bored block"):
         cad_part("sphere")
+
+
+@pytest.mark.parametrize("shape", ["plate", "blade"])
+def test_thin_parts_have_no_labels_off_their_edges(shape):
+    """A plate 3.8 spacings thick and a blade whose faces meet at 19°: neighbourhoods near
+    one face hold the other, but no point more than 2 spacings from a sharp edge is labelled
+    (precision 0.94 and 0.95 when written)."""
+    import manifold3d
+    from scipy.spatial import cKDTree
+
+    from pymeshlab_filters.samples import labelled_cloud
+
+    solid = manifold3d.Manifold.cube((2, 1.5, 0.12), center=True) if shape == "plate" else \
+        manifold3d.Manifold.extrude(manifold3d.CrossSection([[(0, 0), (0.5, 0), (0.25, 1.5)]]),
+                                    2.0)
+    mesh = solid.to_mesh()
+    points, truth = labelled_cloud(np.asarray(mesh.vert_properties)[:, :3],
+                                   np.asarray(mesh.tri_verts), 5000, seed=3)
+    label, _ = positions_only(points)
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+    gap = cKDTree(points[truth]).query(points)[0]
+    assert not (label & (gap > 2 * spacing)).any()
+    precision, recall = precision_recall(label, truth)
+    assert precision > 0.9 and recall > (0.9 if shape == "plate" else 0.7), (precision, recall)
