@@ -205,7 +205,7 @@ def compute_scalar_by_mahf_per_vertex(
     workers = executor(workers, scheduler)
     if signal not in SIGNALS and not signal.isidentifier():
         raise ValueError(f"unknown signal {signal!r}")
-    vertices, faces, _ = mesh_arrays(ms.current_mesh())
+    vertices, faces, normals = mesh_arrays(ms.current_mesh())
     scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     k = engine.check_order(k)
     signals = _signals_for(ms.current_mesh(), signal)   # a signal's errors first
@@ -213,7 +213,8 @@ def compute_scalar_by_mahf_per_vertex(
     # rows and patches for the paper variant, and for the Laguerre one on a cluster
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
                                          tol=tol, workers=workers,
-                                         rows=variant == "paper" or is_client(workers))
+                                         rows=variant == "paper" or is_client(workers),
+                                         normals=normals)
     return apply_mahf(ms, scales, kernel, signal=signal, k=k, beta=beta, variant=variant,
                       centered=centered, prefix=prefix, progress=progress, started=started,
                       signals=signals)
@@ -285,11 +286,12 @@ def compute_scalar_by_mhw_per_vertex(
     """
     started = time.perf_counter()
     prefix = _check_common(beta, prefix, attribute)
-    vertices, faces, _ = mesh_arrays(ms.current_mesh())
+    vertices, faces, normals = mesh_arrays(ms.current_mesh())
     scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     signals = _signals_for(ms.current_mesh(), signal)
     _check_kernel(kernel, len(vertices))
-    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0, rows=False)
+    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, tol=0.0, rows=False,
+                                         normals=normals)
     return apply_mhw(ms, scales, kernel, signal=signal, beta=beta, prefix=prefix,
                      progress=progress, started=started, signals=signals)
 
@@ -379,12 +381,12 @@ def compute_selection_by_mahf_features_per_vertex(
     workers = executor(workers, scheduler)
     if creases not in CREASES:
         raise ValueError(f"creases must be one of {', '.join(CREASES)}; got {creases!r}")
-    vertices, faces, _ = mesh_arrays(ms.current_mesh())
+    vertices, faces, normals = mesh_arrays(ms.current_mesh())
     scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     signals = _signals_for(ms.current_mesh(), "normals")   # no normal: said before the set-up
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
     kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
-                                         tol=tol, workers=workers)
+                                         tol=tol, workers=workers, normals=normals)
     return apply_features(ms, scales, kernel, prefix=prefix, colors=colors,
                           min_length=min_length, progress=progress, creases=creases,
                           started=started, signals=signals)

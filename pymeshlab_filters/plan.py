@@ -20,6 +20,7 @@ from mahf.params import RunParams
 from . import engine
 from .engine.parallel import Workers, is_client, worker_count
 from .filters import Scales, scales_of
+from .signals import tangent_normals
 
 # Seconds, on one core of this project's machines, per kernel entry and Chebyshev step
 # (chebyshev), per kernel entry and time (rational: its LUs), and per kernel entry, time,
@@ -131,7 +132,8 @@ def resolve(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = None
     rows = params.features or (params.filter == "mahf" and (params.variant == "paper"
                                                             or is_client(workers)))
     kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
-                               tol=params.tol, workers=workers, rows=rows)
+                               tol=params.tol, workers=workers, rows=rows,
+                               normals=None if faces is not None else tangent_normals(mesh))
     channels = _channels(mesh, params.signal or "normals", params.centered)
     area = float(kernel.node_mass.sum())
     # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight

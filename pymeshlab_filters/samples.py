@@ -192,8 +192,11 @@ def labelled_cloud(vertices: NDArray, faces: NDArray, count: int = 10000, *,
     :data:`SHARP_ANGLE` or more (the points within :data:`TRUTH_ROW` spacings of it, as in
     the benchmark's two-plane model, measured: 0.76).
 
-    Evenly: Poisson-disk samples (pymeshlab). Unevenly: random samples whose density grows
-    eightfold from one end of the longest axis to the other. ``noise``: Gaussian noise on
+    From ``4 count`` points drawn uniformly on the faces (``seed`` decides them all: the
+    same arguments give the same cloud in any process). Evenly: Poisson-disk samples, by dart
+    throwing over those in a random order (about ``count``). Unevenly:
+    those kept with a probability that grows eightfold from one end of the longest axis to
+    the other (about ``count``). ``noise``: Gaussian noise on
     the positions, its deviation that share of the median spacing, added after labelling.
     The spacing is the median distance to the nearest neighbour, one for the whole cloud
     (the benchmark's labels are a fixed distance from the edges, however dense the points).
@@ -210,27 +213,33 @@ def labelled_cloud(vertices: NDArray, faces: NDArray, count: int = 10000, *,
     rng = np.random.default_rng(seed)
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
+    corner = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(corner[:, 1] - corner[:, 0],
+                                         corner[:, 2] - corner[:, 0]), axis=1)
+    pool = 4 * count
+    face = rng.choice(len(faces), size=pool, p=area / area.sum())
+    a, b = rng.random(pool), rng.random(pool)
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    points = corner[face, 0] + a[:, None] * (corner[face, 1] - corner[face, 0]) + \
+        b[:, None] * (corner[face, 2] - corner[face, 0])
     if uneven:
-        corner = vertices[faces]
-        area = 0.5 * np.linalg.norm(np.cross(corner[:, 1] - corner[:, 0],
-                                             corner[:, 2] - corner[:, 0]), axis=1)
         axis = int(np.argmax(np.ptp(vertices, axis=0)))
         low, high = vertices[:, axis].min(), vertices[:, axis].max()
-        pool = 4 * count
-        face = rng.choice(len(faces), size=pool, p=area / area.sum())
-        a, b = rng.random(pool), rng.random(pool)
-        flip = a + b > 1
-        a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
-        points = corner[face, 0] + a[:, None] * (corner[face, 1] - corner[face, 0]) + \
-            b[:, None] * (corner[face, 2] - corner[face, 0])
         density = 2.0 ** (3 * (points[:, axis] - low) / max(high - low, 1e-300))  # 1 to 8
-        keep = rng.random(pool) < density / density.sum() * count
-        points = points[keep]
+        points = points[rng.random(pool) < density / density.sum() * count]
     else:
-        ms = pymeshlab.MeshSet()
-        ms.add_mesh(pymeshlab.Mesh(vertices, faces))
-        ms.generate_sampling_poisson_disk(samplenum=count, exactnumflag=True)
-        points = ms.current_mesh().vertex_matrix().copy()
+        # dart throwing over the pool in a random order: a point is kept unless one kept is
+        # nearer than r (measured: r = 0.68 sqrt(area / count) keeps about count of 4 count)
+        r = 0.68 * np.sqrt(area.sum() / count)
+        near = cKDTree(points).query_ball_point(points, r)
+        blocked = np.zeros(pool, bool)
+        kept = []
+        for i in rng.permutation(pool).tolist():
+            if not blocked[i]:
+                kept.append(i)
+                blocked[near[i]] = True
+        points = points[np.sort(kept)]
     edges, _, angle = dihedral_angles(vertices, faces)
     sharp_edges = edges[angle >= SHARP_ANGLE]
     spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))

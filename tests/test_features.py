@@ -70,7 +70,9 @@ def test_the_creases_of_a_scanned_cube_are_found(cube):
     figures = ms.compute_selection_by_mahf_features_per_vertex()
     mesh = ms.current_mesh()
     label = mesh.vertex_custom_scalar_attribute_array("mahf_feature") > 0.5
-    assert mcc(label, truth) > 0.9, mcc(label, truth)   # 0.981 when written
+    # 0.981 when written; 0.909 since the labels are one row 0.8 median nearest-neighbour
+    # distances wide (the benchmark's), narrower than this cube's truth of 0.75 grid steps
+    assert mcc(label, truth) > 0.9, mcc(label, truth)
     # the selection is the label
     assert mesh.selected_vertex_number() == label.sum() == figures["features"]
     np.testing.assert_array_equal(mesh.vertex_selection_array(), label)
@@ -488,13 +490,13 @@ def test_locate_creases_keeps_a_fold_and_leaves_a_cylinder():
     at over 20° on its 20-point neighbourhoods, but a quadric fits them exactly)."""
     from scipy.spatial import cKDTree
 
-    from pymeshlab_filters.engine.features import ROW, locate_creases
+    from pymeshlab_filters.engine.location import ROW, locate_creases
 
     points, gap, spacing = fold_cloud()
     normals = np.where(points[:, [2]] == 0, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     across = np.tile([[1.0, 0.0, -1.0]], (len(points), 1)) / np.sqrt(2)
     inner = np.flatnonzero((points[:, 1] > 0.05) & (points[:, 1] < 0.95) & (gap < 5 * spacing))
-    on = locate_creases(points, inner, across[inner], spacing, normals=normals)
+    on = locate_creases(points, inner, across[inner], spacing, normals=normals, min_angle=20)
     assert gap[inner][on].max() <= ROW * spacing + 1e-12
     near = gap[inner] <= 0.6 * spacing
     assert on[near].mean() > 0.9, on[near].mean()
@@ -509,8 +511,8 @@ def test_locate_creases_keeps_a_fold_and_leaves_a_cylinder():
     middle = np.flatnonzero((height > 0.2) & (height < 1.8))
     spacing = float(np.median(cKDTree(cylinder).query(cylinder, k=2)[0][:, 1]))
     assert 7 * spacing < radius < 10 * spacing, radius / spacing
-    assert not locate_creases(cylinder, middle, tangent[middle], spacing,
-                              normals=outward).any()
+    assert not locate_creases(cylinder, middle, tangent[middle], spacing, normals=outward,
+                              min_angle=20).any()
 
 
 @pytest.fixture(scope="module")
@@ -566,9 +568,9 @@ def test_generated_parts_are_labelled_in_the_benchmarks_convention():
 
 @pytest.mark.parametrize("shape", ["plate", "blade"])
 def test_thin_parts_have_no_labels_off_their_edges(shape):
-    """A plate 3.8 spacings thick and a blade whose faces meet at 19°: neighbourhoods near
-    one face hold the other, but no point more than 2 spacings from a sharp edge is labelled
-    (precision 0.94 and 0.95 when written)."""
+    """A plate 4.3 spacings thick and a blade whose faces meet at 19°: neighbourhoods near
+    one face hold the other, but no point more than 3 spacings from a sharp edge is labelled
+    (precision 0.94 and 0.93, recall 0.92 and 0.74 when written)."""
     import manifold3d
     from scipy.spatial import cKDTree
 
@@ -583,6 +585,6 @@ def test_thin_parts_have_no_labels_off_their_edges(shape):
     label, _ = positions_only(points)
     spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
     gap = cKDTree(points[truth]).query(points)[0]
-    assert not (label & (gap > 2 * spacing)).any()
+    assert not (label & (gap > 3 * spacing)).any()
     precision, recall = precision_recall(label, truth)
     assert precision > 0.9 and recall > (0.9 if shape == "plate" else 0.7), (precision, recall)

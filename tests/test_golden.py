@@ -11,9 +11,14 @@ merge nothing that softens, and kept theirs to the bit.
 
 And once more (issue 28): the sharp-feature labels are located on the two planes that meet at
 a crease (:func:`pymeshlab_filters.engine.features.locate_creases`), one row of points
-instead of a band about twice as wide. Only the cloud's ``mahf_feature`` (1,111 labels
-become 563), its copy ``feature`` and its ``lines`` moved; its R², strength, ridge and
-corners, and every other case, kept theirs.
+instead of a band about twice as wide. That alone moved only the cloud's ``mahf_feature``
+(1,111 labels became 563), its copy ``feature`` and its ``lines``; every other case kept
+its numbers. In the same round the point-cloud Laplacian's
+neighbourhoods stopped crossing thin sheets (:func:`pymeshlab_filters.engine.cloud.
+cloud_triangles`, given the cloud's normals): 13% of the cloud's points have a neighbour
+passed over as off their sheet, which moves its R² by up to 22% of the peak (at a few
+points); against the bunny mesh's own R² (``t = 10 h²``) the cloud's correlation went from
+0.9655 to 0.9717 and the relative L2 from 0.178 to 0.155.
 
 Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
 and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre

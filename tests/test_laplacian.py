@@ -160,6 +160,16 @@ def _scipy_local_triangles(points: np.ndarray, centers: np.ndarray, k: int) -> s
     return found
 
 
+def fans_context(module, points: np.ndarray, k: int) -> tuple:
+    """What ``cloud_triangles`` gives its second pass: the neighbourhoods of the first."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    near, distance, normal = module._neighbourhoods((points, tree, k, True),
+                                                    np.arange(len(points)))
+    return points, tree, k, normal, near, distance
+
+
 @pytest.mark.parametrize("first", [16, 5])
 def test_local_triangulations_are_scipys_delaunay(stepped_cloud, first, monkeypatch):
     """On a density-stepped cloud and on an open, jittered sheet (points on its border have
@@ -171,18 +181,28 @@ def test_local_triangulations_are_scipys_delaunay(stepped_cloud, first, monkeypa
     rng = np.random.default_rng(11)
     u, v = rng.uniform(0, 1, (2, 3000))
     sheet = np.c_[u, v, 0.1 * np.sin(3 * u) + rng.normal(0, 0.002, 3000)]
-    from scipy.spatial import cKDTree
 
     k = module.CLOUD_NEIGHBORS
     border = np.flatnonzero((u < 0.01) | (u > 0.99) | (v < 0.01) | (v > 0.99))
+
+    def context(points):
+        return fans_context(module, points, k)
+
     for points, extra in ((stepped_cloud, border[:0]), (sheet, border)):
         centers = np.union1d(np.arange(0, len(points), 7), extra)
-        found = module._local_delaunay((points, cKDTree(points), k), centers)
+        normal, near, distance = context(points)[3:]
+        # the plain nearest points where no neighbour is across a thin sheet: all of the
+        # smooth sheet's; the bunny's folds (its base's rim) have some, left out here
+        across = module._other_sheet(points, normal, centers, near[centers],
+                                     distance[centers]).any(axis=1)
+        assert across.mean() < (0.15 if points is stepped_cloud else 1e-9), across.mean()
+        centers = centers[~across]
+        found = module._local_delaunay(context(points), centers)
         assert {tuple(sorted(t)) for t in found.tolist()} == _scipy_local_triangles(
             points, centers, k)
     # the points on their neighbourhood's hull were among them (46 of these 96 measured): their
     # fans are open, two of their neighbours in one triangle only
-    fans = module._local_delaunay((sheet, cKDTree(sheet), k), border)
+    fans = module._local_delaunay(context(sheet), border)
     open_fans = sum((np.unique(fans[fans[:, 0] == c, 1:], return_counts=True)[1] == 1).any()
                     for c in border)
     assert open_fans >= 30
@@ -225,7 +245,6 @@ def test_a_clouds_cotan_laplacian_is_its_triangles_stacked_over_three(stepped_cl
 
 
 def test_cloud_triangles_are_the_same_on_threads_and_cover_every_point(stepped_cloud):
-    from scipy.spatial import cKDTree
 
     module = importlib.import_module("pymeshlab_filters.engine.cloud")
     faces, counts = module.cloud_triangles(stepped_cloud, workers=1)
@@ -234,8 +253,8 @@ def test_cloud_triangles_are_the_same_on_threads_and_cover_every_point(stepped_c
     assert (np.bincount(faces.ravel(), minlength=len(stepped_cloud)) > 0).all()
     # each triangle once, with the local triangulations that hold it
     assert len(np.unique(faces, axis=0)) == len(faces) and (faces[:, :2] < faces[:, 1:]).all()
-    every = module._local_delaunay((stepped_cloud, cKDTree(stepped_cloud),
-                                    module.CLOUD_NEIGHBORS), np.arange(len(stepped_cloud)))
+    every = module._local_delaunay(fans_context(module, stepped_cloud, module.CLOUD_NEIGHBORS),
+                                   np.arange(len(stepped_cloud)))
     assert counts.sum() == len(every) and set(np.unique(counts)) == {1, 2, 3}
 
 
@@ -376,3 +395,51 @@ def test_without_caps_drops_the_flat_triangles_a_point_can_do_without():
     # at 160° the top cap (157°) stays; without the other triangle at 4 it stays too
     assert len(module.without_caps(points, (faces, counts), max_angle=160.0)[0]) == 8
     assert len(module.without_caps(points, (faces[:8], counts[:8]))[0]) == 7
+
+
+@pytest.mark.parametrize("thickness", [0.05, 0.06])
+def test_heat_stays_on_its_face_of_a_thin_plate(thickness):
+    """A 3 x 2 plate 1.8 and 2.2 spacings thick, sampled with 10,000 points: heat put on its
+    top face stays there far from the rims (diffusion length at t = 10 h² about 4.5 h, the
+    rims over 10 h away). The neighbours of a point on one face include the other face's,
+    which before the sheet test mixed the two (the bottom's mean 0.49 and 0.50)."""
+    import manifold3d
+
+    from pymeshlab_filters.samples import labelled_cloud
+
+    mesh = manifold3d.Manifold.cube((3, 2, thickness), center=True).to_mesh()
+    points, _ = labelled_cloud(np.asarray(mesh.vert_properties)[:, :3],
+                               np.asarray(mesh.tri_verts), 10000, seed=1)
+    h = engine.mean_edge_length(points, None)
+    assert 1.7 < thickness / h < 2.3
+    top, bottom = points[:, 2] > thickness / 4, points[:, 2] < -thickness / 4
+    inner = (np.abs(points[:, 0]) < 1.2) & (np.abs(points[:, 1]) < 0.7)
+    heat = engine.HeatKernel(points, None).diffuse(top.astype(float), [10 * h * h])[0]
+    assert heat[bottom & inner].mean() < 0.05, heat[bottom & inner].mean()   # 0.031, 0.0058
+    assert heat[top & inner].mean() > 0.95
+
+
+def test_given_normals_of_any_length_and_sign_make_the_same_triangles():
+    """A cloud's normals as pymeshlab hands them (area-weighted, not unit) serve the sheet test
+    as the unit ones do. On a plate 1.8 spacings thick, given exact normals, few triangles
+    join its faces away from its rims (20 of 12,653 when written, where a point's
+    spacing passes the plate's thickness; 23,288 of 30,842 without the test)."""
+    import manifold3d
+
+    from pymeshlab_filters.engine.cloud import cloud_triangles
+    from pymeshlab_filters.samples import labelled_cloud
+
+    mesh = manifold3d.Manifold.cube((3, 2, 0.06), center=True).to_mesh()
+    points, _ = labelled_cloud(np.asarray(mesh.vert_properties)[:, :3],
+                               np.asarray(mesh.tri_verts), 10000, seed=2)
+    normals = np.zeros_like(points)
+    normals[:, 2] = 1.0
+    scale = np.random.default_rng(0).uniform(-3, 3, (len(points), 1))
+    faces, _ = cloud_triangles(points, normals=normals)
+    again, _ = cloud_triangles(points, normals=normals * np.where(scale == 0, 1, scale))
+    np.testing.assert_array_equal(faces, again)
+    top = points[:, 2] > 0.015
+    inner = (np.abs(points[:, 0]) < 1.3) & (np.abs(points[:, 1]) < 0.8)
+    inside = inner[faces].all(axis=1)
+    mixed = top[faces].any(axis=1) & ~top[faces].all(axis=1) & inside
+    assert mixed.sum() < 0.002 * inside.sum(), (int(mixed.sum()), int(inside.sum()))

@@ -24,10 +24,19 @@ CLOUD_HULL_FIRST = 16
 # A cloud's local triangle with an angle over this (degrees) is a cap (see without_caps): the
 # face scan's vertices have 1,554 of 174,085, every one with a corner on the scan's border
 CLOUD_CAP_ANGLE = 150.0
+# A neighbour is across a thin sheet (not a neighbour) where its normal is within this many
+# degrees of the point's, up to sign, and it lies off the point's tangent plane by at least
+# CLOUD_SHEET_GAP of the point's spacing and by more than CLOUD_SHEET_SLOPE of its distance
+# along the plane (see _other_sheet)
+CLOUD_SHEET_ANGLE = 30.0
+CLOUD_SHEET_GAP = 1.0
+CLOUD_SHEET_SLOPE = 0.5
+CLOUD_SHEET_FEW = 10   # the normals of the sheet test: of this many nearest, and of all
 
 
 def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHBORS,
-                    workers: int | None = 1) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+                    workers: int | None = 1, normals: NDArray[np.float64] | None = None
+                    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """The union of a point cloud's local Delaunay triangulations (Sharp & Crane 2020, §5.7).
 
     Each point's ``n_neighbors`` nearest neighbours are projected to its tangent plane (the
@@ -37,6 +46,11 @@ def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHB
     circle through it becomes a line, so its Delaunay triangles are the edges of the convex
     hull of the inverted neighbours that do not pass through it.
 
+    Neighbours on the other sheet of a thin part (a plate or a blade thinner than a few
+    spacings) are passed over for the next nearest (:func:`_other_sheet`): projected to the
+    tangent plane they would lie among the point's own, and heat would cross the part (a
+    plate 2.8 spacings thick mixed its faces by ``t = 10 h²``).
+
     Parameters
     ----------
     points : (N, 3) float, finite (see :func:`.geometry.as_vertices`)
@@ -44,6 +58,10 @@ def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHB
     workers : int or None
         Threads the points are shared over (None, or a cluster client: the cores this
         process may use).
+    normals : (N, 3) float, optional, the points' normals (signs do not matter) for the
+        sheet test (the filters pass the cloud's, given or estimated); default: the least
+        principal axes of each point's nearest :data:`CLOUD_SHEET_FEW` and of all its
+        neighbours (both are tried)
 
     Returns
     -------
@@ -59,12 +77,21 @@ def cloud_triangles(points: NDArray[np.float64], n_neighbors: int = CLOUD_NEIGHB
     # 0.51-0.53 s; on two threads, queries included, the whole takes 0.45-0.52 s.
     chunks = np.array_split(np.arange(n), max(1, n // CLOUD_CHUNK))
     threads = default_workers() if workers is None or is_client(workers) else int(workers)
-    task = partial(_local_delaunay, (points, cKDTree(points), n_neighbors))
-    if threads <= 1 or len(chunks) == 1:
-        found = [task(chunk) for chunk in chunks]
-    else:
+    tree = cKDTree(points)
+
+    def run(task):   # the chunks' results, in order
+        if threads <= 1 or len(chunks) == 1:
+            return [task(chunk) for chunk in chunks]
         with ThreadPoolExecutor(min(threads, len(chunks))) as pool:
-            found = list(pool.map(task, chunks))
+            return list(pool.map(task, chunks))
+
+    near, distance, normal = (np.concatenate(part) for part in zip(
+        *run(partial(_neighbourhoods, (points, tree, n_neighbors, normals is None))),
+        strict=True))
+    if normals is not None:   # any length, any sign
+        normal = np.asarray(normals, dtype=np.float64)
+        normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    found = run(partial(_local_delaunay, (points, tree, n_neighbors, normal, near, distance)))
     found = np.concatenate(found)
     low, high = found.min(axis=1), found.max(axis=1)
     faces = np.stack([low, found.sum(axis=1) - low - high, high], axis=1)
@@ -120,9 +147,18 @@ def _local_delaunay(context: tuple[NDArray[np.float64], cKDTree, int],
                     centers: NDArray[np.int64]) -> NDArray[np.int64]:
     """The triangles ``(center, a, b)`` (T, 3) of each center's local Delaunay triangulation
     (:func:`cloud_triangles`; a thread's task)."""
-    points, tree, k = context
+    points, tree, k, normals, near, distance = context
     n = len(centers)
-    near = tree.query(points[centers], k=k + 1)[1]
+    near, distance = near[centers], distance[centers]
+    across = _other_sheet(points, normals, centers, near, distance)
+    wide = min(2 * k + 1, len(points))
+    again = np.flatnonzero(across.any(axis=1))
+    if len(again) and wide > k + 1:
+        # the other sheet's points passed over for the next nearest (those, if too few)
+        distance, further = tree.query(points[centers[again]], k=wide)
+        order = np.argsort(_other_sheet(points, normals, centers[again], further, distance),
+                           axis=1, kind="stable")[:, :k + 1]
+        near[again] = np.take_along_axis(further, order, axis=1)
     # the point itself out (robust-laplacian's rule: where a duplicate displaced it, the last)
     own = near == centers[:, None]
     own[~own.any(axis=1), -1] = True
@@ -159,6 +195,56 @@ def _local_delaunay(context: tuple[NDArray[np.float64], cKDTree, int],
             rows = np.concatenate([rows[kept], redo[again]])
             a, b = np.concatenate([a[kept], a2]), np.concatenate([b[kept], b2])
     return np.stack([centers[rows], near[rows, a], near[rows, b]], axis=1)
+
+
+def _neighbourhoods(context: tuple[NDArray[np.float64], cKDTree, int, bool],
+                    centers: NDArray[np.int64]
+                    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Each center's ``k + 1`` nearest points (itself among them) ``(n, k+1)``, their
+    distances, and, if asked, two normals ``(n, 2, 3)`` (else ``(n, 0, 3)``): the least
+    principal axes of the nearest :data:`CLOUD_SHEET_FEW` and of all (a thread's task). The
+    few follow a plate of 3 spacings where all straddle it; all hold a plate of 2 where the
+    few straddle it."""
+    points, tree, k, axes_too = context
+    distance, near = tree.query(points[centers], k=k + 1)
+    if not axes_too:
+        return near, distance, np.zeros((len(centers), 0, 3))
+    axes = []
+    for size in (min(CLOUD_SHEET_FEW, k + 1), k + 1):
+        group = points[near[:, :size]]
+        offsets = group - group.mean(axis=1, keepdims=True)
+        axes.append(np.linalg.eigh(np.einsum("nki,nkj->nij", offsets, offsets))[1][:, :, 0])
+    return near, distance, np.stack(axes, axis=1)
+
+
+def _other_sheet(points: NDArray[np.float64], normals: NDArray[np.float64],
+                 centers: NDArray[np.int64], near: NDArray[np.int64],
+                 distance: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which neighbours ``near`` ``(n, K)`` of ``centers`` (each first among its own, at
+    ``distance``) lie on another sheet, by any of the normals ``(N, 3)`` or ``(N, S, 3)``:
+    a normal parallel to the center's up to sign (within :data:`CLOUD_SHEET_ANGLE`: signs are
+    not trusted, orientation crosses thin sheets too), off the center's tangent plane by at
+    least :data:`CLOUD_SHEET_GAP` of its spacing (the median distance to its 4 nearest) and
+    by more than :data:`CLOUD_SHEET_SLOPE` of the distance along the plane. Across a crease
+    the normals differ; along a curved surface a point that far off the plane is about a
+    radian away, where they differ too."""
+    normals = normals.reshape(len(normals), -1, 3)
+    offset = points[near] - points[centers][:, None, :]
+    squared = np.einsum("nkj,nkj->nk", offset, offset)
+    spacing = np.median(distance[:, 1:5], axis=1, keepdims=True)
+    across = np.zeros(near.shape, bool)
+    slope = CLOUD_SHEET_SLOPE**2
+    for which in range(normals.shape[1]):
+        normal = normals[centers, which]
+        height = np.einsum("nkj,nj->nk", offset, normal) ** 2
+        # off the plane by more than the slope of the distance along it, in squares
+        steep = (height >= (CLOUD_SHEET_GAP * spacing) ** 2) & \
+            (height * (1 + slope) > slope * squared)
+        rows, cols = np.nonzero(steep)
+        parallel = np.abs(np.einsum("ij,ij->i", normals[near[rows, cols], which],
+                                    normal[rows])) >= np.cos(np.radians(CLOUD_SHEET_ANGLE))
+        across[rows[parallel], cols[parallel]] = True
+    return across
 
 
 def _fan(qx: NDArray[np.float64], qy: NDArray[np.float64]

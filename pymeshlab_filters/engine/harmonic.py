@@ -165,7 +165,8 @@ class MahfSolver:
         self.normals = unit_normals(normals, len(self.points))
         if kernel is None:
             kernel = HeatKernel(self.points, faces, kind=kind, method=method, tol=tol,
-                                operator=operator, workers=workers, **options)
+                                operator=operator, workers=workers, normals=self.normals,
+                                **options)
         elif kernel.n != len(self.points):
             raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")
         self.kernel = kernel

@@ -132,6 +132,10 @@ class HeatKernel:
         spatially numbered copy of ``S`` are built with it. ``False`` for a kernel that only
         diffuses whole signals (MHW, the Laguerre variant in one process): 1.2 s less on a
         655k-vertex sphere, and a query for rows is a ValueError.
+    normals : (N, 3) float, optional, a point cloud's normals (any sign), for the test that
+        keeps its Laplacian's neighbourhoods on one sheet of a thin part
+        (:func:`.cloud.cloud_triangles`); without them (or with a zero one), the cloud's
+        own principal axes. Meshes do not use them.
 
     Attributes
     ----------
@@ -157,7 +161,8 @@ class HeatKernel:
                  accuracy: float = ACCURACY, stiffness_limit: float = STIFFNESS_LIMIT,
                  operator: tuple[sp.spmatrix, NDArray] | None = None,
                  cluster_size: int | None = None,
-                 workers: int | None = None, rows: bool = True) -> None:
+                 workers: int | None = None, rows: bool = True,
+                 normals: ArrayLike | None = None) -> None:
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
         if not (0.0 <= float(tol) < 1.0):
@@ -169,7 +174,8 @@ class HeatKernel:
         self.points = as_vertices(vertices)
         chosen = choose_operator(self.points, None if faces is None else faces, kind,
                                  stiffness_limit=stiffness_limit, operator=operator,
-                                 workers=workers)
+                                 workers=workers, normals=None if normals is None else
+                                 np.asarray(normals, dtype=np.float64))
         self.kind = chosen.kind
         self.L, self.M = chosen.L, chosen.M
         self.length_scale = chosen.length_scale

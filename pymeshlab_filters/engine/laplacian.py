@@ -102,7 +102,7 @@ def cotan_laplacian(
 
 def robust_laplacian_of(
     vertices: ArrayLike, faces: ArrayLike | None, *, mollify_factor: float = 1e-5,
-    workers: int | None = 1,
+    workers: int | None = 1, normals: ArrayLike | None = None,
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """Intrinsic-Delaunay Laplacian of a mesh, or of a point cloud's local triangles
     (``faces=None``, see :func:`cloud_laplacian`): Sharp & Crane's (2020), the
@@ -119,6 +119,7 @@ def robust_laplacian_of(
     workers : int or None
         Threads a point cloud's local triangulations are shared over (None: the cores this
         process may use).
+    normals : (N, 3) float, optional, a point cloud's normals (see :func:`laplacian`)
 
     Returns
     -------
@@ -126,17 +127,30 @@ def robust_laplacian_of(
     M : (N,) float
     """
     if faces is None:
-        return cloud_laplacian(*_cloud(vertices, workers), "robust",
+        return cloud_laplacian(*_cloud(vertices, workers, normals), "robust",
                                mollify_factor=mollify_factor)
     points = as_vertices(vertices)
     return _robust(points, as_faces(faces, len(points)), mollify_factor)
 
 
-def _cloud(vertices: ArrayLike, workers: int | None
+def _cloud(vertices: ArrayLike, workers: int | None, normals: ArrayLike | None = None
            ) -> tuple[NDArray[np.float64], tuple[NDArray[np.int64], NDArray[np.int64]]]:
     """A point cloud's points (N, 3) and its local triangles (:func:`cloud_triangles`)."""
     points = as_vertices(vertices)
-    return points, cloud_triangles(points, workers=workers)
+    return points, cloud_triangles(points, workers=workers, normals=usable_normals(normals,
+                                                                                  len(points)))
+
+
+def usable_normals(normals: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
+    """Normals ``(n, 3)`` (any length) for a cloud's sheet test, or None (the cloud's own)
+    where none are given or some vanish."""
+    if normals is None:
+        return None
+    normals = np.asarray(normals, dtype=np.float64)
+    if normals.shape != (n, 3) or not np.isfinite(normals).all() or \
+            not (np.linalg.norm(normals, axis=1) > 1e-12).all():
+        return None
+    return normals
 
 
 def _robust(points: NDArray[np.float64], tris: NDArray[np.int64], mollify_factor: float,
@@ -284,7 +298,7 @@ def graph_laplacian(
 
 def laplacian(
     vertices: ArrayLike, faces: ArrayLike | None = None, *, kind: str = "cotan",
-    workers: int | None = 1,
+    workers: int | None = 1, normals: ArrayLike | None = None,
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """Stiffness ``L`` and lumped mass ``M`` of a mesh or point cloud.
 
@@ -302,6 +316,8 @@ def laplacian(
     workers : int or None
         Threads a point cloud's local triangulations are shared over (see
         :func:`cloud_triangles`); None: the cores this process may use.
+    normals : (N, 3) float, optional, a point cloud's normals (any sign), for
+        :func:`cloud_triangles`' test of thin sheets; without them, its own
 
     Returns
     -------
@@ -317,9 +333,9 @@ def laplacian(
         raise ValueError(f"kind must be one of {', '.join(KINDS)}; got {kind!r}")
     if kind == "cotan":
         L, M = cotan_laplacian(vertices, faces) if faces is not None else \
-            cloud_laplacian(*_cloud(vertices, workers), "cotan")
+            cloud_laplacian(*_cloud(vertices, workers, normals), "cotan")
     elif kind == "robust":
-        L, M = robust_laplacian_of(vertices, faces, workers=workers)
+        L, M = robust_laplacian_of(vertices, faces, workers=workers, normals=normals)
     elif kind == "knn":
         L, M = knn_laplacian(vertices)
     else:

@@ -19,7 +19,7 @@ from .cloud import cloud_triangles, without_caps
 from .coarsen import Aggregation, aggregate_stiff
 from .expm import largest_eigenvalue, symmetric_operator
 from .geometry import mean_edge_length
-from .laplacian import cloud_laplacian, laplacian
+from .laplacian import cloud_laplacian, laplacian, usable_normals
 
 # The Laplacians a kernel takes: "auto" is cotan unless its merged spectrum's top passes
 # AUTO_COTAN_BOUND / h² (clean meshes: 8.8 to 17.3; the bundled textured bunny 122, the cow
@@ -60,9 +60,11 @@ class Operator:
 def choose_operator(points: NDArray[np.float64], faces: NDArray | None, kind: str, *,
                     stiffness_limit: float,
                     operator: tuple[sp.spmatrix, NDArray] | None = None,
-                    workers: object = None) -> Operator:
+                    workers: object = None, normals: NDArray | None = None) -> Operator:
     """The operator of ``points`` (``(N, 3)``) and ``faces`` (``(F, 3)``, None for a point
-    cloud) for ``kind`` (one of :data:`LAPLACIANS`), or the given ``(L, M)``."""
+    cloud) for ``kind`` (one of :data:`LAPLACIANS`), or the given ``(L, M)``; a cloud's
+    ``normals`` ``(N, 3)``, if given, serve its test of thin sheets (:func:`.cloud.
+    cloud_triangles`)."""
     if operator is not None:
         L, M = operator
         L = sp.csr_matrix(L, dtype=np.float64)
@@ -73,15 +75,16 @@ def choose_operator(points: NDArray[np.float64], faces: NDArray | None, kind: st
                              f"{L.shape} and {M.shape}")
         return _operator("given", L, M, points, stiffness_limit)
     if kind != "auto":
-        return _operator(kind, *laplacian(points, faces, kind=kind, workers=workers), points,
-                         stiffness_limit)
+        return _operator(kind, *laplacian(points, faces, kind=kind, workers=workers,
+                                          normals=normals), points, stiffness_limit)
     # a point cloud as the union of its local Delaunay triangulations; then cotangent weights
     # where they are sound (the paper's operator, cheap), for a cloud then without the flat
     # caps where it ends (a range grid's border rows), and intrinsic Delaunay ones where even
     # merged they leave the spectrum wide (fans, needles, points in near-coincident pairs)
     cloud = faces is None
     if cloud:
-        triangles = cloud_triangles(points, workers=workers)
+        triangles = cloud_triangles(points, workers=workers,
+                                    normals=usable_normals(normals, len(points)))
         faces = triangles[0]
 
         def build(kind: str) -> tuple[sp.csr_matrix, NDArray]:
