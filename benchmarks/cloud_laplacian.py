@@ -21,6 +21,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
 
+from pymeshlab_filters.engine.cloud import without_caps
+
 
 def spectrum(L: sp.spmatrix, M: np.ndarray, count: int = 24) -> np.ndarray:
     """The ``count`` smallest non-zero eigenvalues of ``L v = λ M v``."""
@@ -99,7 +101,7 @@ def main() -> int:
         if kernel.caps_dropped or kernel.kind == "robust":
             _, capless_seconds = best_of_three(
                 lambda points=points, triangles=triangles: operators.cloud_laplacian(
-                    points, operators.without_caps(points, triangles), "cotan"))
+                    points, without_caps(points, triangles), "cotan"))
         auto_seconds = seconds + cotan_seconds + capless_seconds + (
             robust_seconds if kernel.kind == "robust" else 0.0)
         took = kernel.kind + (f", {kernel.caps_dropped:,} caps dropped"
