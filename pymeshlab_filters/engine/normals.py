@@ -45,19 +45,11 @@ def estimate_normals(points: ArrayLike, scales: tuple[int, ...] = SCALES
         raise ValueError(f"points must be (N, 3) with N >= 4, got shape {p.shape}")
     if not np.isfinite(p).all():
         raise ValueError("points must be finite")
-    if min(int(k) for k in scales) < 4:
-        raise ValueError(f"scales must be at least 4 points, got {scales}")
-    normals, near = unoriented_normals(p, cKDTree(p), scales, ORIENT_NEIGHBOURS + 1)
-    return orient(p, normals, near[:, 1:ORIENT_NEIGHBOURS + 1])
-
-
-def unoriented_normals(p: NDArray, tree: cKDTree, scales: tuple[int, ...] = SCALES,
-                       at_least: int = 0) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """The multi-scale PCA directions ``(N, 3)`` of :func:`estimate_normals`, signs
-    arbitrary, and the neighbours ``(N, max(scales, at_least))`` they came from (each point
-    first)."""
     sizes = sorted({min(int(k), len(p)) for k in scales})
-    _, near = tree.query(p, k=min(max(sizes[-1], at_least), len(p)))
+    if sizes[0] < 4:
+        raise ValueError(f"scales must be at least 4 points, got {scales}")
+    tree = cKDTree(p)
+    _, near = tree.query(p, k=max(sizes[-1], ORIENT_NEIGHBOURS + 1))
     normals = np.empty_like(p)
     for start in range(0, len(p), CHUNK):
         stop = min(start + CHUNK, len(p))
@@ -67,7 +59,7 @@ def unoriented_normals(p: NDArray, tree: cKDTree, scales: tuple[int, ...] = SCAL
             better = variation < best
             normals[start:stop][better] = normal[better]
             best[better] = variation[better]
-    return normals, near
+    return orient(p, normals, near[:, 1:ORIENT_NEIGHBOURS + 1])
 
 
 def _pca(p: NDArray, near: NDArray[np.int64]) -> tuple[NDArray, NDArray]:
