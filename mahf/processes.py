@@ -16,9 +16,13 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def die_with_parent() -> None:
-    """Ask Linux to end this process when its parent ends (``PR_SET_PDEATHSIG``): a killed
-    or interrupted parent leaves no workers behind. Nothing elsewhere."""
+def die_with_parent(parent: int) -> None:
+    """Ask Linux to end this process when its parent, the process ``parent`` (its pid, taken
+    by the parent before it started this one), ends (``PR_SET_PDEATHSIG``): a killed or
+    interrupted parent leaves no workers behind. Nothing elsewhere.
+
+    The parent is named, not guessed: in a container the parent may be pid 1 itself, which
+    is also the pid an orphan is handed to."""
     if not sys.platform.startswith("linux"):
         return
     import ctypes
@@ -26,5 +30,5 @@ def die_with_parent() -> None:
 
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    if os.getppid() == 1:  # the parent is already gone
+    if os.getppid() != parent:  # the parent is already gone (before the request took hold)
         os._exit(1)

@@ -90,7 +90,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if settings.scheduler:
         from .cluster import ClusterRunner
 
-        on_cluster = ClusterRunner(settings, store.database)
+        on_cluster = ClusterRunner(settings, store.progress_writer())
     dispatcher = Dispatcher(store, runner, on_cluster)
 
     @asynccontextmanager
@@ -104,6 +104,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             dispatcher.stop()
             if on_cluster is not None:
                 on_cluster.close()
+            store.close()
 
     # /docs and /redoc from assets in the fastapi-offline package: no CDN
     app = FastAPIOffline(title="MAHF service", version=package_version(),

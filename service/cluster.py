@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -31,13 +32,13 @@ import tempfile
 import threading
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from mahf.processes import usable_cores
 
 from .config import Settings
-from .store import write_progress
 from .worker import (
     STATUS_FILE,
     compute,
@@ -50,6 +51,8 @@ from .worker import (
 PROGRESS_TOPIC = "mahf-progress"
 POLL_S = 0.25
 CAPACITY_S = 2.0
+# how long a failed connection to the scheduler is taken as the answer
+RETRY_S = 5.0
 JOB_FILE = "job.json"
 
 
@@ -95,7 +98,8 @@ def run_job(inputs: dict[str, bytes], mesh: str, params: dict, output_format: st
             "mesh": mesh, "params": params, "format": output_format, "workers": workers,
             "memory_mb": limits["memory_mb"], "max_support": limits["max_support"],
             "load_seconds": limits["load_seconds"]}))
-        child = subprocess.Popen([sys.executable, "-m", "service.cluster", str(folder)],
+        child = subprocess.Popen([sys.executable, "-m", "service.cluster", str(folder),
+                                  str(os.getpid())],
                                  stdin=subprocess.DEVNULL)
         started = time.monotonic()
         last = None
@@ -120,11 +124,12 @@ def run_job(inputs: dict[str, bytes], mesh: str, params: dict, output_format: st
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def _child(folder: str) -> None:
-    """``python -m service.cluster FOLDER``: the computation of ``FOLDER/job.json``."""
+def _child(folder: str, parent: int) -> None:
+    """``python -m service.cluster FOLDER PARENT``: the computation of ``FOLDER/job.json``
+    for the Dask worker process ``PARENT``."""
     from mahf.processes import die_with_parent
 
-    die_with_parent()  # a killed worker leaves no computation behind
+    die_with_parent(parent)  # a killed worker leaves no computation behind
     job = json.loads((Path(folder) / JOB_FILE).read_text())
     compute(folder, job["mesh"], job["params"], job["format"], memory_mb=job["memory_mb"],
             max_support=job["max_support"], load_seconds=job["load_seconds"],
@@ -186,15 +191,16 @@ class ClusterRunner:
     """Starts jobs as tasks on the Dask scheduler at ``settings.scheduler``: at most as many
     at once as the cluster has worker threads (the others wait in the job store's queue)."""
 
-    def __init__(self, settings: Settings, database: str) -> None:
+    def __init__(self, settings: Settings, progress: Callable[[str, str, float], None]
+                 ) -> None:
         self.settings = settings
-        self.database = database
+        self.write_progress = progress
         self.lock = threading.Lock()
         self._client: Any = None
         self.running = 0
-        self.connection = None
         self.threads = 0
         self.asked = -float("inf")
+        self.failed = (-float("inf"), "")   # the last failed connection: when, why
 
     def client(self) -> Any:
         """The ``distributed.Client`` (connected on first use); ValueError if no scheduler
@@ -203,11 +209,16 @@ class ClusterRunner:
             if self._client is None:
                 from distributed import Client
 
+                # a connection that failed a moment ago is not tried again at once: each
+                # try waits out its timeout, and every caller would queue behind it
+                if time.monotonic() - self.failed[0] < RETRY_S:
+                    raise ValueError(self.failed[1])
                 try:
                     client = Client(self.settings.scheduler, timeout=10, set_as_default=False)
                 except OSError as error:
-                    raise ValueError(f"no Dask scheduler answers at {self.settings.scheduler}"
-                                     f": {error}") from None
+                    self.failed = (time.monotonic(), f"no Dask scheduler answers at "
+                                   f"{self.settings.scheduler}: {error}")
+                    raise ValueError(self.failed[1]) from None
                 client.subscribe_topic(PROGRESS_TOPIC, self._progress)
                 self._client = client
             return self._client
@@ -215,8 +226,7 @@ class ClusterRunner:
     def _progress(self, event: tuple[float, dict]) -> None:
         # on the client's event-loop thread: one short write to the job's row
         message = event[1]
-        self.connection = write_progress(self.database, message["job"], message["stage"],
-                                         message["fraction"], self.connection)
+        self.write_progress(message["job"], message["stage"], message["fraction"])
 
     def capacity(self) -> int:
         """The cluster's worker threads, asked of the scheduler at most every
@@ -272,4 +282,4 @@ class ClusterRunner:
 
 
 if __name__ == "__main__":
-    _child(sys.argv[1])
+    _child(sys.argv[1], int(sys.argv[2]))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -13,7 +13,22 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="MAHF_")
 
-    data_dir: Path = Field(Path("mahf-data"), description="jobs database, inputs and results")
+    data_dir: Path = Field(Path("mahf-data"), description="jobs' inputs and results (and "
+                           "the SQLite job database); with several replicas, storage they "
+                           "all reach")
+    database_url: str | None = Field(None, description="postgresql://user@host:port/db: "
+                                     "the job database several API replicas share (default: "
+                                     "SQLite in the data folder, for one process)")
+    replica_id: str | None = Field(None, description="this replica's name in the jobs it "
+                                   "runs; a stable one lets a restarted replica take its "
+                                   "jobs back at once (default: host name and pid)")
+    heartbeat_s: float = Field(5.0, gt=0, description="how often a replica renews the "
+                               "leases of the jobs it runs")
+    lease_s: float = Field(30.0, gt=0, description="a running job whose heartbeat is this "
+                           "old is taken over by another replica (queued again, or failed "
+                           "after max_attempts); its own replica stops it at half that")
+    migrate: bool = Field(True, description="upgrade the job database's schema on start "
+                          "(false: refuse to start until `mahf-service migrate` has run)")
     workers: int = Field(2, ge=1, le=64, description="computations run at once")
     max_upload_bytes: int = Field(200 * 2**20, ge=1, description="total size of one request")
     max_files: int = Field(32, ge=1, description="files in one upload, zip members included")
@@ -46,6 +61,9 @@ class Settings(BaseSettings):
                                 "store's lock (held by another process) before 503")
     min_free_bytes: int = Field(16 * 2**20, ge=0, description="free disk below which "
                                 "/healthz reports the store full (503)")
+    shutdown_grace_s: float = Field(10.0, gt=0, description="on SIGTERM, how long requests "
+                                    "in progress may take before they are cut off (jobs "
+                                    "are kept, and resume on the next start)")
     header_timeout_s: float = Field(10.0, gt=0, description="time to send a request's "
                                     "headers before the connection is closed")
     body_timeout_s: float = Field(20.0, gt=0, description="longest pause while a request "
@@ -68,3 +86,10 @@ class Settings(BaseSettings):
                                     "refused with 403")
     public_url: str | None = Field(None, description="absolute base URL for result links "
                                    "(default: links relative to the service's root)")
+
+    @model_validator(mode="after")
+    def _lease_outlives_heartbeats(self) -> Settings:
+        if self.lease_s < 4 * self.heartbeat_s:
+            raise ValueError(f"MAHF_LEASE_S ({self.lease_s:g}) must be at least 4 heartbeats "
+                             f"(MAHF_HEARTBEAT_S = {self.heartbeat_s:g})")
+        return self

@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,15 +31,26 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_service(data_dir: Path, port: int, **settings: str) -> subprocess.Popen:
+def start_service(data_dir: Path, port: int, log: Path | None = None, **settings: str
+                  ) -> subprocess.Popen:
     """A real server on ``127.0.0.1:port`` once its ``/healthz`` answers 200; ``settings``
-    become ``MAHF_<NAME>`` variables. RuntimeError (with its log's end) if it does not start
-    within :data:`START_S` seconds."""
+    become ``MAHF_<NAME>`` variables, and its log goes to ``log`` (else a pipe, read if it
+    fails to start). It runs in a session of its own (its computations too). RuntimeError
+    (with its log's end) if it does not start within :data:`START_S` seconds."""
     command = [sys.executable, "-c", "from service.main import main; main()", "--port",
                str(port), "--data-dir", str(data_dir), "--log-level", "warning"]
     environment = {**os.environ, **{f"MAHF_{k.upper()}": v for k, v in settings.items()}}
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               env=environment)
+    # never a pipe nobody reads: a server whose log fills it would hang on its next line
+    own_log = log is None
+    if own_log:
+        handle, name = tempfile.mkstemp(prefix="mahf-service-", suffix=".log")
+        os.close(handle)
+        log = Path(name)
+    with open(log, "ab") as stream:   # kept open by the child only
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stream,
+                                   env=environment, start_new_session=True)
+    if own_log:
+        process.own_log = log   # type: ignore[attr-defined]   (removed by stop_service)
     deadline = time.monotonic() + START_S
     while time.monotonic() < deadline:
         try:
@@ -47,7 +59,11 @@ def start_service(data_dir: Path, port: int, **settings: str) -> subprocess.Pope
         except httpx.TransportError:
             time.sleep(0.2)
     process.kill()
-    raise RuntimeError(f"the service did not start: {process.stderr.read().decode()[-2000:]}")
+    process.wait()
+    text = log.read_bytes()
+    if own_log:
+        log.unlink(missing_ok=True)
+    raise RuntimeError(f"the service did not start: {text.decode()[-2000:]}")
 
 
 def stop_service(process: subprocess.Popen, how: int = signal.SIGTERM) -> None:
@@ -58,3 +74,6 @@ def stop_service(process: subprocess.Popen, how: int = signal.SIGTERM) -> None:
     except subprocess.TimeoutExpired:
         process.kill()
         process.wait()
+    own_log = getattr(process, "own_log", None)
+    if own_log is not None:
+        own_log.unlink(missing_ok=True)

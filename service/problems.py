@@ -65,6 +65,17 @@ def install(app: FastAPI) -> None:
         return problem(503, "the job store cannot be written right now (it is locked or its "
                             "disk is full); retry later", {"Retry-After": "30"})
 
+    try:
+        from psycopg import Error as DatabaseError  # the pool's timeout is one too
+    except ImportError:   # SQLite only
+        DatabaseError = None
+    if DatabaseError is not None:
+        @app.exception_handler(DatabaseError)
+        async def database_error(request: Request, error: Exception) -> JSONResponse:
+            log.error("job database error: %s", error)
+            return problem(503, "the job database cannot be reached right now; retry later",
+                           {"Retry-After": "10"})
+
     @app.exception_handler(Exception)
     async def internal(request: Request, error: Exception) -> JSONResponse:
         log.exception("unhandled error")

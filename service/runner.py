@@ -125,6 +125,8 @@ class Runner:
             args=(str(folder), mesh, params, output_format),
             kwargs={"memory_mb": settings.memory_limit_mb, "max_support": settings.max_support,
                     "database": database, "job_id": job_id, "max_seconds": max_seconds,
+                    # no store of its own to write to: progress goes to the job's folder
+                    "progress_file": job_id is not None and database is None,
                     "load_seconds": settings.load_time_limit_s,
                     "workers": engine_workers(settings), "nice": settings.worker_nice,
                     "parent": service_process()})

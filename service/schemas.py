@@ -46,9 +46,13 @@ class Cluster(BaseModel):
 class Health(BaseModel):
     status: Literal["ok", "degraded"] = Field("ok", description="degraded (with 503) while "
                                                "the job store cannot be written")
-    store: Literal["ok", "full", "locked", "unwritable"] = Field(
+    store: Literal["ok", "full", "locked", "unreachable", "unwritable"] = Field(
         "ok", description="whether a job's row can be written now: its disk full (under "
-        "MAHF_MIN_FREE_BYTES free), its lock held by another process, or not writable")
+        "MAHF_MIN_FREE_BYTES free), its lock held by another process, its database server "
+        "not answering, or not writable")
+    database: Literal["sqlite", "postgresql"] = Field(
+        "sqlite", description="where the jobs are kept: SQLite in the data folder (one "
+        "process), or the PostgreSQL server replicas share")
     version: str
     queued: int
     running: int

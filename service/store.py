@@ -1,9 +1,14 @@
-"""The job store: every job's row in SQLite (``data_dir/jobs.sqlite``) and its folder
-(``data_dir/jobs/<id>``). All SQL of the service is here.
+"""The job store: every job's row in the database (SQLite at ``data_dir/jobs.sqlite`` by
+default, PostgreSQL at ``MAHF_DATABASE_URL`` for several replicas; see
+:mod:`service.database`) and its folder (``data_dir/jobs/<id>``, on storage every replica
+reaches). All SQL of the service is here and in :mod:`service.database`.
 
 States: ``queued`` -> ``running`` -> ``done`` | ``failed``; ``queued``/``running`` ->
 ``cancelled``. Every state change is a compare-and-set (``UPDATE … WHERE state IN (…)``) that
-reports whether it happened, so two requests racing on one job cannot both win.
+reports whether it happened, so two requests racing on one job cannot both win. A queued job
+is claimed by one dispatcher (:meth:`JobStore.claim`: ``FOR UPDATE SKIP LOCKED`` on
+PostgreSQL), which then holds it by a lease token, renewed by heartbeats
+(:meth:`JobStore.renew`); a job whose heartbeat stops is taken over (:meth:`JobStore.stale`).
 """
 
 from __future__ import annotations
@@ -13,70 +18,74 @@ import json
 import os
 import shutil
 import sqlite3
-import threading
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from .config import Settings
+from .database import Database, Row, connect, migrate
 
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS jobs (
-    id TEXT PRIMARY KEY, state TEXT NOT NULL, stage TEXT, progress REAL NOT NULL DEFAULT 0,
-    created REAL NOT NULL, updated REAL NOT NULL, attempts INTEGER NOT NULL DEFAULT 0,
-    mesh TEXT NOT NULL, params TEXT NOT NULL, format TEXT NOT NULL,
-    figures TEXT, error TEXT, error_status INTEGER, result TEXT, finished REAL, pid INTEGER,
-    pid_start INTEGER, bytes INTEGER NOT NULL DEFAULT 0)
-"""
-# columns added after the first release, for databases made before them
-ADDED = {"pid_start": "INTEGER", "bytes": "INTEGER NOT NULL DEFAULT 0"}
 ACTIVE = ("queued", "running")
 PROGRESS_WAIT_S = 0.2
 FINISHED = ("done", "failed", "cancelled")
+# the tmp folders another replica left, removed after this long unused
+STALE_TMP_S = 24 * 3600.0
 
 
 def write_progress(database: str, job_id: str, stage: str, fraction: float,
                    connection: sqlite3.Connection | None = None) -> sqlite3.Connection:
-    """A running job's stage and fraction, from its worker process (advisory: a failed write
-    is ignored). Returns the connection, for the next call to reuse."""
+    """A running job's stage and fraction, from its worker process, in the SQLite store at
+    ``database`` (advisory: a failed write is ignored). Returns the connection, for the next
+    call to reuse."""
     # the worker's heartbeat thread may write while its main thread reads a mesh
     # a short wait: a progress line is not worth stalling the computation for a locked store
     connection = connection or sqlite3.connect(database, timeout=PROGRESS_WAIT_S,
                                                check_same_thread=False)
     with contextlib.suppress(sqlite3.Error), connection:
-        connection.execute(
-            "UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "
-            "state = 'running'", (stage, round(min(max(fraction, 0.0), 1.0), 4), time.time(),
-                                  job_id))
+        connection.execute(PROGRESS_SQL, _progress_values(job_id, stage, fraction))
     return connection
 
 
+PROGRESS_SQL = ("UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "
+                "state = 'running'")
+
+
+def _progress_values(job_id: str, stage: str, fraction: float) -> tuple:
+    return stage, round(min(max(fraction, 0.0), 1.0), 4), time.time(), job_id
+
+
 class JobStore:
-    """Jobs in SQLite and folders under ``settings.data_dir``."""
+    """Jobs in the database and in folders under ``settings.data_dir``."""
 
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self.root = Path(settings.data_dir)
         (self.root / "jobs").mkdir(parents=True, exist_ok=True)
-        (self.root / "tmp").mkdir(parents=True, exist_ok=True)
-        self.database = str(self.root / "jobs.sqlite")
-        self.lock = threading.Lock()
-        self.local = threading.local()
+        self.db: Database = connect(settings.database_url, str(self.root / "jobs.sqlite"),
+                                    settings.store_wait_s)
+        #: this process's name in the ``owner`` column of the jobs it runs
+        self.replica = settings.replica_id or f"{os.uname().nodename}-{os.getpid()}"
+        # a replica's uploads in progress, apart from the others' (the data folder is shared)
+        self.tmp = self.root / "tmp" / self.replica if self.db.shared else self.root / "tmp"
+        self.tmp.mkdir(parents=True, exist_ok=True)
         # the last write probe's (monotonic time, answer), see writable()
         self._writable: tuple[float, str] | None = None
-        self.connection = sqlite3.connect(self.database, check_same_thread=False,
-                                          timeout=settings.store_wait_s)
-        self.connection.row_factory = sqlite3.Row
-        with self.lock, self.connection:
-            self.connection.execute("PRAGMA journal_mode=WAL")
-            # in WAL mode this cannot corrupt the database; it syncs at checkpoints only
-            self.connection.execute("PRAGMA synchronous=NORMAL")
-            self.connection.execute(SCHEMA)
-            have = {row[1] for row in self.connection.execute("PRAGMA table_info(jobs)")}
-            for column, kind in ADDED.items():
-                if column not in have:
-                    self.connection.execute(f"ALTER TABLE jobs ADD COLUMN {column} {kind}")
+        try:
+            migrate(self.db, upgrade=settings.migrate)
+        except BaseException:
+            self.db.close()
+            raise
+
+    @property
+    def database(self) -> str | None:
+        """Where a worker process writes its progress itself: the SQLite file; None with
+        PostgreSQL (the dispatcher relays ``progress.json`` with its heartbeats)."""
+        return None if self.db.shared else self.db.url
+
+    def close(self) -> None:
+        self.db.close()
 
     # -- places ------------------------------------------------------------------------------
 
@@ -85,49 +94,37 @@ class JobStore:
 
     def scratch(self) -> Path:
         """A fresh folder for a request that is not a job (removed by the caller)."""
-        return self.root / "tmp" / uuid.uuid4().hex
+        return self.tmp / uuid.uuid4().hex
 
     def new_id(self) -> str:
         return uuid.uuid4().hex
 
     # -- reads -------------------------------------------------------------------------------
 
-    def reader(self) -> sqlite3.Connection:
-        """This thread's own connection for reads: in WAL mode they wait for no writer."""
-        connection = getattr(self.local, "connection", None)
-        if connection is None:
-            connection = sqlite3.connect(self.database, timeout=10)
-            connection.row_factory = sqlite3.Row
-            self.local.connection = connection
-        return connection
+    def get(self, job_id: str) -> Row | None:
+        rows = self.db.fetch("SELECT * FROM jobs WHERE id = ?", (job_id,))
+        return rows[0] if rows else None
 
-    def get(self, job_id: str) -> sqlite3.Row | None:
-        return self.reader().execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+    def in_state(self, state: str) -> list[Row]:
+        return self.db.fetch("SELECT * FROM jobs WHERE state = ? ORDER BY created", (state,))
 
-    def in_state(self, state: str) -> list[sqlite3.Row]:
-        return self.reader().execute(
-            "SELECT * FROM jobs WHERE state = ? ORDER BY created", (state,)).fetchall()
-
-    def recent(self, ids: list[str]) -> list[sqlite3.Row]:
+    def recent(self, ids: list[str]) -> list[Row]:
         marks = ",".join("?" * len(ids))
-        return self.reader().execute(
-            f"SELECT * FROM jobs WHERE id IN ({marks}) ORDER BY created DESC", ids).fetchall()
+        return self.db.fetch(f"SELECT * FROM jobs WHERE id IN ({marks}) ORDER BY created DESC",
+                             ids)
 
     def counts(self) -> dict[str, int]:
-        rows = self.reader().execute(
-            "SELECT state, COUNT(*) AS n FROM jobs GROUP BY state").fetchall()
+        rows = self.db.fetch("SELECT state, COUNT(*) AS n FROM jobs GROUP BY state")
         return {row["state"]: row["n"] for row in rows}
 
     def usage(self) -> int:
         """Bytes the jobs hold on disk (inputs of active jobs, results of finished ones)."""
-        row = self.reader().execute("SELECT COALESCE(SUM(bytes), 0) FROM jobs").fetchone()
-        return int(row[0])
+        return int(self.db.fetch("SELECT COALESCE(SUM(bytes), 0) AS n FROM jobs")[0]["n"])
 
     # -- writes ------------------------------------------------------------------------------
 
     def _execute(self, sql: str, values: tuple) -> int:
-        with self.lock, self.connection:
-            return self.connection.execute(sql, values).rowcount
+        return self.db.execute(sql, values)
 
     def create(self, job_id: str, mesh: str, params: dict, output_format: str,
                size: int) -> None:
@@ -138,15 +135,85 @@ class JobStore:
             (job_id, now, now, mesh, json.dumps(params), output_format, size))
 
     def transition(self, job_id: str, from_states: tuple[str, ...], to_state: str,
+                   held_by: str | None = None, beat_before: float | None = None,
                    **values: Any) -> bool:
         """Move a job from one of ``from_states`` to ``to_state`` (with more columns set);
-        False when it was in none of them (another request or the dispatcher won)."""
+        False when it was in none of them (another request or the dispatcher won), or, with
+        ``held_by`` (a lease), when the job's current run is not that one (it was taken
+        over), or, with ``beat_before`` (a time), when its run's heartbeat is not older."""
         values["state"] = to_state
         values["updated"] = time.time()
         columns = ", ".join(f"{key} = ?" for key in values)
         marks = ",".join("?" * len(from_states))
-        return self._execute(f"UPDATE jobs SET {columns} WHERE id = ? AND state IN ({marks})",
-                             (*values.values(), job_id, *from_states)) == 1
+        guards, extra = "", []
+        if held_by is not None:
+            guards, extra = " AND lease = ?", [held_by]
+        if beat_before is not None:
+            guards += " AND COALESCE(heartbeat, updated) < ?"
+            extra.append(beat_before)
+        return self._execute(
+            f"UPDATE jobs SET {columns} WHERE id = ? AND state IN ({marks}){guards}",
+            (*values.values(), job_id, *from_states, *extra)) == 1
+
+    def claim(self) -> Row | None:
+        """The oldest queued job, now running under a new lease held by this replica (its
+        row, with ``lease``); None if none is queued. Two dispatchers never claim one job:
+        the row is locked and skipped by the others (PostgreSQL), or the one writer's
+        compare-and-set decides (SQLite)."""
+        now = time.time()
+        lock = " FOR UPDATE SKIP LOCKED" if self.db.shared else ""
+        rows = self.db.fetch(
+            "UPDATE jobs SET state = 'running', stage = 'load', progress = 0, "
+            "attempts = attempts + 1, owner = ?, lease = ?, heartbeat = ?, updated = ? "
+            "WHERE state = 'queued' AND id = (SELECT id FROM jobs WHERE state = 'queued' "
+            f"ORDER BY created LIMIT 1{lock}) RETURNING *",
+            (self.replica, uuid.uuid4().hex, now, now))
+        return rows[0] if rows else None
+
+    def renew(self, leases: dict[str, str],
+              progress: dict[str, tuple[str, float]] | None = None) -> set[str]:
+        """Heartbeat of this replica's running jobs (job id -> lease), with the progress
+        their computations reported in their folders; returns the ids still held (a job
+        cancelled, or taken over after a lapse, is not)."""
+        held = set()
+        now = time.time()
+        # a heartbeat that waits long for a connection is late anyway: fail it soon
+        wait = min(self.settings.store_wait_s, self.settings.lease_s / 8)
+        for job_id, lease in leases.items():
+            stage, fraction = (progress or {}).get(job_id, (None, None))
+            changed = self.db.execute(
+                "UPDATE jobs SET heartbeat = ?, stage = COALESCE(?, stage), "
+                "progress = COALESCE(?, progress) WHERE id = ? AND lease = ? AND "
+                "state = 'running'", (now, stage, fraction, job_id, lease), timeout=wait)
+            if changed:
+                held.add(job_id)
+        return held
+
+    def stale(self, cutoff: float) -> list[Row]:
+        """Running jobs whose last heartbeat came before ``cutoff`` (a time: their replica
+        died, or lost the database and stopped them)."""
+        return self.db.fetch("SELECT * FROM jobs WHERE state = 'running' AND "
+                             "COALESCE(heartbeat, updated) < ? ORDER BY created", (cutoff,))
+
+    def progress_writer(self) -> Callable[[str, str, float], None]:
+        """``write(job_id, stage, fraction)``: a running job's progress, written by a thread
+        that must not wait for the store (advisory: a write that fails, or would wait, is
+        dropped)."""
+        if not self.db.shared:
+            connection: list[sqlite3.Connection | None] = [None]
+
+            def write(job_id: str, stage: str, fraction: float) -> None:
+                connection[0] = write_progress(self.db.url, job_id, stage, fraction,
+                                               connection[0])
+
+            return write
+
+        def write_shared(job_id: str, stage: str, fraction: float) -> None:
+            with contextlib.suppress(Exception):
+                self.db.execute(PROGRESS_SQL, _progress_values(job_id, stage, fraction),
+                                timeout=PROGRESS_WAIT_S)
+
+        return write_shared
 
     def set_worker(self, job_id: str, pid: int, pid_start: int | None) -> None:
         self._execute("UPDATE jobs SET pid = ?, pid_start = ? WHERE id = ? AND state = "
@@ -189,19 +256,7 @@ class JobStore:
     def _probe_write(self) -> str:
         if not self.has_room():
             return "full"
-        try:
-            with contextlib.closing(sqlite3.connect(self.database, timeout=0.5)) as probe, \
-                    probe:
-                probe.execute("CREATE TABLE IF NOT EXISTS probe (id INTEGER PRIMARY KEY, "
-                              "at REAL)")
-                probe.execute("INSERT OR REPLACE INTO probe VALUES (1, ?)", (time.time(),))
-        except sqlite3.OperationalError as error:
-            text = str(error)
-            return "locked" if "locked" in text else "full" if "full" in text else \
-                "unwritable"
-        except sqlite3.Error:
-            return "unwritable"
-        return "ok"
+        return self.db.probe()
 
     def drop_input(self, job_id: str) -> None:
         """A finished job keeps its result only; its row's size follows."""
@@ -213,27 +268,40 @@ class JobStore:
         """Remove finished jobs older than the results' time to live."""
         cutoff = (now or time.time()) - self.settings.result_ttl_s
         marks = ",".join("?" * len(FINISHED))
-        rows = self.reader().execute(
+        rows = self.db.fetch(
             f"SELECT id FROM jobs WHERE state IN ({marks}) AND finished IS NOT NULL AND "
-            "finished < ?", (*FINISHED, cutoff)).fetchall()
+            "finished < ?", (*FINISHED, cutoff))
         return sum(self.delete_finished(row["id"]) for row in rows)
 
+    def clear_tmp(self) -> None:
+        """On start: this replica's unfinished uploads go, and other replicas' tmp folders
+        unused for :data:`STALE_TMP_S` (a replica that is gone)."""
+        shutil.rmtree(self.tmp, ignore_errors=True)
+        self.tmp.mkdir(parents=True, exist_ok=True)
+        if not self.db.shared:
+            return
+        for path in (self.root / "tmp").iterdir():
+            with contextlib.suppress(FileNotFoundError):
+                if path != self.tmp and time.time() - path.stat().st_mtime > STALE_TMP_S:
+                    shutil.rmtree(path, ignore_errors=True)
 
     def sweep_orphans(self, min_age_s: float = 0.0) -> int:
         """Remove job folders that have no row (left by a crash between a job's folder and
         its row), at least ``min_age_s`` old; returns how many."""
-        removed = 0
         now = time.time()
+        old = []
         for path in (self.root / "jobs").iterdir():
-            try:
-                young = now - path.stat().st_mtime < min_age_s
-            except FileNotFoundError:
-                continue
-            if young or self.get(path.name) is not None:
-                continue
+            with contextlib.suppress(FileNotFoundError):
+                if now - path.stat().st_mtime >= min_age_s:
+                    old.append(path)
+        if not old:
+            return 0
+        # the rows after the folders: a folder listed has its row by now, or never will
+        rows = {row["id"] for row in self.db.fetch("SELECT id FROM jobs")}
+        orphans = [path for path in old if path.name not in rows]
+        for path in orphans:
             shutil.rmtree(path, ignore_errors=True)
-            removed += 1
-        return removed
+        return len(orphans)
 
 
 def _tree_size(folder: Path) -> int:

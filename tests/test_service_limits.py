@@ -29,6 +29,7 @@ from helpers import (
     problem_of,
     sphere_obj,
     start_service,
+    stop_service,
     wait_done,
 )
 
@@ -43,11 +44,7 @@ def server(tmp_path, request):
     port = free_port()
     process = start_service(tmp_path / "data", port, **env)
     yield f"http://127.0.0.1:{port}", process, tmp_path / "data"
-    process.terminate()
-    try:
-        process.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        process.kill()
+    stop_service(process)
 
 
 # -- 2. work bounded by the input's size ---------------------------------------------------

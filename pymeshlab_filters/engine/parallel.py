@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
@@ -92,10 +93,10 @@ def can_fork() -> bool:
 
 
 
-def _initialize(function: Callable, context: Any) -> None:
+def _initialize(function: Callable, context: Any, parent: int) -> None:
     from threadpoolctl import threadpool_limits
 
-    die_with_parent()
+    die_with_parent(parent)
 
     # Several processes each with multi-threaded BLAS oversubscribe the cores.
     threadpool_limits(1)
@@ -180,7 +181,8 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
             yield function(context, item)
         return
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
-                               initializer=_initialize, initargs=(function, context))
+                               initializer=_initialize,
+                               initargs=(function, context, os.getpid()))
     try:
         yield from pool.map(_run, items, chunksize=max(1, len(items) // (workers * 16)))
     finally:
