@@ -7,15 +7,17 @@ ARG BASE=python:3.11-slim
 
 # 1. the project and its dependencies into a virtual environment (pip's caches and the
 #    sources stay in this stage). The dependencies first, from pyproject.toml alone (empty
-#    packages stand in for the sources), so that a change to the sources reuses that layer.
+#    files stand in for the sources and the README), so that a change to them reuses that
+#    layer.
 FROM ${BASE} AS build
 RUN python3 -m venv /opt/mahf
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml ./
 RUN mkdir mahf pymeshlab_filters service \
- && touch mahf/__init__.py pymeshlab_filters/__init__.py service/__init__.py \
+ && touch README.md mahf/__init__.py pymeshlab_filters/__init__.py service/__init__.py \
  && /opt/mahf/bin/pip install --no-cache-dir --no-compile '.[dask,postgres]' \
- && rm -rf mahf pymeshlab_filters service build
+ && rm -rf README.md mahf pymeshlab_filters service build
+COPY README.md ./
 COPY mahf ./mahf
 COPY pymeshlab_filters ./pymeshlab_filters
 COPY service ./service

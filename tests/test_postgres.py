@@ -303,3 +303,58 @@ def test_postgres_restart_while_jobs_run(tmp_path, postgres, database):
     finally:
         stop_service(process)
         stop_service(other)
+
+
+def test_a_stale_job_is_taken_over_or_failed_with_the_reason(tmp_path, database):
+    from service.dispatcher import Dispatcher
+    from service.runner import Runner
+
+    for max_attempts, state in ((2, "queued"), (1, "failed")):
+        settings = Settings(data_dir=tmp_path / "data", database_url=database,
+                            replica_id="b", lease_s=0.4, heartbeat_s=0.1,
+                            max_attempts=max_attempts)
+        dead = store(tmp_path, database, "a")
+        job_id = f"{max_attempts:032x}"
+        dead.create(job_id, "m.obj", {}, "ply", 1)
+        assert dead.claim()["id"] == job_id   # replica a runs it, then says nothing more
+        other = JobStore(settings)
+        dispatcher = Dispatcher(other, Runner(settings))
+        dispatcher._heartbeat()
+        assert other.get(job_id)["state"] == "running"   # its lease has not lapsed yet
+        time.sleep(0.5)
+        dispatcher._heartbeat()
+        row = other.get(job_id)
+        assert (row["state"], row["owner"]) == (state, None if state == "queued" else "a")
+        if state == "failed":
+            assert row["error"] == ("the replica running this job stopped answering for "
+                                    "0.4 s, 1 times")
+        dead.db.execute("DELETE FROM jobs")
+        dead.close()
+        other.close()
+
+
+def test_a_replica_that_cannot_renew_its_leases_stops_its_jobs(tmp_path, database):
+    import multiprocessing
+
+    from service.dispatcher import Dispatcher
+    from service.runner import Runner
+
+    settings = Settings(data_dir=tmp_path / "data", database_url=database, replica_id="a",
+                        lease_s=2.0, heartbeat_s=0.5, store_wait_s=0.5)
+    jobs = JobStore(settings)
+    jobs.create("d" * 32, "m.obj", {}, "ply", 1)
+    run = jobs.claim()
+    runner = Runner(settings)
+    dispatcher = Dispatcher(jobs, runner)
+    assert runner.acquire()
+    computation = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(60,))
+    computation.start()
+    dispatcher.running[run["id"]] = (computation, time.monotonic(), run["lease"])
+    jobs.db.pool.close()   # the database is gone for this replica
+    dispatcher._heartbeat()   # a lapse under half the lease: the job keeps running
+    assert computation.is_alive() and dispatcher.store_down
+    dispatcher.renewed -= settings.lease_s / 2   # no renewal for half the lease
+    dispatcher._heartbeat()
+    computation.join(timeout=10)
+    assert not computation.is_alive() and dispatcher.running == {}
+    assert runner.acquire() and runner.acquire()   # its slot is free again
