@@ -172,8 +172,6 @@ class PostgresDatabase:
             raise StoreError("MAHF_DATABASE_URL names PostgreSQL, but psycopg is not "
                               "installed: pip install 'pymeshlab-mahf[postgres]'") from None
         self.url = url
-        self.errors = (psycopg.Error,)
-        self.operational = psycopg.OperationalError
         self.read_only = psycopg.errors.ReadOnlySqlTransaction
         self.full = psycopg.errors.DiskFull
         self.lock_timeout = psycopg.errors.LockNotAvailable

@@ -65,11 +65,9 @@ def install(app: FastAPI) -> None:
         return problem(503, "the job store cannot be written right now (it is locked or its "
                             "disk is full); retry later", {"Retry-After": "30"})
 
-    try:
+    if app.state.settings.database_url is not None:   # PostgreSQL: psycopg is there
         from psycopg import Error as DatabaseError  # the pool's timeout is one too
-    except ImportError:   # SQLite only
-        DatabaseError = None
-    if DatabaseError is not None:
+
         @app.exception_handler(DatabaseError)
         async def database_error(request: Request, error: Exception) -> JSONResponse:
             log.error("job database error: %s", error)

@@ -34,6 +34,14 @@ FINISHED = ("done", "failed", "cancelled")
 STALE_TMP_S = 24 * 3600.0
 
 
+PROGRESS_SQL = ("UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "
+                "state = 'running'")
+
+
+def _progress_values(job_id: str, stage: str, fraction: float) -> tuple:
+    return stage, round(min(max(fraction, 0.0), 1.0), 4), time.time(), job_id
+
+
 def write_progress(database: str, job_id: str, stage: str, fraction: float,
                    connection: sqlite3.Connection | None = None) -> sqlite3.Connection:
     """A running job's stage and fraction, from its worker process, in the SQLite store at
@@ -46,14 +54,6 @@ def write_progress(database: str, job_id: str, stage: str, fraction: float,
     with contextlib.suppress(sqlite3.Error), connection:
         connection.execute(PROGRESS_SQL, _progress_values(job_id, stage, fraction))
     return connection
-
-
-PROGRESS_SQL = ("UPDATE jobs SET stage = ?, progress = ?, updated = ? WHERE id = ? AND "
-                "state = 'running'")
-
-
-def _progress_values(job_id: str, stage: str, fraction: float) -> tuple:
-    return stage, round(min(max(fraction, 0.0), 1.0), 4), time.time(), job_id
 
 
 class JobStore:

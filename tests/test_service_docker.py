@@ -102,6 +102,7 @@ def test_the_image_is_lean(image, capsys):
         print(f"\nimage {image}: {size / 2**20:.0f} MiB")
     # the environment and pymeshlab's libraries, without pip's caches or the sources
     assert size < 1.6 * 2**30
+    # neither the sources nor pip's cache were copied into it
     listing = docker("run", "--rm", image, "sh", "-c",
-                     "ls /src 2>&1; ls ~/.cache/pip 2>&1; pip --version").stdout
-    assert "/src" in listing and "No such file" in listing.split("\n")[0]
+                     "ls /src 2>&1; ls ~/.cache/pip 2>&1", check=False).stdout.splitlines()
+    assert len(listing) == 2 and all("No such file" in line for line in listing), listing
