@@ -1,22 +1,24 @@
-"""The kernel's patches on a local Dask cluster against the local process pool, same run.
+"""The partitioned kernel on local Dask clusters against the local process pool, same run.
 
-For each variant, two fresh processes filter the normal field (``k = 1``) of the same mesh:
-one with 2 local worker processes, one as the client of a Dask scheduler with 2
-single-threaded ``dask worker --no-nanny`` processes started for it. Printed: the filter's
-seconds and their ratio, the bytes that crossed loopback during the filter per vertex, the
-client's and the workers' peak memory, the largest difference of R² (relative to its
-maximum), and the scheduler's cost per task (no-op tasks through the same seam), from which
-the model for a larger cluster is worked out. Usage::
+For each variant, fresh processes filter the normal field (``k = 1``) of the same mesh (MHW:
+its normals): one with 2 local worker processes, then one for each count of
+single-threaded ``dask worker --no-nanny --memory-limit`` processes started for it, as the
+client of their scheduler, the mesh partitioned over them. Printed per run: set-up plus
+filter seconds and their ratio to the local run's, the bytes that crossed loopback (Dask's
+traffic) and the partitions' files (a shared disk's traffic) per vertex, the client's, the
+largest worker's and the local run's peak memory and their ratios, and the largest
+difference of R² (relative to its maximum); then the model for 100M vertices on 32
+machines. Usage::
 
-    python benchmarks/cluster.py                                  # the 1.34M scan, t = 10 h²
-    python benchmarks/cluster.py --mesh bunny.obj --variants paper
+    python benchmarks/cluster.py                          # the 1.34M scan, t = 10 h², 2 and 4
+    python benchmarks/cluster.py --mesh bunny.obj --variants paper --workers 2 4 8
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import pickle
+import math
 import resource
 import subprocess
 import sys
@@ -39,51 +41,74 @@ def loopback_bytes() -> int:
 
 def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
     import numpy as np
-    from run import load
 
     from pymeshlab_filters import engine
     from pymeshlab_filters.engine import parallel
 
-    vertices, faces, normals = load(mesh)
+    # the mesh as arrays (prepared in another process): the peaks are the filter's own
+    start_mb = resident_mb()
+    with np.load(mesh) as arrays:
+        vertices, faces, normals = arrays["vertices"], arrays["faces"], arrays["normals"]
     h = engine.mean_edge_length(vertices, faces)
     t = t_edge * h * h
     client = parallel.cluster(where) if where != "local" else None
-    if client is not None:
-        client.wait_for_workers(2, timeout=60)
-    started = time.perf_counter()
-    solver = engine.MahfSolver(vertices, faces, normals, workers=client or 2)
-    setup = time.perf_counter() - started
-    totals = []
+    folder = tempfile.mkdtemp(prefix="mahf-bench-") if client is not None else None
+    loaded_mb = resident_mb()
+    idle_mb = max(client.run(resident_mb).values()) if client is not None else 0.0
     sent = loopback_bytes()
     started = time.perf_counter()
-    response = solver.responses({"n": normals}, t, 1, variant=variant,
-                                progress=lambda done, total: totals.append(total)
-                                )["n", float(t), 1]
+    serves = "rows" if variant == "paper" else "diffusion"
+    solver = engine.MahfSolver(vertices, faces, normals, workers=client or 2,
+                               **({"directory": folder, "t_max": t, "serves": serves}
+                                  if client else {}))
+    setup = time.perf_counter() - started
+    totals = []
+    setup_sent = loopback_bytes() - sent
+    started = time.perf_counter()
+    if variant == "mhw":
+        response = solver.mhw(normals, t)
+        r2 = (response ** 2).sum(axis=1)
+    else:
+        response = solver.responses({"n": normals}, t, 1, variant=variant,
+                                    progress=lambda done, total: totals.append(total)
+                                    )["n", float(t), 1]
+        r2 = engine.squared_modulus(response)
     filtering = time.perf_counter() - started
     sent = loopback_bytes() - sent
-    np.save(out, engine.squared_modulus(response))
+    np.save(out, r2)
     del response
     result = {"vertices": len(vertices), "setup_s": setup, "filter_s": filtering,
               "patches": totals[-1] if totals else 0, "loopback_bytes": sent,
+              "setup_bytes": setup_sent, "loaded_mb": loaded_mb, "idle_mb": idle_mb,
+              "start_mb": start_mb,
               "client_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     if client is None:
         result["children_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
         return result
     peaks = client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     result["worker_mb"] = max(peaks.values())
-    # what is scattered to every worker once: the solver (points, frames, operator, tree)
-    result["context_bytes"] = len(pickle.dumps(solver, protocol=5))
-    # the scheduler's cost per task: no-op tasks through the same seam, one item each
-    items = list(range(2000))
-    started = time.perf_counter()
-    for _ in parallel._map_cluster(_noop, None, items, client, in_flight=8, per_task=1):
-        pass
-    result["task_s"] = (time.perf_counter() - started) / len(items)
+    result["workers"] = len(peaks)
+    # what the partitions' files hold (a shared disk's traffic), per vertex of the mesh
+    result["file_bytes"] = sum(f.stat().st_size for f in Path(folder).rglob("part*.npz"))
+    result["parts"] = solver.kernel.parts
+    result["margins"] = [round(m / h, 1) for m in solver.kernel.margins]
+    parts = client.gather([solver.kernel.part(p) for p in range(solver.kernel.parts)])
+    result["region_vertices"] = max(len(part.nodes.region.ids) for part in parts)
     return result
 
 
-def _noop(context: object, item: int) -> int:
-    return item
+def resident_mb() -> float:
+    """This process's resident memory now, MB."""
+    return int(Path("/proc/self/statm").read_text().split()[1]) * 4096 / 2**20
+
+
+def prepare(mesh: str, out: str) -> None:
+    """``NAME`` or ``NAME@K`` loaded as ``run.load`` loads it, saved as arrays."""
+    import numpy as np
+    from run import load
+
+    vertices, faces, normals = load(mesh)
+    np.savez(out, vertices=vertices, faces=faces, normals=normals)
 
 
 def run_case(where: str, mesh: str, t: float, variant: str, out: str) -> dict:
@@ -94,7 +119,8 @@ def run_case(where: str, mesh: str, t: float, variant: str, out: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def start_cluster(folder: Path) -> tuple[str, list[subprocess.Popen]]:
+def start_cluster(folder: Path, workers: int, memory_limit: str
+                  ) -> tuple[str, list[subprocess.Popen]]:
     import socket
 
     with socket.socket() as s:
@@ -106,32 +132,43 @@ def start_cluster(folder: Path) -> tuple[str, list[subprocess.Popen]]:
     processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port",
                                    str(port), "--no-dashboard"], **quiet)]
     processes += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny",
-                                    "--no-dashboard", "--local-directory", str(folder)],
-                                   **quiet) for _ in range(2)]
+                                    "--no-dashboard", "--memory-limit", memory_limit,
+                                    "--local-directory", str(folder)], **quiet)
+                  for _ in range(workers)]
+    from distributed import Client
+
+    with Client(address, timeout=30) as client:
+        client.wait_for_workers(workers, timeout=120)
     return address, processes
 
 
-def model(paper: dict, cluster: dict) -> None:
-    """The time for 100M vertices on 32 machines like this one, from what was measured."""
-    threads = 2
-    n = paper["vertices"]
-    per_vertex = cluster["filter_s"] * threads / n         # thread-seconds a vertex, all in
-    per_patch = cluster["filter_s"] * threads / max(1, cluster["patches"])
-    task = cluster["task_s"]
-    big, machines = 100e6, 32
-    filter_s = big * per_vertex / (machines * threads)
-    context_gb = cluster["context_bytes"] / n * big / 2**30
-    setup_s = paper["setup_s"] / n * big
-    print(f"\nmodel: {per_vertex * 1e6:.0f} µs a vertex a thread (on the cluster, in all), "
-          f"{per_patch * 1e3:.1f} ms a patch, {task * 1e3:.2f} ms of scheduler a task")
-    print(f"  100M vertices, {machines} machines x {threads} threads: filter "
-          f"{filter_s / 60:.1f} min; the scheduler stays under 5% of the work with at least "
-          f"{max(1, 20 * task / per_patch):.1f} patches a task (the seam puts "
-          f"{big / 64 / (8 * machines * threads):,.0f} in each: 8 tasks a thread)")
-    print(f"  where it stops holding: the client's set-up ({setup_s / 60:.0f} min and the "
-          f"whole mesh's operator, on one machine) and the context every worker gets "
-          f"({cluster['context_bytes'] / n:.0f} bytes a vertex: {context_gb:.0f} GiB at 100M, "
-          f"more than a 24 GiB machine holds)")
+def model(local: dict, runs: dict[int, dict]) -> None:
+    """100M vertices on 32 machines of 2 threads like this one, from what was measured with
+    the most workers: thread-seconds a vertex (set-up and filter), a worker's memory above
+    its idle process per vertex of its partition, the client's above its loaded arrays per
+    vertex of the mesh; partitions as deep as here in edges (a square patch of surface)."""
+    most = max(runs)
+    run = runs[most]
+    n = run["vertices"]
+    big, machines, threads = 100e6, 32, 2
+    per_vertex = (run["setup_s"] + run["filter_s"]) * min(most, 2) / n
+    total_s = big * per_vertex / (machines * threads)
+    worker_b = (run["worker_mb"] - run["idle_mb"]) * 2**20 / run["region_vertices"]
+    core = n / run["parts"]
+    depth = (math.sqrt(run["region_vertices"]) - math.sqrt(core)) / 2   # in spacings
+    big_core = big / (machines * threads)
+    big_region = (math.sqrt(big_core) + 2 * depth) ** 2
+    worker_gb = (run["idle_mb"] * 2**20 + worker_b * big_region) / 2**30
+    client_b = (run["client_mb"] - run["loaded_mb"]) * 2**20 / n
+    arrays_b = (run["loaded_mb"] - run["start_mb"]) * 2**20 / n
+    client_gb = (run["start_mb"] * 2**20 + (arrays_b + client_b) * big) / 2**30
+    print(f"\nmodel from {most} workers: {per_vertex * 1e6:.0f} µs of a thread a vertex "
+          f"(set-up and filter), a worker {worker_b:.0f} B a vertex of its partition "
+          f"({run['region_vertices']:,} for a core of {core:,.0f}), the client {client_b:.0f} "
+          f"B a vertex above its arrays; 100M vertices on {machines} machines x {threads} "
+          f"threads: {total_s / 60:.1f} min, each worker about {worker_gb:.1f} GiB (a core of "
+          f"{big_core / 1e6:.2f}M vertices, {big_region / 1e6:.2f}M with its margin), the "
+          f"client about {client_gb:.0f} GiB")
 
 
 def main() -> int:
@@ -139,42 +176,60 @@ def main() -> int:
     parser.add_argument("--mesh", default="rangemaps/face000.ply@2")
     parser.add_argument("--t", type=float, default=10.0)
     parser.add_argument("--variants", nargs="+", default=["paper", "laguerre"],
-                        choices=("paper", "laguerre"))
+                        choices=("paper", "laguerre", "mhw"))
+    parser.add_argument("--workers", nargs="+", type=int, default=[2, 4])
+    parser.add_argument("--memory-limit", default="4GiB")
     parser.add_argument("--case", nargs=5, help=argparse.SUPPRESS)
+    parser.add_argument("--prepare", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.prepare:
+        prepare(*args.prepare)
+        return 0
     if args.case:
         where, mesh, t, variant, out = args.case
         print(json.dumps(case(where, mesh, float(t), variant, out)))
         return 0
     import numpy as np
 
-    header = (f"{'variant':<9}{'N':>10}{'local s':>9}{'cluster s':>10}{'ratio':>7}"
-              f"{'bytes/vertex':>13}{'client MB':>10}{'worker MB':>10}{'local MB':>9}"
-              f"{'max dR2':>9}")
+    header = (f"{'variant':<9}{'N':>10}{'workers':>8}{'local s':>9}{'cluster s':>10}"
+              f"{'ratio':>7}{'wire B/v':>9}{'file B/v':>9}{'client MB':>10}{'worker MB':>10}"
+              f"{'local MB':>9}{'client':>7}{'worker':>7}{'max dR2':>9}")
     print(header)
     print("-" * len(header))
-    measured = {}
     with tempfile.TemporaryDirectory() as folder:
+        mesh = f"{folder}/mesh.npz"
+        subprocess.run([sys.executable, __file__, "--prepare", args.mesh, mesh], check=True,
+                       cwd=HERE)
         for variant in args.variants:
-            local = run_case("local", args.mesh, args.t, variant, f"{folder}/local.npy")
-            address, processes = start_cluster(Path(folder))
-            try:
-                remote = run_case(address, args.mesh, args.t, variant, f"{folder}/remote.npy")
-            finally:
-                for process in processes:
-                    process.kill()
-                    process.wait()
-            a, b = np.load(f"{folder}/local.npy"), np.load(f"{folder}/remote.npy")
-            difference = float(np.abs(a - b).max() / np.abs(a).max())
-            measured[variant] = (local, remote)
-            print(f"{variant:<9}{local['vertices']:>10,}{local['filter_s']:>9.1f}"
-                  f"{remote['filter_s']:>10.1f}{remote['filter_s'] / local['filter_s']:>7.2f}"
-                  f"{remote['loopback_bytes'] / remote['vertices']:>13.0f}"
-                  f"{remote['client_mb']:>10.0f}{remote['worker_mb']:>10.0f}"
-                  f"{max(local['client_mb'], local['children_mb']):>9.0f}"
-                  f"{difference:>9.1e}", flush=True)
-    if "paper" in measured:
-        model(*measured["paper"])
+            local = run_case("local", mesh, args.t, variant, f"{folder}/local.npy")
+            local_mb = max(local["client_mb"], local["children_mb"])
+            runs = {}
+            for count in args.workers:
+                address, processes = start_cluster(Path(folder), count, args.memory_limit)
+                try:
+                    remote = run_case(address, mesh, args.t, variant, f"{folder}/remote.npy")
+                finally:
+                    for process in processes:
+                        process.kill()
+                        process.wait()
+                runs[count] = remote
+                a, b = np.load(f"{folder}/local.npy"), np.load(f"{folder}/remote.npy")
+                difference = float(np.abs(a - b).max() / np.abs(a).max())
+                local_s = local["setup_s"] + local["filter_s"]
+                remote_s = remote["setup_s"] + remote["filter_s"]
+                n = remote["vertices"]
+                print(f"{variant:<9}{n:>10,}{count:>8}{local_s:>9.1f}{remote_s:>10.1f}"
+                      f"{remote_s / local_s:>7.2f}{remote['loopback_bytes'] / n:>9.0f}"
+                      f"{remote['file_bytes'] / n:>9.0f}{remote['client_mb']:>10.0f}"
+                      f"{remote['worker_mb']:>10.0f}{local_mb:>9.0f}"
+                      f"{remote['client_mb'] / local_mb:>7.2f}"
+                      f"{remote['worker_mb'] / local_mb:>7.2f}{difference:>9.1e}", flush=True)
+                print(f"    set-up {local['setup_s']:.1f} / {remote['setup_s']:.1f} s, "
+                      f"filter {local['filter_s']:.1f} / {remote['filter_s']:.1f} s, "
+                      f"{remote['parts']} partitions, margins (h) {remote['margins']}",
+                      flush=True)
+            if variant == "paper":
+                model(local, runs)
     return 0
 
 

@@ -29,6 +29,7 @@ from .engine.features import (
     mesh_creases,
     sharp_features,
 )
+from .engine.kernels import make_kernel
 from .engine.parallel import Workers, executor, is_client
 from .signals import SIGNALS, tangent_normals, vertex_signal
 
@@ -211,10 +212,11 @@ def compute_scalar_by_mahf_per_vertex(
     signals = _signals_for(ms.current_mesh(), signal)   # a signal's errors first
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
     # rows and patches for the paper variant, and for the Laguerre one on a cluster
-    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
-                                         tol=tol, workers=workers,
-                                         rows=variant == "paper" or is_client(workers),
-                                         normals=normals)
+    kernel = kernel or make_kernel(vertices, faces, kind=laplacian, method=method, tol=tol,
+                                   workers=workers,
+                                   rows=variant == "paper" or is_client(workers),
+                                   normals=normals, t_max=float(scales.absolute.max()),
+                                   serves="rows" if variant == "paper" else "diffusion")
     return apply_mahf(ms, scales, kernel, signal=signal, k=k, beta=beta, variant=variant,
                       centered=centered, prefix=prefix, progress=progress, started=started,
                       signals=signals)
@@ -385,8 +387,9 @@ def compute_selection_by_mahf_features_per_vertex(
     scales = scales_of(engine.as_times(t), t_unit, vertices, faces)
     signals = _signals_for(ms.current_mesh(), "normals")   # no normal: said before the set-up
     _check_kernel(kernel, len(vertices), tol=tol, method=method)
-    kernel = kernel or engine.HeatKernel(vertices, faces, kind=laplacian, method=method,
-                                         tol=tol, workers=workers, normals=normals)
+    kernel = kernel or make_kernel(vertices, faces, kind=laplacian, method=method, tol=tol,
+                                   workers=workers, normals=normals,
+                                   t_max=float(scales.absolute.max()))
     return apply_features(ms, scales, kernel, prefix=prefix, colors=colors,
                           min_length=min_length, progress=progress, creases=creases,
                           started=started, signals=signals)

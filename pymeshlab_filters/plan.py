@@ -18,7 +18,9 @@ import pymeshlab
 from mahf.params import RunParams
 
 from . import engine
+from .engine.kernels import make_kernel
 from .engine.parallel import Workers, is_client, worker_count
+from .engine.partitions import PartitionedKernel
 from .filters import Scales, scales_of
 from .signals import tangent_normals
 
@@ -104,7 +106,7 @@ class Plan:
 
     params: RunParams
     scales: Scales
-    kernel: engine.HeatKernel
+    kernel: engine.HeatKernel | PartitionedKernel
     cost: Estimate
 
 
@@ -131,9 +133,13 @@ def resolve(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = None
     # Laguerre variant on a cluster; whole-signal diffusion only else
     rows = params.features or (params.filter == "mahf" and (params.variant == "paper"
                                                             or is_client(workers)))
-    kernel = engine.HeatKernel(vertices, faces, kind=params.laplacian, method=params.method,
-                               tol=params.tol, workers=workers, rows=rows,
-                               normals=None if faces is not None else tangent_normals(mesh))
+    diffusion = params.filter == "mhw" or params.variant == "laguerre"
+    kernel = make_kernel(vertices, faces, kind=params.laplacian, method=params.method,
+                         tol=params.tol, workers=workers, rows=rows,
+                         normals=None if faces is not None else tangent_normals(mesh),
+                         t_max=float(times.max()),
+                         serves=("both" if params.features else "diffusion") if diffusion
+                         else "rows")
     channels = _channels(mesh, params.signal or "normals", params.centered)
     area = float(kernel.node_mass.sum())
     # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight
@@ -145,7 +151,7 @@ def resolve(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = None
         steps = engine.chebyshev_degree(times, kernel.bound, 1e-12)
         robust = 0.0 if kernel.kind != "robust" else \
             (ROBUST_SETUP_PER_VERTEX if faces is not None else CLOUD_ROBUST_PER_POINT) * n
-        seconds = SECONDS_PER_DIFFUSION * kernel.S.nnz * fields * channels * steps \
+        seconds = SECONDS_PER_DIFFUSION * kernel.nnz * fields * channels * steps \
             + DIFFUSION_SETUP_PER_VERTEX * n + robust + cloud
         return Plan(params, scales, kernel, Estimate(n, 0.0, seconds, "diffusion", steps,
                                                      coverage, scales.h, scales.mean_edge))

@@ -23,7 +23,7 @@ from .config import Settings
 from .dispatcher import Dispatcher
 from .routers import filter as filter_router
 from .routers import health, jobs, page
-from .runner import Runner
+from .runner import Runner, partitioned
 from .security import BrowserGuard, default_hosts
 from .store import JobStore
 from .uploads import UploadError
@@ -91,7 +91,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         from .cluster import ClusterRunner
 
         on_cluster = ClusterRunner(settings, store.progress_writer())
-    dispatcher = Dispatcher(store, runner, on_cluster)
+    # with a folder the workers see, jobs run here as the cluster's client (partitioned)
+    dispatcher = Dispatcher(store, runner, None if partitioned(settings) else on_cluster)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -114,6 +115,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.store = store
     app.state.runner = runner
     app.state.dispatcher = dispatcher
+    app.state.cluster = on_cluster
     problems.install(app)
     app.include_router(health.router)
     app.include_router(filter_router.router)

@@ -71,6 +71,11 @@ class Settings(BaseSettings):
     scheduler: str | None = Field(None, description="address of a Dask scheduler "
                                   "(tcp://host:8786): jobs run on its workers (at most as "
                                   "many at once as it has worker threads)")
+    partitions_dir: Path | None = Field(None, description="with a scheduler, a folder this "
+                                        "machine and every Dask worker see: each job then "
+                                        "runs here as the cluster's client, its mesh "
+                                        "partitioned over the workers through files there, "
+                                        "instead of whole on one worker")
     check_time_limit_s: float = Field(300.0, gt=0, description="wall time of checking and "
                                       "rewriting one upload (413 beyond)")
     check_memory_mb: int = Field(2048, ge=768, description="address space of one upload "

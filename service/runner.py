@@ -90,6 +90,12 @@ class Finished:
     estimate: dict[str, Any] | None = None  # what /v1/estimate asked for
 
 
+def partitioned(settings: Settings) -> bool:
+    """Whether jobs run here as a Dask cluster's client, their meshes partitioned over its
+    workers (``MAHF_SCHEDULER`` and ``MAHF_PARTITIONS_DIR``), rather than each as one task."""
+    return bool(settings.scheduler and settings.partitions_dir)
+
+
 def engine_workers(settings: Settings) -> int:
     """Processes one computation uses for its patches: the cores the configured concurrency
     leaves it (``MAHF_ENGINE_WORKERS`` overrides)."""
@@ -129,7 +135,11 @@ class Runner:
                     "progress_file": job_id is not None and database is None,
                     "load_seconds": settings.load_time_limit_s,
                     "workers": engine_workers(settings), "nice": settings.worker_nice,
-                    "parent": service_process()})
+                    "parent": service_process(),
+                    # a job partitioned over the cluster, with a folder its workers see
+                    **({"scheduler": settings.scheduler,
+                        "partitions": str(settings.partitions_dir)}
+                       if partitioned(settings) and job_id is not None else {})})
         process.start()
         return process
 

@@ -158,12 +158,16 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
             max_support: int, database: str | None = None, job_id: str | None = None,
             max_seconds: float | None = None, load_seconds: float = 60.0, workers: int = 1,
             nice: int = 0, progress_file: bool = False,
-            parent: tuple[int, int | None] | None = None) -> None:
+            parent: tuple[int, int | None] | None = None, scheduler: str | None = None,
+            partitions: str | None = None) -> None:
     """Run the pipeline on ``folder/input/mesh``; write ``folder/result.*`` and the status.
 
     Progress goes to the job store (``database``, ``job_id``), or with ``progress_file`` to
     ``folder/progress.json`` (on a cluster's worker, which has no store). With ``parent``
     (the service process's pid and start time) the computation ends when the service does.
+    With ``scheduler`` and ``partitions`` (a folder every Dask worker sees) the computation
+    is the cluster's client: a mesh's kernel is partitioned over its workers
+    (:mod:`pymeshlab_filters.engine.partitions`), ``workers`` unused.
     """
     work = Path(folder)
     status: dict[str, Any]
@@ -179,6 +183,13 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
         threadpool_limits(1)
         from mahf.params import RunParams
         from pymeshlab_filters.pipeline import Estimate, prepare, run
+
+        if scheduler is not None:
+            from pymeshlab_filters.engine.parallel import cluster
+            from pymeshlab_filters.engine.partitions import DIRECTORY_VARIABLE
+
+            os.environ[DIRECTORY_VARIABLE] = str(partitions)
+            workers = cluster(scheduler)
         from pymeshlab_filters.results import save_result
 
         progress = _Progress(database, job_id, work if progress_file else None)

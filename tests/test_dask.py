@@ -1,6 +1,6 @@
-"""The kernel's patches on a real Dask cluster on loopback: a scheduler and two worker
-processes (``dask scheduler`` / ``dask worker``), the same result as the local processes, and
-a worker killed in the middle of a run."""
+"""The kernel on a real Dask cluster on loopback: a scheduler and two worker processes
+(``dask scheduler`` / ``dask worker``), the mesh partitioned over them, the same result as the
+local processes, and a worker killed in the middle of a run."""
 
 from __future__ import annotations
 
@@ -54,20 +54,20 @@ def test_the_cluster_gives_the_local_result(scheduler, bunny):
     assert done[-1][0] == done[-1][1] > 100   # progress as today, patch by patch
 
 
-def test_the_laguerre_variant_runs_patch_wise_on_the_cluster(scheduler, bunny):
-    """No worker diffuses the whole mesh: each diffuses its patches (halo, zero beyond), and
-    the result equals the local whole-mesh diffusion within the kernel's tol."""
+def test_the_laguerre_variant_runs_partition_wise_on_the_cluster(scheduler, bunny):
+    """No worker diffuses the whole mesh: each diffuses its partition, whose margin is deeper
+    than the recursion's reach, so its core's values are the local whole-mesh diffusion's."""
     _, client, _ = scheduler
     vertices, faces, normals, t, _ = bunny
-    t = 0.3 * t   # 3 h²: several patches on the 28k bunny
+    t = 0.3 * t   # 3 h²: partitions smaller than the 28k bunny
     local = engine.MahfSolver(vertices, faces, normals, workers=2).responses(
         {"n": normals}, t, [1, 2], variant="laguerre")
     remote = engine.MahfSolver(vertices, faces, normals, workers=client).responses(
         {"n": normals}, t, [1, 2], variant="laguerre")
-    assert remote.method.endswith(", patch-wise") and "patch" not in local.method
+    assert remote.method.endswith(", partitioned") and "partition" not in local.method
     for k in (1, 2):
         peak = np.abs(local["n", t, k]).max()
-        assert np.abs(remote["n", t, k] - local["n", t, k]).max() <= 1e-4 * peak
+        assert np.abs(remote["n", t, k] - local["n", t, k]).max() <= 1e-12 * peak
 
 
 def test_a_worker_killed_in_the_middle_leaves_the_result_whole(scheduler, bunny):

@@ -20,6 +20,15 @@ passed over as off their sheet, which moves its R² by up to 22% of the peak (at
 points); against the bunny mesh's own R² (``t = 10 h²``) the cloud's correlation went from
 0.9655 to 0.9717 and the relative L2 from 0.178 to 0.155.
 
+And once more (issue 30): the spectral bound's Lanczos iteration starts from a seeded vector
+keyed by each node's smallest vertex rather than by the node's number
+(:meth:`pymeshlab_filters.engine.coarsen.Aggregation.start_vector`), so that a partition of
+the mesh on a cluster, whose nodes are numbered otherwise, finds the whole mesh's bound to
+the bit. A mesh that merges nothing has the same start vector as before. Only the kernels
+with merged nodes moved: the textured bunny's paper case and the cloud's, every attribute by
+at most 3.8e-5 of its peak (the bound moves within Lanczos's tolerance, and the rows within
+the kernel's accuracy); their labels and the other four cases kept their numbers.
+
 Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
 and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre
 variants, fusion of normals and luminance, two scales), MHW (fusion, two scales), the engine

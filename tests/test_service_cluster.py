@@ -157,3 +157,29 @@ def test_no_scheduler_at_the_address_fails_the_job_with_the_reason(tmp_path):
         done = wait_done(api, submit(api, PARAMS), timeout=120)
     assert done["state"] == "failed"
     assert done["error"].startswith(f"no Dask scheduler answers at {address}")
+
+
+def test_with_a_shared_folder_a_job_is_partitioned_over_the_workers(dask_cluster, expected,
+                                                                    tmp_path):
+    """``MAHF_PARTITIONS_DIR``: the job runs on the service's machine as the cluster's client;
+    the workers get its partitions' paths (never the mesh) and build their operators there;
+    the result is the command line's."""
+    from distributed import get_task_stream
+
+    address, client, _ = dask_cluster
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    settings = Settings(data_dir=tmp_path / "data", workers=2, scheduler=address,
+                        partitions_dir=shared)
+    with get_task_stream(client=client) as stream, LocalClient(create_app(settings)) as api:
+        assert api.get("/healthz").json()["cluster"]["reachable"] is True
+        job_id = submit(api, PARAMS)
+        done = wait_done(api, job_id)
+        assert done["state"] == "done", done.get("error")
+        quality = PlyData.read(io.BytesIO(api.get(f"/v1/jobs/{job_id}/result").content))[
+            "vertex"]["quality"]
+    np.testing.assert_allclose(quality, expected, rtol=1e-9, atol=1e-15)
+    names = {task["key"].split("-")[0] for task in stream.data}
+    assert {"read_region", "merge_nodes", "make_part", "paper_task"} <= names
+    assert "run_job" not in names   # not one task holding the job
+    assert list(shared.iterdir()) == []   # the partitions' files went with the job

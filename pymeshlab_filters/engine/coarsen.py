@@ -113,6 +113,20 @@ class Aggregation:
         offset = np.arange(len(position)) - np.repeat(np.cumsum(counts) - counts, counts)
         return order[starts[nodes][position] + offset], position
 
+    def first_members(self) -> NDArray[np.int64]:
+        """Each node's smallest vertex, ``(C,)``: its name whatever the nodes' numbering."""
+        if not self.merged:
+            return np.arange(len(self.M))
+        first = np.full(len(self.M), len(self.label), np.int64)
+        np.minimum.at(first, self.label, np.arange(len(self.label)))
+        return first
+
+    def start_vector(self) -> NDArray[np.float64]:
+        """Lanczos's seeded start vector on the nodes, ``(C,)``, keyed by each node's first
+        vertex: the same values on a partition's nodes as on the whole mesh's."""
+        return np.random.default_rng(0).uniform(0.5, 1.5, len(self.label))[
+            self.first_members()]
+
     @cached_property
     def _by_node(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """The vertices sorted by node, and where each node's run starts."""
@@ -122,7 +136,9 @@ class Aggregation:
 
 
 def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.float64],
-                    limit: float = STIFFNESS_LIMIT) -> Aggregation:
+                    limit: float = STIFFNESS_LIMIT, *,
+                    medians: tuple[float, float] | None = None,
+                    soften: bool | None = None) -> Aggregation:
     """Merge the ends of every stiff edge (``limit`` times the median edge) that is short or
     has an end of small mass.
 
@@ -145,6 +161,10 @@ def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.f
     M : (N,) float, positive
     points : (N, 3) float
     limit : float > 1; ``inf`` merges nothing
+    medians : (median edge stiffness, median mass), optional: the whole mesh's, for a
+        partition of it (:mod:`.regions`); by default ``L``'s and ``M``'s own
+    soften : bool, optional, whether merged nodes' weights are softened (the whole mesh's
+        answer, for a partition); by default, where no weight of ``L`` is negative
 
     Returns
     -------
@@ -161,15 +181,15 @@ def aggregate_stiff(L: sp.spmatrix, M: NDArray[np.float64], points: NDArray[np.f
     positive = stiffness[stiffness > 0]
     if positive.size == 0 or not np.isfinite(limit):
         return Aggregation(label, L, M, M)
-    threshold = limit * float(np.median(positive))
-    typical = float(np.median(M))
+    median_stiffness, typical = medians or (float(np.median(positive)), float(np.median(M)))
+    threshold = limit * median_stiffness
     short = SHORT_EDGE * math.sqrt(typical)
     # the nodes' graph as edges i < j with weights w = -L_ij, and the diagonal: Pᵀ L P is
     # carried on them, an edge's weight summed where merged edges meet
     diagonal = L.diagonal()
     # softening keeps a Laplacian of positive weights positive semi-definite; one with
     # negative weights (cotan's on obtuse triangles) is merged as Galerkin merges it
-    soften = bool((weight >= 0).all())
+    soften = bool((weight >= 0).all()) if soften is None else soften
     Mc, centers, merged = M, points, False
     for _ in range(MAX_ROUNDS):
         stiff = np.flatnonzero(stiffness > threshold)

@@ -52,18 +52,24 @@ def symmetric_operator(L: sp.spmatrix, M: NDArray[np.float64]) -> sp.csr_matrix:
     return (scale @ L @ scale).tocsr()
 
 
-def largest_eigenvalue(S: sp.spmatrix) -> float:
+def largest_eigenvalue(S: sp.spmatrix | spla.LinearOperator, start: NDArray | None = None,
+                       gershgorin: float | None = None) -> float:
     """An upper bound of the largest eigenvalue of symmetric PSD ``S`` (Lanczos, plus margin).
 
     The start vector is pseudo-random (seeded): a constant one lies in the null space of a
-    graph Laplacian, from which Lanczos cannot start. Where ARPACK fails, the Gershgorin
-    bound is returned.
+    graph Laplacian, from which Lanczos cannot start. ``start`` ``(n,)`` replaces it (a
+    kernel's is keyed by its nodes' first vertices, so that a partitioned operator, whose
+    nodes are numbered otherwise, gives the same bound). Where ARPACK fails, the Gershgorin
+    bound is returned. ``S`` may be a ``LinearOperator`` (the product over a cluster's
+    partitions) given with its ``gershgorin`` bound.
     """
     n = S.shape[0]
-    gershgorin = float(abs(S).sum(axis=1).max())
+    if gershgorin is None:
+        gershgorin = float(abs(S).sum(axis=1).max())
     if n <= 200:
         return float(np.linalg.eigvalsh(S.toarray())[-1]) * 1.001 + 1e-12
-    start = np.random.default_rng(0).uniform(0.5, 1.5, n)
+    if start is None:
+        start = np.random.default_rng(0).uniform(0.5, 1.5, n)
     try:
         # The Ritz value is within tol (relative) of the top eigenvalue; the margin is 20
         # times that, since a bound below the spectrum makes the Chebyshev terms grow.

@@ -76,18 +76,35 @@ def unique_edges(faces: NDArray[np.int64]) -> NDArray[np.int64]:
     -------
     edges : (E, 2) int, ``edges[:, 0] < edges[:, 1]``
     """
-    a = faces.astype(np.int64, copy=False).T
-    first = np.concatenate([a[0], a[1], a[2]])
-    second = np.concatenate([a[1], a[2], a[0]])
-    if not len(first):
-        return np.zeros((0, 2), np.int64)
-    # one int64 key a pair, lexicographic, deduplicated by a sort: np.unique(axis=0) took 8.3 s
-    # on the 1.34M scan's 8M pairs, and numpy 2.4's 1-D np.unique (hashing) still 5 s
-    n = int(max(first.max(), second.max())) + 1
-    keys = np.minimum(first, second) * n + np.maximum(first, second)
-    keys.sort()
-    keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
+    keys, n = _edge_keys(faces)
     return np.stack([keys // n, keys % n], axis=1)
+
+
+def _edge_keys(faces: NDArray[np.int64]) -> tuple[NDArray[np.int64], int]:
+    """Each undirected edge once as the key ``i * n + j`` (``i < j``), sorted, and ``n``.
+
+    One int64 key a pair, lexicographic, deduplicated by a sort: np.unique(axis=0) took 8.3 s
+    on the 1.34M scan's 8M pairs, and numpy 2.4's 1-D np.unique (hashing) still 5 s. The keys
+    are made a column of faces at a time, so that one array of them is alive at once.
+    """
+    count = len(faces)
+    if not count:
+        return np.zeros(0, np.int64), 1
+    n = int(faces.max()) + 1
+    keys = np.empty(3 * count, np.int64)
+    for k in range(3):
+        a = faces[:, k].astype(np.int64)
+        b = faces[:, (k + 1) % 3].astype(np.int64)
+        block = keys[k * count:(k + 1) * count]
+        np.minimum(a, b, out=block)
+        block *= n
+        block += np.maximum(a, b)
+    keys.sort()
+    return keys[np.concatenate([[True], keys[1:] != keys[:-1]])], n
+
+
+# edges measured at a time by mean_edge_length
+EDGE_BLOCK = 1 << 20
 
 
 def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> float:
@@ -113,8 +130,15 @@ def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> flo
             raise ValueError("a point cloud needs at least 2 points to measure spacing")
         distances, _ = cKDTree(points).query(points, k=2)
         return float(distances[:, 1].mean())
-    edges = unique_edges(as_faces(faces, len(points)))
-    return float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean())
+    keys, n = _edge_keys(as_faces(faces, len(points)))
+    # the lengths a block of edges at a time (the same numbers as one pass, a fraction of
+    # its memory on the 1.34M scan's 4M edges)
+    lengths = np.empty(len(keys))
+    for start in range(0, len(keys), EDGE_BLOCK):
+        block = keys[start:start + EDGE_BLOCK]
+        lengths[start:start + len(block)] = np.linalg.norm(points[block // n]
+                                                          - points[block % n], axis=1)
+    return float(lengths.mean())
 
 
 # a mean edge over this many times the area's spacing is a mesh of long edges (fans, needles)

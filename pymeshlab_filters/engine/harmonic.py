@@ -25,11 +25,14 @@ from numpy.typing import ArrayLike, NDArray
 from mahf.choices import DEFAULT_TOL, MAX_ORDER, VARIANTS
 
 from . import laguerre
-from .frames import planar_differences, tangent_frames, unit_normals
+from .frames import tangent_frames, unit_normals
 from .geometry import as_vertices
 from .heat import HeatKernel, as_times
+from .kernels import make_kernel
 from .parallel import map_patches
-from .spectral import KernelBlock, PatchWork, patch_block
+from .partitions import PartitionedKernel
+from .spectral import PatchWork, patch_block
+from .sums import harmonic_sums
 
 
 def check_order(k: int) -> int:
@@ -164,9 +167,9 @@ class MahfSolver:
         self.points = as_vertices(vertices)
         self.normals = unit_normals(normals, len(self.points))
         if kernel is None:
-            kernel = HeatKernel(self.points, faces, kind=kind, method=method, tol=tol,
-                                operator=operator, workers=workers, normals=self.normals,
-                                **options)
+            kernel = make_kernel(self.points, faces, kind=kind, method=method, tol=tol,
+                                 operator=operator, workers=workers, normals=self.normals,
+                                 **options)
         elif kernel.n != len(self.points):
             raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")
         self.kernel = kernel
@@ -216,7 +219,13 @@ class MahfSolver:
         stacked = np.concatenate(columns, axis=1)
         started = time.perf_counter()
         support = None
-        if variant == "laguerre":
+        if isinstance(self.kernel, PartitionedKernel):
+            if variant == "laguerre":
+                result, method = self.kernel.laguerre(stacked, times, orders, self.e1, self.e2)
+            else:
+                result, method, support = self.kernel.paper(stacked, times, orders, self.e1,
+                                                            self.e2, progress)
+        elif variant == "laguerre":
             result, method = laguerre.responses(laguerre.Context(
                 self.kernel, self.points, self.e1, self.e2, stacked, orders), times, progress)
             if progress is not None:
@@ -247,7 +256,8 @@ class MahfSolver:
         if method == "exact":
             blocks = list(self.kernel.blocks(times, method="exact"))
             total = len(blocks)
-            parts = (_apply_block(self, block, stacked, orders) for block in blocks)
+            parts = (harmonic_sums(self.points, self.e1, self.e2, block, stacked, orders)
+                     for block in blocks)
         else:
             work = self.kernel.work(method, times)
             total = len(work)
@@ -285,46 +295,12 @@ class MahfSolver:
         return out[0] if np.ndim(t) == 0 else out
 
 
-def _apply_block(solver: MahfSolver, block: KernelBlock, signal: NDArray, orders: list[int]
-                 ) -> tuple[NDArray, NDArray, NDArray]:
-    """Responses of one block's rows: ``(rows, (T, K, C, channels) complex, support (T,))``.
-
-    ``cos k theta`` and ``sin k theta`` by the angle-addition recurrence from ``cos theta``,
-    ``sin theta``, in real arithmetic (a complex product would cost four times the flops).
-    """
-    x, y, roundoff = planar_differences(solver.points, block.rows, block.cols, solver.e1,
-                                        solver.e2)
-    # coincident pairs (p_j = p_i to round-off) have no azimuth: their cos and sin are 0
-    distance = np.hypot(x, y)
-    inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > roundoff)
-    cos1, sin1 = np.multiply(x, inverse, out=x), np.multiply(y, inverse, out=y)
-    local_signal = signal[block.cols]
-    times, rows = block.values.shape[0], len(block.rows)
-    out = np.empty((times, len(orders), rows, signal.shape[1]), np.complex128)
-    weighted = np.empty((2 * rows, len(block.cols)))
-    cos_k, sin_k, k_now = cos1, sin1, 1
-    for a, order in sorted(enumerate(orders), key=lambda pair: pair[1]):
-        while k_now < order:
-            cos_k, sin_k = cos_k * cos1 - sin_k * sin1, sin_k * cos1 + cos_k * sin1
-            k_now += 1
-        for s in range(times):
-            if order == 0:
-                out[s, a] = block.values[s] @ local_signal
-                continue
-            # real and imaginary parts in one real product
-            np.multiply(block.values[s], cos_k, out=weighted[:rows])
-            np.multiply(block.values[s], sin_k, out=weighted[rows:])
-            both = weighted @ local_signal
-            out[s, a].real = both[:rows]
-            out[s, a].imag = both[rows:]
-    return block.rows, out, (block.values > 0).sum(axis=(1, 2))
-
-
 def _filter_patch(context: tuple[MahfSolver, NDArray, list[int]], work: PatchWork
                   ) -> tuple[NDArray, NDArray, NDArray]:
     """Kernel rows of one patch, applied and discarded (runs in a worker process)."""
     solver, signal, orders = context
-    return _apply_block(solver, patch_block(solver.kernel, work), signal, orders)
+    return harmonic_sums(solver.points, solver.e1, solver.e2, patch_block(solver.kernel, work),
+                         signal, orders)
 
 
 def mahf(vertices: ArrayLike, faces: ArrayLike | None, normals: ArrayLike, signal: ArrayLike,

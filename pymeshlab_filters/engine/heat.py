@@ -49,7 +49,7 @@ from mahf.choices import DEFAULT_TOL, LAPLACIANS, METHODS
 from .coarsen import STIFFNESS_LIMIT
 from .expm import chebyshev_degree
 from .geometry import as_vertices
-from .operators import choose_operator
+from .operators import Operator, choose_operator
 from .parallel import default_workers, is_client, map_patches
 from .patches import Patch, spatial_clusters
 from .spectral import (
@@ -176,6 +176,27 @@ class HeatKernel:
                                  stiffness_limit=stiffness_limit, operator=operator,
                                  workers=workers, normals=None if normals is None else
                                  np.asarray(normals, dtype=np.float64))
+        self._adopt(chosen, tol=tol, accuracy=accuracy, method=method,
+                    cluster_size=cluster_size, workers=workers, rows=rows)
+
+    @classmethod
+    def of_operator(cls, vertices: ArrayLike, chosen: Operator, *, tol: float = DEFAULT_TOL,
+                    accuracy: float = ACCURACY, method: str = "auto",
+                    cluster_size: int | None = None, rows: bool = True,
+                    small_mass: float | None = None) -> HeatKernel:
+        """A kernel of ``vertices`` ``(N, 3)`` on an operator already chosen (a partition's,
+        :mod:`.regions`), in one process; ``small_mass``: the whole mesh's 5th percentile of
+        node masses, where the nodes are a part of it."""
+        kernel = cls.__new__(cls)
+        kernel.points = as_vertices(vertices)
+        kernel._adopt(chosen, tol=tol, accuracy=accuracy, method=method,
+                      cluster_size=cluster_size, workers=1, rows=rows, small_mass=small_mass)
+        return kernel
+
+    def _adopt(self, chosen: Operator, *, tol: float, accuracy: float, method: str,
+               cluster_size: int | None, workers: object, rows: bool,
+               small_mass: float | None = None) -> None:
+        """Everything a kernel holds, from its chosen operator."""
         self.kind = chosen.kind
         self.L, self.M = chosen.L, chosen.M
         self.length_scale = chosen.length_scale
@@ -185,7 +206,8 @@ class HeatKernel:
         self.nodes = self.aggregation.centroids(self.points)
         self.node_mass = self.aggregation.M
         # the smallest row peaks: the absolute accuracy per time is set by them
-        self.small_mass = float(np.percentile(self.node_mass, 5))
+        self.small_mass = float(np.percentile(self.node_mass, 5)) if small_mass is None \
+            else float(small_mass)
         self.tol = float(tol)
         self.accuracy = float(accuracy)
         self.method = method
@@ -210,6 +232,11 @@ class HeatKernel:
     def n(self) -> int:
         """Number of vertices."""
         return len(self.points)
+
+    @property
+    def nnz(self) -> int:
+        """Entries of the nodes' operator ``S``."""
+        return int(self.S.nnz)
 
     def column_accuracy(self, times: NDArray) -> NDArray[np.float64]:
         """Absolute accuracy per time on unit columns of ``exp(-tS)``: :attr:`accuracy` times

@@ -39,7 +39,7 @@ MAX_ROUNDS = 10_000
 
 
 def tufted_laplacian(points: NDArray[np.float64], tris: NDArray[np.int64],
-                     mollify_factor: float = 1e-5
+                     mollify_factor: float = 1e-5, epsilon: float | None = None
                      ) -> tuple[sp.csr_matrix, NDArray[np.float64]] | None:
     """The intrinsic Delaunay Laplacian of a mesh's tufted cover (see the module).
 
@@ -48,6 +48,8 @@ def tufted_laplacian(points: NDArray[np.float64], tris: NDArray[np.int64],
     points : (N, 3) float
     tris : (F, 3) int, no repeated vertex in a face
     mollify_factor : float >= 0, relative to the mean edge length
+    epsilon : float, optional, the length every edge grows by, given (a partition's: the
+        whole mesh's :func:`mollification`) instead of found from ``tris``
 
     Returns
     -------
@@ -56,7 +58,7 @@ def tufted_laplacian(points: NDArray[np.float64], tris: NDArray[np.int64],
         an edge has more than two faces
     """
     n = len(points)
-    cover = _Cover(points, tris, mollify_factor)
+    cover = _Cover(points, tris, mollify_factor, epsilon)
     if cover.nonmanifold:
         return None
     try:
@@ -71,6 +73,41 @@ def tufted_laplacian(points: NDArray[np.float64], tris: NDArray[np.int64],
                                        0.5 * weight, n)
     mass = np.bincount(vertex.ravel(), weights=np.repeat(area / 6.0, 3), minlength=n)
     return stiffness, mass
+
+
+def mollification(lengths: NDArray[np.float64], edges: NDArray[np.float64],
+                  mollify_factor: float) -> float:
+    """geometry-central's ``mollifyIntrinsic``: the length ``ε`` added to every edge so that
+    each face's triangle inequalities hold with a margin of ``mollify_factor`` times the mean
+    edge; from the faces' lengths ``(F, 3)`` and every edge's once ``(E,)``."""
+    delta = mollify_factor * float(edges.mean())
+    return max(0.0, float((2 * lengths.max(axis=1) - lengths.sum(axis=1)).max()) + delta)
+
+
+class NonManifoldError(ValueError):
+    """A mesh has an edge of more than two faces, which a partition's intrinsic Delaunay
+    Laplacian cannot be made for (:func:`whole_mollification`)."""
+
+
+def whole_mollification(points: NDArray[np.float64], faces: NDArray[np.int64],
+                        mollify_factor: float = 1e-5) -> float:
+    """:func:`mollification` of a whole mesh (``(N, 3)``, ``(F, 3)``), as
+    :func:`tufted_laplacian` finds it, for its partitions (:mod:`.partitions`).
+
+    Raises NonManifoldError where an edge has more than two faces (the tufted cover is then
+    not the one used).
+    """
+    step = points[np.roll(faces, -1, axis=1)] - points[faces]
+    lengths = np.sqrt(np.einsum("fkd,fkd->fk", step, step))
+    edges = np.sort(np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2),
+                    axis=1)
+    keys, count = np.unique(edges[:, 0] * len(points) + edges[:, 1], return_counts=True)
+    if (count > 2).any():
+        raise NonManifoldError("a partitioned robust Laplacian needs a mesh whose edges have "
+                               f"at most two faces; {int((count > 2).sum())} have more")
+    along = points[keys % len(points)] - points[keys // len(points)]
+    return mollification(lengths, np.sqrt(np.einsum("ij,ij->i", along, along)),
+                         mollify_factor)
 
 
 def _half_weights(length: NDArray[np.float64], area: NDArray[np.float64]
@@ -101,7 +138,7 @@ class _Cover:
     ``3f+k`` runs from ``vertex[f, k]`` to ``vertex[f, k+1]``; faces ``F + f`` are the backs."""
 
     def __init__(self, points: NDArray[np.float64], tris: NDArray[np.int64],
-                 mollify_factor: float) -> None:
+                 mollify_factor: float, epsilon: float | None = None) -> None:
         count = len(tris)
         tail = tris.ravel()
         head = np.roll(tris, -1, axis=1).ravel()
@@ -115,11 +152,8 @@ class _Cover:
             return
         step = points[head] - points[tail]
         front = np.sqrt(np.einsum("ij,ij->i", step, step))
-        # mollification (geometry-central's mollifyIntrinsic): over the mesh's edges, each once
-        delta = mollify_factor * float(front[order[starts]].mean())
-        per_face = front.reshape(-1, 3)
-        epsilon = max(0.0, float((2 * per_face.max(axis=1) - per_face.sum(axis=1)).max())
-                      + delta)
+        if epsilon is None:
+            epsilon = mollification(front.reshape(-1, 3), front[order[starts]], mollify_factor)
         front = front + epsilon
         # the back of face f is (v0, v2, v1): its halfedge 2 - k runs along front k, reversed
         halfedges = np.arange(3 * count)

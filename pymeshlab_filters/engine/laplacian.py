@@ -102,7 +102,7 @@ def cotan_laplacian(
 
 def robust_laplacian_of(
     vertices: ArrayLike, faces: ArrayLike | None, *, mollify_factor: float = 1e-5,
-    workers: int | None = 1, normals: ArrayLike | None = None,
+    workers: int | None = 1, normals: ArrayLike | None = None, epsilon: float | None = None,
 ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """Intrinsic-Delaunay Laplacian of a mesh, or of a point cloud's local triangles
     (``faces=None``, see :func:`cloud_laplacian`): Sharp & Crane's (2020), the
@@ -120,6 +120,8 @@ def robust_laplacian_of(
         Threads a point cloud's local triangulations are shared over (None: the cores this
         process may use).
     normals : (N, 3) float, optional, a point cloud's normals (see :func:`laplacian`)
+    epsilon : float, optional, a mesh's mollification given (a partition's is the whole
+        mesh's, :func:`.intrinsic.mollification`); it needs edges of at most two faces
 
     Returns
     -------
@@ -130,7 +132,7 @@ def robust_laplacian_of(
         return cloud_laplacian(*_cloud(vertices, workers, normals), "robust",
                                mollify_factor=mollify_factor)
     points = as_vertices(vertices)
-    return _robust(points, as_faces(faces, len(points)), mollify_factor)
+    return _robust(points, as_faces(faces, len(points)), mollify_factor, epsilon=epsilon)
 
 
 def _cloud(vertices: ArrayLike, workers: int | None, normals: ArrayLike | None = None
@@ -154,14 +156,18 @@ def usable_normals(normals: ArrayLike | None, n: int) -> NDArray[np.float64] | N
 
 
 def _robust(points: NDArray[np.float64], tris: NDArray[np.int64], mollify_factor: float,
-            share: float = 1.0) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
+            share: float = 1.0, epsilon: float | None = None
+            ) -> tuple[sp.csr_matrix, NDArray[np.float64]]:
     """robust-laplacian's Laplacian of ``tris`` (a soup: repeated triangles stack), times
     ``share``; symmetrized exactly, rows summing to zero. A mesh whose edges have at most two
     faces gets it from :func:`.intrinsic.tufted_laplacian` (the same matrices, to round-off,
     in a third of the time on 24k vertices); any other from robust-laplacian itself."""
     # a point cloud's stack (share 1/3) repeats triangles: edges of three or more faces,
     # which tufted_laplacian leaves to robust-laplacian after sorting every edge
-    found = tufted_laplacian(points, tris, mollify_factor) if share == 1.0 else None
+    found = tufted_laplacian(points, tris, mollify_factor, epsilon) if share == 1.0 else None
+    if found is None and epsilon is not None:
+        raise ValueError("a given mollification needs a mesh whose edges have at most two "
+                         "faces")
     if found is None:
         import robust_laplacian
 
@@ -373,4 +379,7 @@ def without_round_off(L: sp.csr_matrix, rtol: float = ROUND_OFF) -> sp.csr_matri
     L = L.copy()
     L.data[negligible] = 0.0
     L.eliminate_zeros()
-    return (L - sp.diags(np.asarray(L.sum(axis=1)).ravel())).tocsr()
+    # only the rows that lost an entry get their diagonal again (a row's answer: the same in
+    # a partition of the mesh as in the whole)
+    touched = np.bincount(row[negligible], minlength=L.shape[0]) > 0
+    return (L - sp.diags(np.asarray(L.sum(axis=1)).ravel() * touched)).tocsr()

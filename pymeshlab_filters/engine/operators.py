@@ -121,7 +121,7 @@ def _operator(kind: str, L: sp.spmatrix, M: NDArray, points: NDArray, stiffness_
         length_scale = 1.0
     if nodes is None:
         aggregation, S = _merged(L, M, points, stiffness_limit)
-        nodes = aggregation, S, largest_eigenvalue(S)
+        nodes = aggregation, S, largest_eigenvalue(S, aggregation.start_vector())
     return Operator(kind, sp.csr_matrix(L), M, length_scale, nodes[0], nodes[1],
                     float(nodes[2]), caps)
 
@@ -154,16 +154,23 @@ def _within(L: sp.spmatrix, M: NDArray, points: NDArray, stiffness_limit: float,
     aggregation, S = _merged(L, M, points, stiffness_limit)
     if S.diagonal().max() > limit:
         return None
-    bound = largest_eigenvalue(S)
+    bound = largest_eigenvalue(S, aggregation.start_vector())
     return (aggregation, S, bound) if bound <= limit else None
 
 
 def _length_scale(points: NDArray, L: sp.spmatrix, M: NDArray) -> float:
-    """Median of ``(1/4) sum_j w_ij |p_i - p_j|^2 / M_i``: the squared length one unit of
+    """Median of :func:`length_ratios` (its positive ones): the squared length one unit of
     ``t`` diffuses over (1 for a consistent Laplacian, about ``1.5 h²`` for ``"graph"``)."""
+    ratio = length_ratios(points, L, M)
+    return float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
+
+
+def length_ratios(points: NDArray, L: sp.spmatrix, M: NDArray) -> NDArray[np.float64]:
+    """``(1/4) sum_j w_ij |p_i - p_j|^2 / M_i`` at each vertex, ``(N,)``: a vertex's figure
+    of the length scale (a row's, so that a partition's complete vertices have the whole
+    mesh's)."""
     n = len(points)
     W = -sp.triu(L, k=1).tocoo()
     d2 = ((points[W.row] - points[W.col]) ** 2).sum(axis=1)
     moment = np.bincount(W.row, W.data * d2, n) + np.bincount(W.col, W.data * d2, n)
-    ratio = 0.25 * moment / M
-    return float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
+    return 0.25 * moment / M

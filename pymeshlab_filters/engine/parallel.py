@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import multiprocessing
 import os
+import socket
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
@@ -80,6 +81,20 @@ def executor(workers: Workers, scheduler: str | None,
     return cluster(scheduler)
 
 
+def on_this_host(address: str) -> bool:
+    """Whether a worker's address (``tcp://host:port``) is on this machine."""
+    host = address.split("://", 1)[-1].rsplit(":", 1)[0].strip("[]")
+    if address.startswith("inproc://") or host in ("localhost", "::1") or \
+            host.startswith("127."):
+        return True
+    try:
+        names = {socket.gethostname(), socket.getfqdn(),
+                 *socket.gethostbyname_ex(socket.gethostname())[2]}
+    except OSError:
+        names = {socket.gethostname()}
+    return host in names
+
+
 def default_workers() -> int:
     """Worker processes to use: the cores this process may use
     (:func:`mahf.processes.usable_cores`)."""
@@ -108,14 +123,20 @@ def _run(item: Any) -> Any:
     return _CONTEXT["function"](_CONTEXT["context"], item)
 
 
-def _apply(function: Callable, context: Any, items: Sequence[Any]) -> list[Any]:
-    """One task on a Dask worker: several patches, with single-threaded BLAS as in the local
-    pool (limited once per worker process: threadpoolctl takes milliseconds a call)."""
+def single_threaded() -> None:
+    """Single-threaded BLAS in this process from now on, as in the local pool (a Dask
+    worker's tasks: limited once per process, since threadpoolctl takes milliseconds a
+    call)."""
     if not _CONTEXT.get("limited"):
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
         _CONTEXT["limited"] = True
+
+
+def _apply(function: Callable, context: Any, items: Sequence[Any]) -> list[Any]:
+    """One task on a Dask worker: several patches, with single-threaded BLAS."""
+    single_threaded()
     return [function(context, item) for item in items]
 
 

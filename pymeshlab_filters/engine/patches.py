@@ -17,6 +17,11 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 
+class EscapedError(Exception):
+    """A patch reaches beyond the part of a partition whose operator is the whole mesh's
+    (:mod:`.regions`): its work must be done on a larger partition."""
+
+
 @dataclass(frozen=True)
 class Patch:
     """One unit of work: the rows ``rows`` of the kernel, computed over the vertices ``cols``.

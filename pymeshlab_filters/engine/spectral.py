@@ -33,7 +33,7 @@ from .expm import (
     rational_apply,
     rational_columns,
 )
-from .patches import Patch, hop_levels, make_patch, spatial_clusters
+from .patches import EscapedError, Patch, hop_levels, make_patch, spatial_clusters
 
 EXACT_MAX_VERTICES = 6000
 HALO_MARGIN = 1.0
@@ -212,9 +212,11 @@ def exact_block(kernel: KernelData, rows: NDArray[np.int64], times: NDArray,
     return finish(kernel, rows, cols, columns)
 
 
-def patch_block(kernel: KernelData, work: PatchWork) -> KernelBlock:
+def patch_block(kernel: KernelData, work: PatchWork,
+                admit: Callable[[Patch, float], bool] | None = None) -> KernelBlock:
     """Kernel rows of a cluster of nodes, over its patch, by ``"chebyshev"`` or
-    ``"rational"``.
+    ``"rational"``; ``admit(patch, halo)``, if given, may refuse a patch (one that leaves a
+    partition's exact part, :mod:`.regions`), which raises :class:`.patches.EscapedError`.
 
     The halo is checked, not assumed (:func:`held`): the rows worth too much at the patch's
     edge, or missing too much of their mass (heat runs further than a Gaussian's tail beside
@@ -226,6 +228,9 @@ def patch_block(kernel: KernelData, work: PatchWork) -> KernelBlock:
     blocks = []
     while True:
         patch = make_patch(rows, kernel.nodes, kernel.tree, halo)
+        if admit is not None and not admit(patch, halo):
+            raise EscapedError(f"the patch of {len(rows)} rows at halo {halo:.4g} leaves the "
+                          "partition")
         cols, columns, outer = patch_columns(kernel, patch, times, work.method,
                                              work.local_bound)
         kept = held(kernel, rows, outer, cols, columns, times)

@@ -24,7 +24,7 @@ async def healthz(request: Request, store: StoreDep):
     cluster = None
     scheduler = request.app.state.settings.scheduler
     if scheduler:  # jobs on a Dask cluster: ask it, off the event loop
-        jobs = request.app.state.dispatcher.jobs
+        jobs = request.app.state.cluster
         try:
             threads = await asyncio.wait_for(asyncio.to_thread(jobs.capacity), 3.0)
             cluster = Cluster(scheduler=scheduler, reachable=True, threads=threads)

@@ -1,0 +1,282 @@
+"""Queries of a :class:`.partitions.PartitionedKernel`: the paper variant's rows, the Laguerre
+variant and MHW, each partition's work done where it lives.
+
+A query's per-vertex inputs (the stacked signal, the frames) are written once to a folder
+in the kernel's shared directory and read by each partition for its own vertices; only the
+responses at the partitions' cores (paper: at each cluster's rows) come back. Work that
+leaves its partition's trusted part is done again: a patch on a small partition of its own,
+cut around it with a margin :data:`.partitions.GROWTH` times wider each round; a diffusion
+on its partition rebuilt wider.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import regions
+from .expm import chebyshev_degree
+from .parallel import TASKS_PER_THREAD, worker_count
+from .patches import EscapedError, spatial_clusters
+from .spectral import CLUSTER_SIZES, DIFFUSION_ACCURACY, LOCAL_BOUND_RATIO, MAX_DIFFUSION_DEGREE
+
+
+class PartitionedKernel(Protocol):
+    """What the queries read of a :class:`.partitions.PartitionedKernel` (see there)."""
+
+    n: int
+    workers: Any
+    points: NDArray[np.float64]
+    centroids: NDArray[np.float64]
+    label: NDArray[np.int64]
+    node_part: NDArray[np.int64]
+    bound: float
+    cluster_size: int | None
+    parts: int
+    margins: list[float]
+    directory: Path
+    growth: float
+    max_growths: int
+
+    def choose_method(self, times: NDArray) -> str: ...
+    def paper_margin(self, t_max: float) -> float: ...
+    def need_rows(self, t_max: float) -> None: ...
+    def need_reach(self, reach: int) -> None: ...
+    def next_version(self) -> int: ...
+    def part(self, index: int) -> Any: ...
+    def local_nodes(self, part: int, nodes: NDArray[np.int64]) -> NDArray[np.int64] | None: ...
+    def extra_part(self, vertices: NDArray[np.int64], margin: float) -> int: ...
+    def drop_parts(self, count: int) -> None: ...
+    def rebuild(self, part: int, margin: float) -> None: ...
+
+def write_query(kernel: PartitionedKernel, stacked: NDArray, e1: NDArray | None = None,
+                e2: NDArray | None = None) -> str:
+    """A folder of the kernel's directory holding a query's per-vertex inputs, ``(N, C)``
+    and ``(N, 3)`` each (``.npy``, read memory-mapped by the partitions)."""
+    folder = kernel.directory / f"query-{kernel.next_version()}"
+    folder.mkdir()
+    for name, array in (("stacked", stacked), ("e1", e1), ("e2", e2)):
+        if array is not None:
+            np.save(folder / f"{name}.npy", np.ascontiguousarray(array, np.float64))
+    return str(folder)
+
+
+# -- the paper variant's rows ---------------------------------------------------------------
+
+def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: list[int],
+          e1: NDArray, e2: NDArray, progress: Callable[[int, int], None] | None = None
+          ) -> tuple[NDArray, str, list[float]]:
+    """The paper variant's responses ``(T, K, N, C)``, how the rows were computed and their
+    mean support per time: the local run's clusters (cut on the nodes' centroids), each on
+    the partition owning its first node; patches the partition cannot hold on partitions of
+    their own."""
+    method = kernel.choose_method(times)
+    kernel.need_rows(float(times.max()))
+    clusters = spatial_clusters(kernel.centroids,
+                                kernel.cluster_size or CLUSTER_SIZES.get(method, 64))
+    owner = kernel.node_part[[int(cluster[0]) for cluster in clusters]]
+    local = method == "chebyshev" and bounds_pay(kernel, clusters, owner, times)
+    result = np.zeros((len(times), len(orders), kernel.n, stacked.shape[1]), np.complex128)
+    support = np.zeros(len(times))
+    query = write_query(kernel, stacked, e1, e2)
+    extra = len(kernel.margins)
+    try:
+        pending, done, margin = list(range(len(clusters))), 0, kernel.paper_margin(
+            float(times.max()))
+        for _ in range(kernel.max_growths):
+            escaped = []
+            for number, vertices, values, count in run_clusters(
+                    kernel, pending, clusters, owner, times, method, local, query, orders):
+                if vertices is None:
+                    escaped.append(number)
+                    continue
+                result[:, :, vertices] = values
+                support += count
+                done += 1
+                if progress is not None:
+                    progress(done, len(clusters))
+            if not escaped:
+                break
+            margin *= kernel.growth
+            owner = owner.copy()
+            for group in _groups(kernel, clusters, escaped, margin):
+                vertices = np.flatnonzero(np.isin(kernel.label, np.concatenate(
+                    [clusters[number] for number in group])))
+                owner[group] = kernel.extra_part(vertices, margin)
+            pending = escaped
+        else:
+            raise RuntimeError(f"{len(escaped)} patches leave every partition tried")
+    finally:
+        kernel.drop_parts(extra)
+        shutil.rmtree(query, ignore_errors=True)
+    return result, method, (support / kernel.n).tolist()
+
+
+def _groups(kernel: PartitionedKernel, clusters: list[NDArray], numbers: list[int],
+            extent: float) -> list[list[int]]:
+    """Escaped clusters in groups that share a partition: halved across their widest axis
+    until each spans at most ``extent`` (or is one cluster), so that an extra partition is
+    never much more than its patches need."""
+    centres = np.array([kernel.centroids[clusters[number]].mean(axis=0) for number in numbers])
+    out, stack = [], [np.arange(len(numbers))]
+    while stack:
+        group = stack.pop()
+        span = np.ptp(centres[group], axis=0)
+        if len(group) == 1 or span.max() <= extent:
+            out.append([numbers[a] for a in group])
+            continue
+        order = group[np.argsort(centres[group, int(np.argmax(span))], kind="stable")]
+        stack += [order[: len(order) // 2], order[len(order) // 2:]]
+    return out
+
+
+def run_clusters(kernel: PartitionedKernel, numbers: list[int], clusters: list[NDArray],
+                 owner: NDArray, times: NDArray, method: str, local: bool, query: str,
+                 orders: list[int]) -> Iterator[tuple]:
+    """The clusters ``numbers`` on their owners' partitions (:func:`.regions.paper_task`),
+    several to a task, at most 4 tasks a thread in flight: each cluster's ``(number,
+    vertices, values, support)`` as tasks complete (``vertices`` None where it left)."""
+    from distributed import as_completed
+
+    client = kernel.workers
+    threads = max(1, worker_count(client))
+    per_task = max(1, len(numbers) // (TASKS_PER_THREAD * threads))
+    by_part: dict[int, list[int]] = {}
+    for number in numbers:
+        by_part.setdefault(int(owner[number]), []).append(number)
+    batches = iter([(part, chunk[start:start + per_task]) for part, chunk in by_part.items()
+                    for start in range(0, len(chunk), per_task)])
+    running = as_completed(loop=client.loop)
+    missing: list[tuple] = []
+
+    def submit_next() -> None:
+        for part, batch in batches:
+            items = []
+            for number in batch:
+                rows = kernel.local_nodes(part, clusters[number])
+                if rows is None:
+                    missing.append((number, None, None, None))
+                else:
+                    items.append((number, rows, times, method, local))
+            running.add(client.submit(regions.paper_task, kernel.part(part), query, items,
+                                      orders, pure=False))
+            return
+
+    for _ in range(4 * threads):
+        submit_next()
+    try:
+        for future in running:
+            out = future.result()
+            future.release()
+            submit_next()
+            yield from out
+            yield from missing
+            missing.clear()
+    finally:
+        for future in list(running.futures):
+            future.cancel()
+
+
+def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArray,
+               times: NDArray) -> bool:
+    """:func:`.spectral.patch_bounds_pay` on the same sample, its patches' bounds found by
+    their partitions (a patch that leaves its partition on one of its own)."""
+    if len(clusters) < 16:
+        return False
+    client = kernel.workers
+    sample = list(range(0, len(clusters), max(1, len(clusters) // 8)))[:8]
+    parts = [int(owner[number]) for number in sample]
+    extra = len(kernel.margins)
+    margin = kernel.paper_margin(float(times.max()))
+    try:
+        for _ in range(kernel.max_growths):
+            rows = [kernel.local_nodes(part, clusters[number])
+                    for part, number in zip(parts, sample, strict=True)]
+            futures = {at: client.submit(regions.patch_ratio, kernel.part(part), found, times,
+                                         pure=False)
+                       for at, (part, found) in enumerate(zip(parts, rows, strict=True))
+                       if found is not None}
+            ratios, left = {}, [at for at, found in enumerate(rows) if found is None]
+            for at, future in futures.items():
+                try:
+                    ratios[at] = future.result()
+                except EscapedError:
+                    left.append(at)
+            if not left:
+                return float(np.median([ratios[at] for at in range(len(sample))])) \
+                    < LOCAL_BOUND_RATIO
+            margin *= kernel.growth
+            for at in left:
+                vertices = np.flatnonzero(np.isin(kernel.label, clusters[sample[at]]))
+                parts[at] = kernel.extra_part(vertices, margin)
+        raise RuntimeError("a sampled patch leaves every partition tried")
+    finally:
+        kernel.drop_parts(extra)
+
+
+# -- whole-signal diffusions: the Laguerre variant and MHW ----------------------------------
+
+def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArray,
+            orders: list[int], e1: NDArray | None, e2: NDArray | None) -> list[tuple]:
+    """Each partition's core values of one Chebyshev diffusion
+    (:func:`.regions.diffusion_task`): exact, since a partition whose margin is shallower
+    than the recursion's reach is rebuilt wider."""
+    degree = chebyshev_degree(times, kernel.bound, DIFFUSION_ACCURACY)
+    if degree > MAX_DIFFUSION_DEGREE:
+        raise ValueError(
+            f"a partitioned diffusion needs a Chebyshev degree of at most "
+            f"{MAX_DIFFUSION_DEGREE} (its reach in hops); these times need {degree}: use "
+            "smaller times, or run the filter in one process")
+    reach = degree + (what == "mhw")
+    kernel.need_reach(reach)
+    centre = kernel.points.mean(axis=0)
+    scale = float(np.abs(kernel.points - centre).max()) or 1.0
+    client = kernel.workers
+    query = write_query(kernel, stacked, e1, e2)
+    out = []
+    try:
+        pending = list(range(kernel.parts))
+        for _ in range(kernel.max_growths):
+            futures = [client.submit(regions.diffusion_task, kernel.part(part), query, what,
+                                     times, orders, (centre, scale), reach, pure=False)
+                       for part in pending]
+            shallow = []
+            for part, found in zip(pending, client.gather(futures), strict=True):
+                if isinstance(found, int):
+                    shallow.append(part)
+                else:
+                    out.append(found)
+            if not shallow:
+                return out
+            for part in shallow:
+                kernel.rebuild(part, kernel.margins[part] * kernel.growth)
+            pending = shallow
+        raise RuntimeError("a partition stays shallower than the diffusion's reach")
+    finally:
+        shutil.rmtree(query, ignore_errors=True)
+
+
+def laguerre(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: list[int],
+             e1: NDArray, e2: NDArray) -> tuple[NDArray, str]:
+    """The Laguerre variant's responses ``(T, K, N, C)`` and how they were diffused."""
+    result = np.zeros((len(times), len(orders), kernel.n, stacked.shape[1]), np.complex128)
+    for vertices, values in diffuse(kernel, "laguerre", stacked, times, orders, e1, e2):
+        result[:, :, vertices] = values
+    degree = chebyshev_degree(times, kernel.bound, DIFFUSION_ACCURACY)
+    return result, f"chebyshev diffusion (degree {degree}), partitioned"
+
+
+def mexican_hat(kernel: PartitionedKernel, signal: ArrayLike, times: NDArray) -> NDArray:
+    """``t M^-1 L H_t u`` for every time: ``(T,) + signal.shape``."""
+    u = np.asarray(signal, dtype=np.float64)
+    flat = u.reshape(kernel.n, -1)
+    result = np.zeros((len(times), kernel.n, flat.shape[1]))
+    for vertices, values in diffuse(kernel, "mhw", flat, times, [0], None, None):
+        result[:, vertices] = values
+    return result.reshape((len(times), *u.shape))
+

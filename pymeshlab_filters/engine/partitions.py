@@ -1,0 +1,449 @@
+"""The heat kernel of a mesh on a Dask cluster, partitioned: no machine holds its operator.
+
+The client cuts the vertices into one core per worker thread (recursive median cuts), writes
+each core with the faces within a margin of its box to a file in a folder every worker sees
+(:mod:`.regions`), and keeps per-vertex and per-node arrays only: no sparse operator, no k-d
+tree. Each worker builds its partitions' Laplacian, merged nodes and k-d tree. What is the
+whole mesh's is reduced from what each partition reports of the vertices, edges and nodes it
+answers for (each answers for one), so that it is the local run's to the bit:
+
+- the kind (``auto``): zero-area faces (on the client), the diagonal and the bound;
+- the stiff-edge merging's medians (edge stiffness, vertex mass) and whether it softens
+  (no negative weight), over every partition's edges and core vertices; the robust
+  Laplacian's mollification, from the client's faces;
+- the length scale (a median of per-vertex figures), the smallest row peaks (5th percentile
+  of the nodes' masses);
+- the spectral bound: Lanczos on the whole mesh's nodes, its products ``S x`` done by the
+  partitions, from the local run's start vector (keyed by each node's first vertex);
+- the clusters of nodes the patches are computed for, cut on the nodes' centroids as
+  locally, and whether patches take their own bound, from the same sample.
+
+The queries are :mod:`.partitioned`'s. A worker lost: Dask runs its lost stages again from
+the files.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import weakref
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike, NDArray
+
+from mahf.choices import DEFAULT_T, DEFAULT_TOL
+
+from . import partitioned, regions
+from .coarsen import STIFFNESS_LIMIT
+from .expm import chebyshev_degree, largest_eigenvalue
+from .geometry import as_faces, as_vertices, mean_edge_length
+from .heat import HeatKernel, as_times
+from .intrinsic import whole_mollification
+from .laplacian import face_areas
+from .operators import AUTO_COTAN_BOUND
+from .parallel import on_this_host, worker_count
+from .patches import spatial_clusters
+from .spectral import DIFFUSION_ACCURACY, HALO_GROWTH
+
+# a partition's margin grows by this much where work leaves it, at most MAX_GROWTHS times
+GROWTH = 1.5
+MAX_GROWTHS = 6
+# faces measured at a time on the client
+BLOCK = 1 << 18
+# the folder every worker sees, where none is given
+DIRECTORY_VARIABLE = "MAHF_PARTITIONS_DIR"
+# meshes below this size are not partitioned (one machine holds them easily)
+MIN_VERTICES = 2000
+ACCURACY = DEFAULT_TOL
+
+
+class ThinMarginError(Exception):
+    """A partition's margin is too thin for what it was asked (its core incomplete, its
+    nodes not the whole mesh's, its work beyond it)."""
+
+
+class PartitionedKernel:
+    """A mesh's heat kernel whose operator lives in partitions on a Dask cluster's workers.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float; faces : (F, 3) int (meshes only: a point cloud's kernel is
+        replicated, :class:`.heat.HeatKernel`)
+    client : distributed.Client
+    kind : {"auto", "cotan", "robust"}
+    method : {"auto", "chebyshev", "rational"}, for the paper variant's rows
+    tol, accuracy, stiffness_limit, cluster_size : as :class:`.heat.HeatKernel`
+    parts : int, optional, the partitions (default: the cluster's worker threads, at least 2)
+    directory : str, optional, a folder every worker reads (by default
+        ``MAHF_PARTITIONS_DIR``, else a temporary folder of the client's machine, which only
+        a cluster whose workers are all on this machine may use); the kernel's files go in a
+        folder of their own in it, removed with the kernel
+    t_max : float, optional, the largest time the kernel will serve (length²; default
+        ``10 h²``): the margins are cut for it, and grow for a larger one
+    serves : {"rows", "diffusion", "both"}, what the margins are first cut for: the paper
+        variant's rows (and k-d trees), whole-signal diffusion (the Laguerre variant, MHW:
+        a margin as deep as the recursion's reach), or both; a query of the other kind
+        rebuilds the partitions it needs
+
+    Attributes
+    ----------
+    n, kind, bound, length_scale, tol, accuracy, method, small_mass : as a HeatKernel's
+    node_mass, centroids : (K,) and (K, 3) float, the whole mesh's nodes, in the order of
+        their keys (each node's smallest vertex)
+    label : (N,) int, each vertex's node
+    parts : int; margins : list of float, each partition's
+    """
+
+    def __init__(self, vertices: ArrayLike, faces: ArrayLike, *, client: Any,
+                 kind: str = "auto", method: str = "auto", tol: float = DEFAULT_TOL,
+                 accuracy: float = ACCURACY, stiffness_limit: float = STIFFNESS_LIMIT,
+                 cluster_size: int | None = None, parts: int | None = None,
+                 directory: str | None = None, t_max: float | None = None,
+                 serves: str = "rows") -> None:
+        if serves not in ("rows", "diffusion", "both"):
+            raise ValueError(f"serves must be rows, diffusion or both, not {serves!r}")
+        if kind not in ("auto", "cotan", "robust"):
+            raise ValueError(f"a partitioned kernel's kind is auto, cotan or robust, not "
+                             f"{kind!r}")
+        if method not in ("auto", "chebyshev", "rational"):
+            raise ValueError(f"a partitioned kernel's method is auto, chebyshev or rational, "
+                             f"not {method!r}")
+        self.points = as_vertices(vertices)
+        self.faces = as_faces(faces, len(self.points))
+        if self.n < MIN_VERTICES:
+            raise ValueError(f"a partitioned kernel is for meshes of {MIN_VERTICES} vertices "
+                             f"or more, got {self.n}")
+        self.workers = client
+        self.tol, self.accuracy, self.method = float(tol), float(accuracy), method
+        self.stiffness_limit = float(stiffness_limit)
+        self.cluster_size = cluster_size
+        self.h = mean_edge_length(self.points, self.faces)
+        self.valence = np.bincount(self.faces.ravel(), minlength=self.n)
+        if (self.valence == 0).any():
+            raise ValueError(f"{int((self.valence == 0).sum())} vertices belong to no face "
+                             f"(first: vertex {int(np.flatnonzero(self.valence == 0)[0])}); "
+                             "remove unreferenced vertices")
+        self.cores = [np.sort(core) for core in spatial_clusters(self.points, math.ceil(
+            self.n / int(parts or max(2, worker_count(client)))))]
+        self.parts = len(self.cores)
+        directory = directory or os.environ.get(DIRECTORY_VARIABLE) or None
+        if directory is None:
+            remote = [address for address in client.scheduler_info()["workers"]
+                      if not on_this_host(address)]
+            if remote:
+                raise ValueError(f"the cluster has workers on other hosts ({remote[0]}): give "
+                                 f"directory= (or {DIRECTORY_VARIABLE}) a folder every "
+                                 "worker sees, for the partitions' files")
+            directory = tempfile.mkdtemp(prefix="mahf-partitions-")
+            self._cleanup = weakref.finalize(self, shutil.rmtree, directory, True)
+        else:
+            # a folder of its own in the shared one, removed with the kernel
+            directory = tempfile.mkdtemp(prefix="mahf-partitions-", dir=directory)
+            self._cleanup = weakref.finalize(self, shutil.rmtree, directory, True)
+        self.directory = Path(directory)
+        self._version = 0
+        self.length_scale = 1.0
+        self.growth, self.max_growths = GROWTH, MAX_GROWTHS
+        self.extra: list[int] = []   # the cores of the extra partitions made, in vertices
+        self.rows = serves != "diffusion"
+        t_max = float(t_max) if t_max else DEFAULT_T * self.h ** 2
+        margin = self.paper_margin(t_max)
+        if serves != "rows":
+            # the diffusion's reach at the largest bound auto takes cotan for: rebuilt only
+            # where the bound is above it (robust, or cotan asked for)
+            reach = chebyshev_degree(np.array([t_max]), AUTO_COTAN_BOUND / self.h ** 2,
+                                     DIFFUSION_ACCURACY) + 1
+            margin = max(margin if self.rows else 0.0, self.diffusion_margin(reach))
+        for _ in range(MAX_GROWTHS):
+            try:
+                self._decide(kind, margin)
+                break
+            except ThinMarginError:
+                margin *= GROWTH
+        else:
+            raise RuntimeError("the partitions' figures disagree at every margin tried")
+
+    @property
+    def n(self) -> int:
+        """Number of vertices."""
+        return len(self.points)
+
+    # -- set-up: the whole mesh's figures, reduced from the partitions' --------------------
+
+    def _decide(self, kind: str, margin: float) -> None:
+        """The kind, medians, length scale, nodes, bound and partitions (raises
+        ThinMarginError where the partitions' figures disagree)."""
+        client = self.workers
+        scale = max(float(np.ptp(self.points, axis=0).max()), np.finfo(float).tiny)
+        # cotan's own test of faces without area, a block of faces at a time
+        degenerate = np.concatenate([
+            face_areas(self.points, self.faces[start:start + BLOCK]) <= 1e-14 * scale ** 2
+            for start in range(0, len(self.faces), BLOCK)])
+        if kind == "cotan" and degenerate.any():
+            row = int(np.flatnonzero(degenerate)[0])
+            raise ValueError(f"{int(degenerate.sum())} faces have zero area (first: face {row} "
+                             f"= {self.faces[row].tolist()}); clean the mesh or use "
+                             "kind='robust'")
+        trials = ["cotan", "robust"] if kind == "auto" else [kind]
+        if kind == "auto" and degenerate.any():
+            trials = ["robust"]
+        limit = AUTO_COTAN_BOUND / (self.h * self.h)
+        hosts = list(client.scheduler_info()["workers"])
+        for trial in trials:
+            self.kind = trial
+            self.epsilon = whole_mollification(self.points, self.faces) if trial == "robust" \
+                else None
+            self.margins = [margin] * self.parts
+            laplacians = [client.submit(regions.read_region, self._write(core, margin, p), trial,
+                                        self.epsilon, pure=False,
+                                        workers=[hosts[p % len(hosts)]],
+                                        allow_other_workers=True)
+                          for p, core in enumerate(self.cores)]
+            first = client.gather([client.submit(regions.laplacian_figures, future,
+                                                 pure=False) for future in laplacians])
+            if any(f["incomplete"] for f in first):
+                raise ThinMarginError("a core has vertices whose faces are not all in its "
+                                      "partition")
+            stiffness = np.concatenate([f["stiffness"] for f in first])
+            stiffness = stiffness[stiffness > 0]
+            masses = np.concatenate([f["mass"] for f in first])
+            self.medians = (float(np.median(stiffness)) if stiffness.size else 0.0,
+                            float(np.median(masses)))
+            # no positive edge: nothing merges (as locally)
+            self.merge_limit = self.stiffness_limit if stiffness.size else math.inf
+            ratio = np.concatenate([f["ratio"] for f in first])
+            self.length_scale = float(np.median(ratio[ratio > 0])) if (ratio > 0).any() \
+                else 1.0
+            self.soften = not any(f["negative"] for f in first)
+            nodes = [client.submit(regions.merge_nodes, future, self.medians,
+                                   self.merge_limit, self.soften, pure=False)
+                     for future in laplacians]
+            del laplacians
+            figures = client.gather([client.submit(regions.node_figures, future, pure=False)
+                                     for future in nodes])
+            self._assemble(figures)
+            # what the bound needs of them
+            figures = [{"owned": f["owned"], "gershgorin": f["gershgorin"],
+                        "diagonal": f["diagonal"]} for f in figures]
+            last = trial == trials[-1]
+            if not last and max(f["diagonal"] for f in figures) > limit:
+                continue
+            self.bound = self._lanczos(nodes, figures)
+            if last or self.bound <= limit:
+                break
+        self.small_mass = float(np.percentile(self.node_mass, 5))
+        self._parts = [client.submit(regions.make_part, future, self.figures(), pure=False)
+                       for future in nodes]
+
+    def figures(self) -> dict[str, Any]:
+        """The whole mesh's figures a partition's kernel is made with."""
+        return {"kind": self.kind, "bound": self.bound, "length_scale": self.length_scale,
+                "small_mass": self.small_mass, "tol": self.tol, "accuracy": self.accuracy,
+                "cluster_size": self.cluster_size, "rows": self.rows}
+
+    def _write(self, core: NDArray[np.int64], margin: float, index: int) -> str:
+        """A partition's file: its ``core`` (sorted vertex ids), the faces with a vertex
+        within ``margin`` of the core's box, and their vertices (so that every vertex in the
+        box is in the partition with all its faces)."""
+        lower = self.points[core].min(axis=0) - margin
+        upper = self.points[core].max(axis=0) + margin
+        inside = ((self.points >= lower) & (self.points <= upper)).all(axis=1)
+        faces = self.faces[inside[self.faces].any(axis=1)]
+        used = np.zeros(self.n, bool)
+        used[faces] = True
+        ids = np.flatnonzero(used)
+        mine = np.zeros(len(ids), bool)
+        mine[np.searchsorted(ids, core)] = True
+        faces = (np.cumsum(used) - 1)[faces]
+        complete = np.bincount(faces.ravel(), minlength=len(ids)) == self.valence[ids]
+        path = str(self.directory / f"part{index}-{self.next_version()}.npz")
+        regions.write_region(path, ids, self.points[ids], faces, complete, mine,
+                             np.stack([lower, upper]))
+        return path
+
+    def _assemble(self, figures: list[dict[str, Any]]) -> None:
+        """The whole mesh's nodes from the partitions' owned ones, checked: each vertex's
+        node (reported by its core's partition) must hold as many vertices as the node's
+        owner says."""
+        if min(f["depth"] for f in figures) < regions.BORDER:
+            raise ThinMarginError("an owned node lies too near its partition's edge")
+        keys = np.concatenate([f["keys"][f["owned"]] for f in figures])
+        order = np.argsort(keys, kind="stable")
+        self.keys = keys[order]
+        if (np.diff(self.keys) == 0).any():
+            raise ThinMarginError("two partitions own the same node")
+        self.centroids = np.concatenate([f["centroid"] for f in figures])[order]
+        self.node_mass = np.concatenate([f["mass"] for f in figures])[order]
+        members = np.concatenate([f["members"] for f in figures])[order]
+        self.node_part = np.concatenate([np.full(int(f["owned"].sum()), p)
+                                         for p, f in enumerate(figures)])[order]
+        vertex_key = np.empty(self.n, np.int64)
+        for core, f in zip(self.cores, figures, strict=True):
+            vertex_key[core] = f["core_keys"]
+        self.label = np.minimum(np.searchsorted(self.keys, vertex_key), len(self.keys) - 1)
+        if (self.keys[self.label] != vertex_key).any() or \
+                (np.bincount(self.label, minlength=len(self.keys)) != members).any():
+            raise ThinMarginError("the partitions disagree on which vertices a node holds")
+        self._maps = [self._map(f["keys"]) for f in figures]
+        self._nnz = sum(f["nnz"] for f in figures)
+
+    def _map(self, keys: NDArray[np.int64]) -> tuple[NDArray, NDArray]:
+        """A partition's nodes as the whole mesh's (-1 where not one of them), and the
+        order that sorts those."""
+        at = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        canon = np.where(self.keys[at] == keys, at, -1)
+        return canon, np.argsort(canon, kind="stable")
+
+    def local_nodes(self, part: int, nodes: NDArray[np.int64]) -> NDArray[np.int64] | None:
+        """The whole mesh's ``nodes`` numbered as partition ``part``'s (None where one is not
+        in it)."""
+        canon, order = self._maps[part]
+        at = np.minimum(np.searchsorted(canon[order], nodes), len(order) - 1)
+        local = order[at]
+        return local if (canon[local] == nodes).all() else None
+
+    def _lanczos(self, nodes: list[Any], figures: list[dict[str, Any]]) -> float:
+        """The bound of the whole mesh's ``S`` (:func:`.expm.largest_eigenvalue`: the same
+        start vector, keyed by the nodes' first vertices), its products by the partitions."""
+        client = self.workers
+        count = len(self.keys)
+
+        def multiply(x: NDArray) -> NDArray:
+            x = np.asarray(x, dtype=np.float64).ravel()
+            futures = []
+            for future, (canon, _) in zip(nodes, self._maps, strict=True):
+                local = np.where(canon >= 0, x[np.maximum(canon, 0)], 0.0)
+                futures.append(client.submit(regions.product, future, local, pure=False))
+            y = np.empty(count)
+            for (canon, _), f, out in zip(self._maps, figures, client.gather(futures),
+                                          strict=True):
+                y[canon[f["owned"]]] = out
+            return y
+
+        operator = spla.LinearOperator((count, count), matvec=multiply, dtype=np.float64)
+        start = np.random.default_rng(0).uniform(0.5, 1.5, self.n)[self.keys]
+        return largest_eigenvalue(operator, start,
+                                  gershgorin=max(f["gershgorin"] for f in figures))
+
+    # -- the kernel's figures, as a HeatKernel gives them -----------------------------------
+    halo = HeatKernel.halo
+    support_radius = HeatKernel.support_radius
+    column_accuracy = HeatKernel.column_accuracy
+    degree = HeatKernel.degree
+    choose_method = HeatKernel.choose_method
+    diffusion_method = HeatKernel.diffusion_method
+
+    @property
+    def nnz(self) -> int:
+        """Entries of the nodes' operator ``S``, as the partitions hold them (owned rows)."""
+        return int(self._nnz)
+
+    def paper_margin(self, t_max: float) -> float:
+        """The margin the paper variant's patches need at ``t_max``: the halo grown once, a
+        cluster's spread on either side and the untrusted border (a patch whose rows need
+        more is computed on a partition of its own)."""
+        return HALO_GROWTH * self.halo(t_max) + 12.0 * self.h
+
+    def diffusion_margin(self, reach: int) -> float:
+        """The margin a diffusion of ``reach`` hops needs: a hop an edge long (the 1.34M
+        scan's margins held 1.35 hops an edge; a partition found shallower is rebuilt)."""
+        return (reach + regions.BORDER + 2) * self.h
+
+    # -- partitions rebuilt wider, and partitions of their own for work that left its own -
+    def next_version(self) -> int:
+        """A new number for a file or folder of the kernel's directory."""
+        self._version += 1
+        return self._version
+
+    def part(self, index: int) -> Any:
+        """The future of partition ``index``'s :class:`.regions.Part` (the cores' first,
+        then any of :meth:`extra_part`'s)."""
+        return self._parts[index]
+
+    def rebuild(self, part: int, margin: float) -> None:
+        """Partition ``part`` again, ``margin`` wide, on the figures already reduced."""
+        self._build(part, self.cores[part], margin)
+
+    def extra_part(self, vertices: NDArray[np.int64], margin: float) -> int:
+        """A partition of its own for ``vertices`` (a patch's, which left its partition),
+        ``margin`` wide; its index (dropped by :meth:`drop_parts`)."""
+        index = len(self._parts)
+        self.extra.append(len(vertices))
+        self._parts.append(None)
+        self._maps.append(None)
+        self.margins.append(0.0)
+        self._build(index, np.sort(vertices), margin)
+        return index
+
+    def drop_parts(self, count: int) -> None:
+        """Release the partitions after the first ``count``."""
+        del self._parts[count:], self._maps[count:], self.margins[count:]
+
+    def _build(self, index: int, core: NDArray[np.int64], margin: float) -> None:
+        client = self.workers
+        hosts = list(client.scheduler_info()["workers"])
+        region = client.submit(regions.read_region, self._write(core, margin, index),
+                               self.kind, self.epsilon, pure=False,
+                               workers=[hosts[index % len(hosts)]], allow_other_workers=True)
+        nodes = client.submit(regions.merge_nodes, region, self.medians, self.merge_limit,
+                              self.soften, pure=False)
+        keys = client.submit(regions.node_figures, nodes, pure=False).result()["keys"]
+        self._maps[index] = self._map(keys)
+        self._parts[index] = client.submit(regions.make_part, nodes, self.figures(),
+                                           pure=False)
+        self.margins[index] = margin
+
+    def need_rows(self, t_max: float) -> None:
+        """Partitions that serve kernel rows up to ``t_max``: with their k-d trees, and
+        margins for the patches (:meth:`paper_margin`)."""
+        margin = self.paper_margin(t_max)
+        rebuild = not self.rows
+        self.rows = True
+        for part in range(self.parts):
+            if rebuild or self.margins[part] < margin:
+                self.rebuild(part, max(margin, self.margins[part]))
+
+    def need_reach(self, reach: int) -> None:
+        """Partitions whose margins hold a diffusion of ``reach`` hops
+        (:meth:`diffusion_margin`)."""
+        margin = self.diffusion_margin(reach)
+        for part in range(self.parts):
+            if self.margins[part] < margin:
+                self.rebuild(part, margin)
+
+    def paper(self, stacked: NDArray, times: NDArray, orders: list[int], e1: NDArray,
+              e2: NDArray, progress: Callable[[int, int], None] | None = None
+              ) -> tuple[NDArray, str, list[float]]:
+        """The paper variant's responses ``(T, K, N, C)`` of ``stacked`` ``(N, C)`` in the
+        frames ``e1, e2`` ``(N, 3)``, how the rows were computed, and the rows' mean
+        support per time (:func:`.partitioned.paper`)."""
+        return partitioned.paper(self, stacked, times, orders, e1, e2, progress)
+
+    def laguerre(self, stacked: NDArray, times: NDArray, orders: list[int], e1: NDArray,
+                 e2: NDArray) -> tuple[NDArray, str]:
+        """The Laguerre variant's responses ``(T, K, N, C)`` and how they were diffused
+        (:func:`.partitioned.laguerre`)."""
+        return partitioned.laguerre(self, stacked, times, orders, e1, e2)
+
+    def mexican_hat(self, signal: ArrayLike, times: ArrayLike, *,
+                    progress: Callable[[int, int], None] | None = None) -> NDArray:
+        """``t M^-1 L H_t u`` for every time, as :meth:`.heat.HeatKernel.mexican_hat`:
+        ``(T,) + signal.shape``."""
+        out = partitioned.mexican_hat(self, signal, as_times(times))
+        if progress is not None:
+            progress(1, 1)
+        return out
+
+    def close(self) -> None:
+        """Release the partitions on the workers and remove their files (if the kernel made
+        the folder)."""
+        self._parts = []
+        cleanup = getattr(self, "_cleanup", None)
+        if cleanup is not None:
+            cleanup()

@@ -1,0 +1,168 @@
+"""The kernel partitioned over a real Dask cluster on loopback (issue 30): a scheduler and three
+worker processes; every partition's operator built on its worker from its file, the whole
+mesh's figures reduced from theirs, and the answers the local run's."""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import load_sample, start_dask, stop_processes
+from scipy.spatial import cKDTree
+
+from pymeshlab_filters import engine
+from pymeshlab_filters.engine import regions
+from pymeshlab_filters.engine.heat import HeatKernel
+from pymeshlab_filters.engine.kernels import make_kernel
+from pymeshlab_filters.engine.parallel import cluster, on_this_host
+from pymeshlab_filters.engine.partitions import PartitionedKernel
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def dask_workers(tmp_path_factory):
+    """A scheduler and three single-threaded workers, as separate processes."""
+    address, processes = start_dask(tmp_path_factory.mktemp("dask"), workers=3)
+    client = cluster(address)
+    client.wait_for_workers(3, timeout=60)
+    yield client, processes
+    client.close()
+    stop_processes(processes)
+
+
+@pytest.fixture(scope="module")
+def bunny():
+    vertices, faces, normals = load_sample("bunny.obj")
+    h = engine.mean_edge_length(vertices, faces)
+    return vertices, faces, normals, h
+
+
+def _close(remote, local):
+    """Equal to 1e-12 of the local result's peak (measured: bit for bit)."""
+    peak = np.abs(local).max()
+    np.testing.assert_allclose(remote, local, rtol=0, atol=1e-12 * peak)
+
+
+def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunny):
+    client, _ = dask_workers
+    vertices, faces, normals, h = bunny
+    times = [h * h, 2 * h * h]
+    local = engine.MahfSolver(vertices, faces, normals, workers=2)
+    remote = engine.MahfSolver(vertices, faces, normals, workers=client, parts=4,
+                               t_max=times[-1])
+    kernel = remote.kernel
+    assert isinstance(kernel, PartitionedKernel) and kernel.parts == 4
+    # the whole mesh's figures, reduced from the partitions', are the local run's
+    assert (kernel.kind, kernel.bound, kernel.length_scale, kernel.small_mass) == (
+        local.kernel.kind, local.kernel.bound, local.kernel.length_scale,
+        local.kernel.small_mass)
+    # partitioned for real: no partition holds the mesh, the client no operator or tree
+    parts = client.gather([kernel.part(p) for p in range(kernel.parts)])
+    sizes = [len(part.nodes.region.ids) for part in parts]
+    assert max(sizes) < 0.8 * len(vertices) and sum(part.nodes.region.core.sum()
+                                                     for part in parts) == len(vertices)
+    held = [value for value in vars(kernel).values()
+            for value in (value if isinstance(value, list) else [value])]
+    assert not any(sp.issparse(value) or isinstance(value, cKDTree) for value in held)
+    for variant in ("paper", "laguerre"):
+        a = local.responses({"n": normals}, times, [1, 2], variant=variant)
+        b = remote.responses({"n": normals}, times, [1, 2], variant=variant)
+        for key in a:
+            _close(b[key], a[key])
+    degree = engine.chebyshev_degree(np.array(times), kernel.bound, 1e-12)
+    assert b.method == f"chebyshev diffusion (degree {degree}), partitioned"
+    _close(remote.mhw(normals, times), local.mhw(normals, times))
+    # the diffusion needed deeper margins than the rows: its partitions were rebuilt
+    assert min(kernel.margins) >= kernel.diffusion_margin(degree + 1) > kernel.paper_margin(
+        times[-1])
+
+
+def test_merged_nodes_and_the_robust_laplacian_partition_exactly(dask_workers):
+    """The textured bunny: ``auto`` takes robust (intrinsic Delaunay, the whole mesh's
+    mollification given to each partition) and its 5,051 vertices make 4,370 nodes."""
+    client, _ = dask_workers
+    vertices, faces, normals = load_sample("bunny10k_textured.obj")
+    t = 10 * engine.mean_edge_length(vertices, faces) ** 2
+    local = engine.MahfSolver(vertices, faces, normals, workers=1)
+    remote = engine.MahfSolver(vertices, faces, normals, workers=client, parts=3, t_max=t)
+    kernel = remote.kernel
+    assert kernel.kind == local.kernel.kind == "robust"
+    assert len(kernel.keys) == len(local.kernel.node_mass) == 4370
+    assert kernel.bound == pytest.approx(local.kernel.bound, rel=1e-12)
+    _close(remote.response(normals, t), local.response(normals, t))
+
+
+def test_a_patch_that_leaves_its_partition_is_done_on_one_of_its_own(dask_workers, bunny):
+    client, _ = dask_workers
+    vertices, faces, normals, h = bunny
+    t = 3 * h * h
+    local = engine.MahfSolver(vertices, faces, normals, workers=2).response(normals, t)
+    solver = engine.MahfSolver(vertices, faces, normals, workers=client, parts=3, t_max=t)
+    kernel = solver.kernel
+    # margins too thin for many patches: those are computed on partitions of their own
+    thin = 0.5 * kernel.paper_margin(t)
+    kernel.paper_margin = lambda t_max: thin
+    for part in range(kernel.parts):
+        kernel.rebuild(part, thin)
+    made = []
+    extra_part = kernel.extra_part
+    kernel.extra_part = lambda vertices, margin: made.append(margin) or extra_part(vertices,
+                                                                                  margin)
+    _close(solver.response(normals, t), local)
+    assert made and min(made) == pytest.approx(thin * kernel.growth)
+    assert len(kernel.margins) == kernel.parts   # the extra partitions are released
+
+
+def test_bad_input_is_named(dask_workers, bunny):
+    client, _ = dask_workers
+    vertices, faces, normals, h = bunny
+    with pytest.raises(ValueError, match=r"^a partitioned kernel's kind is auto, cotan or "
+                                         r"robust, not 'knn'$"):
+        PartitionedKernel(vertices, faces, client=client, kind="knn")
+    with pytest.raises(ValueError, match=r"^a partitioned kernel is for meshes of 2000 "
+                                         r"vertices or more, got 642$"):
+        PartitionedKernel(*engine_sphere(), client=client)
+    kernel = PartitionedKernel(vertices, faces, client=client, parts=2)
+    with pytest.raises(ValueError, match=r"^a partitioned diffusion needs a Chebyshev degree "
+                                         r"of at most 1500 \(its reach in hops\); these times "
+                                         r"need \d+: use smaller times"):
+        kernel.mexican_hat(normals, 2e4 * h * h)
+    # what is not partitioned: point clouds, small meshes, the dense oracle, given operators
+    assert type(make_kernel(vertices, None, workers=client)) is HeatKernel
+    assert type(make_kernel(*engine_sphere(), workers=client)) is HeatKernel
+    given = engine.laplacian(vertices, faces)
+    assert type(make_kernel(vertices, faces, workers=client, operator=given)) is HeatKernel
+    with pytest.raises(FileNotFoundError, match="the partitions' folder must be one every "
+                                                "worker sees"):
+        regions.read_region("/nonexistent/part0.npz", "cotan")
+    assert on_this_host("tcp://127.0.0.1:8786") and not on_this_host("tcp://192.0.2.7:8786")
+
+
+def engine_sphere():
+    from conftest import sphere_mesh
+
+    return sphere_mesh(3)
+
+
+def test_a_worker_killed_in_the_middle_leaves_the_result_unchanged(dask_workers, bunny):
+    """Its partitions are built again from their files on the workers left."""
+    client, processes = dask_workers
+    vertices, faces, normals, h = bunny
+    t = 3 * h * h
+    local = engine.MahfSolver(vertices, faces, normals, workers=2).response(normals, t)
+    solver = engine.MahfSolver(vertices, faces, normals, workers=client, parts=3, t_max=t)
+    killed = threading.Event()
+
+    def progress(done: int, total: int) -> None:
+        if done >= total // 4 and not killed.is_set():
+            killed.set()
+            processes[1].send_signal(signal.SIGKILL)
+
+    out = solver.responses({"n": normals}, t, 1, progress=progress)["n", t, 1]
+    assert killed.is_set() and processes[1].wait(timeout=10) == -signal.SIGKILL
+    _close(out, local)
+    assert len(client.scheduler_info()["workers"]) == 2
