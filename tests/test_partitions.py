@@ -1,11 +1,9 @@
 """The kernel partitioned over a real Dask cluster on loopback (issue 30): a scheduler and three
 worker processes; every partition's operator built on its worker from its file, the whole
-mesh's figures reduced from theirs, and the answers the local run's."""
+mesh's figures reduced from theirs, and the answers the local run's. (A worker killed in the
+middle of a partitioned run: ``tests/test_dask.py``.)"""
 
 from __future__ import annotations
-
-import signal
-import threading
 
 import numpy as np
 import pytest
@@ -146,23 +144,3 @@ def engine_sphere():
     from conftest import sphere_mesh
 
     return sphere_mesh(3)
-
-
-def test_a_worker_killed_in_the_middle_leaves_the_result_unchanged(dask_workers, bunny):
-    """Its partitions are built again from their files on the workers left."""
-    client, processes = dask_workers
-    vertices, faces, normals, h = bunny
-    t = 3 * h * h
-    local = engine.MahfSolver(vertices, faces, normals, workers=2).response(normals, t)
-    solver = engine.MahfSolver(vertices, faces, normals, workers=client, parts=3, t_max=t)
-    killed = threading.Event()
-
-    def progress(done: int, total: int) -> None:
-        if done >= total // 4 and not killed.is_set():
-            killed.set()
-            processes[1].send_signal(signal.SIGKILL)
-
-    out = solver.responses({"n": normals}, t, 1, progress=progress)["n", t, 1]
-    assert killed.is_set() and processes[1].wait(timeout=10) == -signal.SIGKILL
-    _close(out, local)
-    assert len(client.scheduler_info()["workers"]) == 2
