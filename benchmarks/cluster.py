@@ -92,9 +92,15 @@ def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
     result["file_bytes"] = sum(f.stat().st_size for f in Path(folder).rglob("part*.npz"))
     result["parts"] = solver.kernel.parts
     result["margins"] = [round(m / h, 1) for m in solver.kernel.margins]
-    parts = client.gather([solver.kernel.part(p) for p in range(solver.kernel.parts)])
-    result["region_vertices"] = max(len(part.nodes.region.ids) for part in parts)
+    # counted where the partitions are (gathering them would bring them all to the client)
+    result["region_vertices"] = max(client.gather([
+        client.submit(_region_vertices, solver.kernel.part(p), pure=False)
+        for p in range(solver.kernel.parts)]))
     return result
+
+
+def _region_vertices(part: object) -> int:
+    return len(part.nodes.region.ids)
 
 
 def resident_mb() -> float:

@@ -62,6 +62,16 @@ def submit(api: TestClient, params: dict) -> str:
     return response.json()["job_id"]
 
 
+def finished_quality(api: TestClient) -> tuple[str, np.ndarray]:
+    """A job of :data:`PARAMS` on the bunny, run to its end: its id and its R² (the result's
+    quality), the job asserted done."""
+    job_id = submit(api, PARAMS)
+    done = wait_done(api, job_id)
+    assert done["state"] == "done", done.get("error")
+    return job_id, PlyData.read(io.BytesIO(api.get(f"/v1/jobs/{job_id}/result").content))[
+        "vertex"]["quality"]
+
+
 def wait_progress(api: TestClient, job_id: str, above: float, timeout: float = 120) -> dict:
     """The job's status once it is filtering past ``above``."""
     deadline = time.monotonic() + timeout
@@ -95,11 +105,7 @@ def test_a_job_runs_on_the_cluster_with_the_local_result(dask_cluster, expected,
     with service(tmp_path, address) as api:
         health = api.get("/healthz").json()
         assert health["cluster"] == {"scheduler": address, "reachable": True, "threads": 2}
-        job_id = submit(api, PARAMS)
-        done = wait_done(api, job_id)
-        assert done["state"] == "done", done.get("error")
-        quality = PlyData.read(io.BytesIO(api.get(f"/v1/jobs/{job_id}/result").content))[
-            "vertex"]["quality"]
+        job_id, quality = finished_quality(api)
     np.testing.assert_allclose(quality, expected, rtol=1e-9, atol=1e-15)
     # it ran on a worker: the worker told its progress
     events = [message for _, message in client.get_events(PROGRESS_TOPIC)]
@@ -173,11 +179,7 @@ def test_with_a_shared_folder_a_job_is_partitioned_over_the_workers(dask_cluster
                         partitions_dir=shared)
     with get_task_stream(client=client) as stream, LocalClient(create_app(settings)) as api:
         assert api.get("/healthz").json()["cluster"]["reachable"] is True
-        job_id = submit(api, PARAMS)
-        done = wait_done(api, job_id)
-        assert done["state"] == "done", done.get("error")
-        quality = PlyData.read(io.BytesIO(api.get(f"/v1/jobs/{job_id}/result").content))[
-            "vertex"]["quality"]
+        _, quality = finished_quality(api)
     np.testing.assert_allclose(quality, expected, rtol=1e-9, atol=1e-15)
     names = {task["key"].split("-")[0] for task in stream.data}
     assert {"read_region", "merge_nodes", "make_part", "paper_task"} <= names

@@ -279,19 +279,19 @@ class Frame:
 
 
 @functools.lru_cache(maxsize=4)
-def _frame(query: str, path: str) -> Frame:
+def _inputs(query: str, path: str) -> tuple:
     with np.load(path) as data:
-        ids, points = data["ids"], data["points"]
-    arrays = [np.load(f"{query}/{name}.npy", mmap_mode="r")[ids]
-              if Path(f"{query}/{name}.npy").exists() else None
-              for name in ("e1", "e2", "stacked")]
-    return Frame(points, *arrays)
+        ids = data["ids"]
+    return tuple(np.load(f"{query}/{name}.npy", mmap_mode="r")[ids]
+                 if Path(f"{query}/{name}.npy").exists() else None
+                 for name in ("e1", "e2", "stacked"))
 
 
 def frame(part: Part, query: str) -> Frame:
     """The query's inputs (written by the client in the folder ``query``) at this
     partition's vertices, read once per worker process."""
-    return _frame(query, part.nodes.region.path)
+    region = part.nodes.region
+    return Frame(region.points, *_inputs(query, region.path))
 
 
 def paper_task(part: Part, query: str, items: list[tuple], orders: list[int]) -> list[tuple]:
