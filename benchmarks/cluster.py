@@ -94,7 +94,7 @@ def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
     result["margins"] = [round(m / h, 1) for m in solver.kernel.margins]
     # counted where the partitions are (gathering them would bring them all to the client)
     result["region_vertices"] = max(client.gather([
-        client.submit(_region_vertices, solver.kernel.part(p), pure=False)
+        solver.kernel.homes.submit(p, _region_vertices, solver.kernel.part(p))
         for p in range(solver.kernel.parts)]))
     return result
 

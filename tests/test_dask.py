@@ -81,11 +81,19 @@ def test_a_worker_killed_in_the_middle_leaves_the_result_whole(scheduler, bunny)
             processes[1].send_signal(signal.SIGKILL)  # one of the two workers
 
     solver = engine.MahfSolver(vertices, faces, normals, workers=client)
+    kernel, recovered = solver.kernel, []
+    recover = kernel.recover
+    kernel.recover = lambda parts: recovered.append(parts) or recover(parts)
     remote = solver.responses({"n": normals}, t, 1, progress=progress)["n", t, 1]
     assert killed.is_set() and processes[1].wait(timeout=10) == -signal.SIGKILL
     np.testing.assert_allclose(remote, local, rtol=0, atol=1e-12)
-    # the cluster goes on with the worker left
-    assert len(client.scheduler_info()["workers"]) == 1
+    # the cluster goes on with the worker left, which now holds every partition: the dead
+    # worker's were built again there from their files
+    left = list(client.scheduler_info()["workers"])
+    assert len(left) == 1 and len(recovered) == 1 and len(recovered[0]) == 1
+    assert {kernel.homes.home[p] for p in range(kernel.parts)} == set(left)
+    assert all(set(client.who_has(kernel.part(p))[kernel.part(p).key]) == set(left)
+               for p in range(kernel.parts))
 
 
 def test_the_command_runs_on_a_scheduler(scheduler, tmp_path, capsys):

@@ -77,6 +77,17 @@ def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunn
     # the diffusion needed deeper margins than the rows: its partitions were rebuilt
     assert min(kernel.margins) >= kernel.diffusion_margin(degree + 1) > kernel.paper_margin(
         times[-1])
+    # each partition's work ran on its home worker, where it was built: no worker received a
+    # partition's stage from another (work stealing would have sent copies along)
+    homes = [kernel.homes.home[p] for p in range(kernel.parts)]
+    assert sorted(homes.count(address) for address in set(homes)) == [1, 1, 2]
+    for p in range(kernel.parts):
+        assert client.who_has(kernel.part(p))[kernel.part(p).key] == (homes[p],)
+    received = client.run(lambda dask_worker: [str(key) for entry in
+                                               dask_worker.transfer_incoming_log
+                                               for key in entry["keys"]])
+    stages = ("read_region", "merge_nodes", "make_part")
+    assert not [key for keys in received.values() for key in keys if key.startswith(stages)]
 
 
 def test_merged_nodes_and_the_robust_laplacian_partition_exactly(dask_workers):
@@ -138,6 +149,33 @@ def test_bad_input_is_named(dask_workers, bunny):
                                                 "worker sees"):
         regions.read_region("/nonexistent/part0.npz", "cotan")
     assert on_this_host("tcp://127.0.0.1:8786") and not on_this_host("tcp://192.0.2.7:8786")
+
+
+def test_a_worker_lost_during_the_set_up_is_replaced_by_the_workers_left(dask_workers, bunny,
+                                                                          monkeypatch):
+    """The set-up's work is pinned to each partition's home: when a home dies in the middle
+    (here: just before the Lanczos bound), the set-up starts again on the workers left, and
+    the answers are the local run's. (Last in this module: it kills one of its workers.)"""
+    client, processes = dask_workers
+    vertices, faces, normals, h = bunny
+    t = h * h
+    local = engine.MahfSolver(vertices, faces, normals, workers=2)
+    lanczos, starts = PartitionedKernel._lanczos, []
+
+    def kill_then_bound(kernel, nodes, figures):
+        if not starts:
+            processes[1].kill()   # a worker: processes[0] is the scheduler
+            processes[1].wait()
+        starts.append(set(kernel.homes.home.values()))
+        return lanczos(kernel, nodes, figures)
+
+    monkeypatch.setattr(PartitionedKernel, "_lanczos", kill_then_bound)
+    remote = engine.MahfSolver(vertices, faces, normals, workers=client, parts=3, t_max=t)
+    left = set(client.scheduler_info()["workers"])
+    assert len(left) == 2 and len(starts) == 2
+    assert len(starts[0]) == 3 and starts[1] == left   # three homes, then the two left
+    assert remote.kernel.bound == local.kernel.bound
+    _close(remote.response(normals, t), local.response(normals, t))
 
 
 def engine_sphere():

@@ -6,7 +6,9 @@ in the kernel's shared directory and read by each partition for its own vertices
 responses at the partitions' cores (paper: at each cluster's rows) come back. Work that
 leaves its partition's trusted part is done again: a patch on a small partition of its own,
 cut around it with a margin :data:`.partitions.GROWTH` times wider each round; a diffusion
-on its partition rebuilt wider.
+on its partition rebuilt wider. Every task runs on its partition's home worker
+(:mod:`.placement`); a partition whose home leaves is built again on another, and its work
+submitted again.
 """
 
 from __future__ import annotations
@@ -23,7 +25,11 @@ from . import regions
 from .expm import chebyshev_degree
 from .parallel import TASKS_PER_THREAD, worker_count
 from .patches import EscapedError, spatial_clusters
+from .placement import HomeLostError, Homes
 from .spectral import CLUSTER_SIZES, DIFFUSION_ACCURACY, LOCAL_BOUND_RATIO, MAX_DIFFUSION_DEGREE
+
+# tasks in flight a partition: one running, one queued behind it on its home
+IN_FLIGHT = 2
 
 
 class PartitionedKernel(Protocol):
@@ -31,6 +37,7 @@ class PartitionedKernel(Protocol):
 
     n: int
     workers: Any
+    homes: Homes
     points: NDArray[np.float64]
     centroids: NDArray[np.float64]
     label: NDArray[np.int64]
@@ -53,6 +60,7 @@ class PartitionedKernel(Protocol):
     def extra_part(self, vertices: NDArray[np.int64], margin: float) -> int: ...
     def drop_parts(self, count: int) -> None: ...
     def rebuild(self, part: int, margin: float) -> None: ...
+    def recover(self, parts: list[int]) -> None: ...
 
 def write_query(kernel: PartitionedKernel, stacked: NDArray, e1: NDArray | None = None,
                 e2: NDArray | None = None) -> str:
@@ -139,46 +147,58 @@ def run_clusters(kernel: PartitionedKernel, numbers: list[int], clusters: list[N
                  owner: NDArray, times: NDArray, method: str, local: bool, query: str,
                  orders: list[int]) -> Iterator[tuple]:
     """The clusters ``numbers`` on their owners' partitions (:func:`.regions.paper_task`),
-    several to a task, at most 4 tasks a thread in flight: each cluster's ``(number,
-    vertices, values, support)`` as tasks complete (``vertices`` None where it left)."""
-    from distributed import as_completed
-
-    client = kernel.workers
-    threads = max(1, worker_count(client))
-    per_task = max(1, len(numbers) // (TASKS_PER_THREAD * threads))
+    several to a task, :data:`IN_FLIGHT` tasks a partition at a time: each cluster's
+    ``(number, vertices, values, support)`` as tasks complete (``vertices`` None where it
+    left). A partition whose home leaves is built again, its tasks submitted again."""
+    homes = kernel.homes
+    per_task = max(1, len(numbers) // (TASKS_PER_THREAD * max(1, worker_count(kernel.workers))))
     by_part: dict[int, list[int]] = {}
     for number in numbers:
         by_part.setdefault(int(owner[number]), []).append(number)
-    batches = iter([(part, chunk[start:start + per_task]) for part, chunk in by_part.items()
-                    for start in range(0, len(chunk), per_task)])
-    running = as_completed(loop=client.loop)
+    queues = {part: [chunk[start:start + per_task] for start in range(0, len(chunk), per_task)]
+              for part, chunk in by_part.items()}
+    running: dict[Any, tuple[int, list[int]]] = {}   # future: (partition, its clusters)
     missing: list[tuple] = []
 
-    def submit_next() -> None:
-        for part, batch in batches:
-            items = []
-            for number in batch:
-                rows = kernel.local_nodes(part, clusters[number])
-                if rows is None:
-                    missing.append((number, None, None, None))
-                else:
-                    items.append((number, rows, times, method, local))
-            running.add(client.submit(regions.paper_task, kernel.part(part), query, items,
-                                      orders, pure=False))
-            return
+    def submit(part: int, batch: list[int]) -> None:
+        items = []
+        for number in batch:
+            rows = kernel.local_nodes(part, clusters[number])
+            if rows is None:
+                missing.append((number, None, None, None))
+            else:
+                items.append((number, rows, times, method, local))
+        running[homes.submit(part, regions.paper_task, kernel.part(part), query, items,
+                             orders)] = (part, batch)
 
-    for _ in range(4 * threads):
-        submit_next()
+    for part, queue in queues.items():
+        for batch in queue[:IN_FLIGHT]:
+            submit(part, batch)
+        del queue[:IN_FLIGHT]
     try:
-        for future in running:
-            out = future.result()
-            future.release()
-            submit_next()
-            yield from out
+        while running or missing:
             yield from missing
             missing.clear()
+            if not running:
+                break
+            try:
+                for future in homes.first({f: part for f, (part, _) in running.items()}):
+                    part, _ = running[future]
+                    out = homes.result(future, part)
+                    del running[future]
+                    future.release()
+                    if queues[part]:
+                        submit(part, queues[part].pop(0))
+                    yield from out
+            except HomeLostError as lost:
+                kernel.recover(lost.parts)
+                for future, (part, batch) in list(running.items()):
+                    if part in lost.parts:
+                        del running[future]
+                        future.cancel()
+                        submit(part, batch)
     finally:
-        for future in list(running.futures):
+        for future in running:
             future.cancel()
 
 
@@ -188,7 +208,6 @@ def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArra
     their partitions (a patch that leaves its partition on one of its own)."""
     if len(clusters) < 16:
         return False
-    client = kernel.workers
     sample = list(range(0, len(clusters), max(1, len(clusters) // 8)))[:8]
     parts = [int(owner[number]) for number in sample]
     extra = len(kernel.margins)
@@ -197,16 +216,20 @@ def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArra
         for _ in range(kernel.max_growths):
             rows = [kernel.local_nodes(part, clusters[number])
                     for part, number in zip(parts, sample, strict=True)]
-            futures = {at: client.submit(regions.patch_ratio, kernel.part(part), found, times,
-                                         pure=False)
+            futures = {at: kernel.homes.submit(part, regions.patch_ratio, kernel.part(part),
+                                               found, times)
                        for at, (part, found) in enumerate(zip(parts, rows, strict=True))
                        if found is not None}
             ratios, left = {}, [at for at, found in enumerate(rows) if found is None]
-            for at, future in futures.items():
-                try:
-                    ratios[at] = future.result()
-                except EscapedError:
-                    left.append(at)
+            try:
+                for at, future in futures.items():
+                    try:
+                        ratios[at] = kernel.homes.result(future, parts[at])
+                    except EscapedError:
+                        left.append(at)
+            except HomeLostError as lost:
+                kernel.recover(lost.parts)   # this round again
+                continue
             if not left:
                 return float(np.median([ratios[at] for at in range(len(sample))])) \
                     < LOCAL_BOUND_RATIO
@@ -236,17 +259,21 @@ def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArr
     kernel.need_reach(reach)
     centre = kernel.points.mean(axis=0)
     scale = float(np.abs(kernel.points - centre).max()) or 1.0
-    client = kernel.workers
     query = write_query(kernel, stacked, e1, e2)
     out = []
     try:
         pending = list(range(kernel.parts))
         for _ in range(kernel.max_growths):
-            futures = [client.submit(regions.diffusion_task, kernel.part(part), query, what,
-                                     times, orders, (centre, scale), reach, pure=False)
-                       for part in pending]
+            futures = [(kernel.homes.submit(part, regions.diffusion_task, kernel.part(part),
+                                            query, what, times, orders, (centre, scale), reach),
+                        part) for part in pending]
+            try:
+                answers = kernel.homes.results(futures)
+            except HomeLostError as lost:
+                kernel.recover(lost.parts)   # this round again
+                continue
             shallow = []
-            for part, found in zip(pending, client.gather(futures), strict=True):
+            for part, found in zip(pending, answers, strict=True):
                 if isinstance(found, int):
                     shallow.append(part)
                 else:

@@ -18,8 +18,8 @@ answers for (each answers for one), so that it is the local run's to the bit:
 - the clusters of nodes the patches are computed for, cut on the nodes' centroids as
   locally, and whether patches take their own bound, from the same sample.
 
-The queries are :mod:`.partitioned`'s. A worker lost: Dask runs its lost stages again from
-the files.
+A partition's tasks run on its home worker (:mod:`.placement`). The queries are
+:mod:`.partitioned`'s. A worker lost: its partitions are built again on the workers left.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ from .laplacian import face_areas
 from .operators import AUTO_COTAN_BOUND
 from .parallel import on_this_host, worker_count
 from .patches import spatial_clusters
+from .placement import HomeLostError, Homes
 from .spectral import DIFFUSION_ACCURACY, HALO_GROWTH
 
 # a partition's margin grows by this much where work leaves it, at most MAX_GROWTHS times
@@ -120,6 +121,7 @@ class PartitionedKernel:
             raise ValueError(f"a partitioned kernel is for meshes of {MIN_VERTICES} vertices "
                              f"or more, got {self.n}")
         self.workers = client
+        self.homes = Homes(client)
         self.tol, self.accuracy, self.method = float(tol), float(accuracy), method
         self.stiffness_limit = float(stiffness_limit)
         self.cluster_size = cluster_size
@@ -151,6 +153,7 @@ class PartitionedKernel:
         self.length_scale = 1.0
         self.growth, self.max_growths = GROWTH, MAX_GROWTHS
         self.extra: list[int] = []   # the cores of the extra partitions made, in vertices
+        self._built: list[tuple[NDArray[np.int64], float]] = []   # each partition's core, margin
         self.rows = serves != "diffusion"
         t_max = float(t_max) if t_max else DEFAULT_T * self.h ** 2
         margin = self.paper_margin(t_max)
@@ -160,14 +163,18 @@ class PartitionedKernel:
             reach = chebyshev_degree(np.array([t_max]), AUTO_COTAN_BOUND / self.h ** 2,
                                      DIFFUSION_ACCURACY) + 1
             margin = max(margin if self.rows else 0.0, self.diffusion_margin(reach))
-        for _ in range(MAX_GROWTHS):
+        grown = 0
+        while True:
             try:
                 self._decide(kind, margin)
                 break
             except ThinMarginError:
-                margin *= GROWTH
-        else:
-            raise RuntimeError("the partitions' figures disagree at every margin tried")
+                margin, grown = margin * GROWTH, grown + 1
+                if grown == MAX_GROWTHS:
+                    raise RuntimeError("the partitions' figures disagree at every margin "
+                                       "tried") from None
+            except HomeLostError as lost:   # the set-up again, on the workers left
+                self.homes.forget(lost.parts)
 
     @property
     def n(self) -> int:
@@ -179,7 +186,6 @@ class PartitionedKernel:
     def _decide(self, kind: str, margin: float) -> None:
         """The kind, medians, length scale, nodes, bound and partitions (raises
         ThinMarginError where the partitions' figures disagree)."""
-        client = self.workers
         scale = max(float(np.ptp(self.points, axis=0).max()), np.finfo(float).tiny)
         # cotan's own test of faces without area, a block of faces at a time
         degenerate = np.concatenate([
@@ -194,19 +200,17 @@ class PartitionedKernel:
         if kind == "auto" and degenerate.any():
             trials = ["robust"]
         limit = AUTO_COTAN_BOUND / (self.h * self.h)
-        hosts = list(client.scheduler_info()["workers"])
+        homes = self.homes
         for trial in trials:
             self.kind = trial
             self.epsilon = whole_mollification(self.points, self.faces) if trial == "robust" \
                 else None
             self.margins = [margin] * self.parts
-            laplacians = [client.submit(regions.read_region, self._write(core, margin, p), trial,
-                                        self.epsilon, pure=False,
-                                        workers=[hosts[p % len(hosts)]],
-                                        allow_other_workers=True)
+            laplacians = [homes.submit(p, regions.read_region, self._write(core, margin, p),
+                                       trial, self.epsilon)
                           for p, core in enumerate(self.cores)]
-            first = client.gather([client.submit(regions.laplacian_figures, future,
-                                                 pure=False) for future in laplacians])
+            first = homes.results((homes.submit(p, regions.laplacian_figures, future), p)
+                                  for p, future in enumerate(laplacians))
             if any(f["incomplete"] for f in first):
                 raise ThinMarginError("a core has vertices whose faces are not all in its "
                                       "partition")
@@ -221,12 +225,12 @@ class PartitionedKernel:
             self.length_scale = float(np.median(ratio[ratio > 0])) if (ratio > 0).any() \
                 else 1.0
             self.soften = not any(f["negative"] for f in first)
-            nodes = [client.submit(regions.merge_nodes, future, self.medians,
-                                   self.merge_limit, self.soften, pure=False)
-                     for future in laplacians]
+            nodes = [homes.submit(p, regions.merge_nodes, future, self.medians,
+                                  self.merge_limit, self.soften)
+                     for p, future in enumerate(laplacians)]
             del laplacians
-            figures = client.gather([client.submit(regions.node_figures, future, pure=False)
-                                     for future in nodes])
+            figures = homes.results((homes.submit(p, regions.node_figures, future), p)
+                                    for p, future in enumerate(nodes))
             self._assemble(figures)
             # what the bound needs of them
             figures = [{"owned": f["owned"], "gershgorin": f["gershgorin"],
@@ -238,8 +242,9 @@ class PartitionedKernel:
             if last or self.bound <= limit:
                 break
         self.small_mass = float(np.percentile(self.node_mass, 5))
-        self._parts = [client.submit(regions.make_part, future, self.figures(), pure=False)
-                       for future in nodes]
+        self._parts = [homes.submit(p, regions.make_part, future, self.figures())
+                       for p, future in enumerate(nodes)]
+        self._built = [(core, margin) for core in self.cores]
 
     def figures(self) -> dict[str, Any]:
         """The whole mesh's figures a partition's kernel is made with."""
@@ -248,23 +253,9 @@ class PartitionedKernel:
                 "cluster_size": self.cluster_size, "rows": self.rows}
 
     def _write(self, core: NDArray[np.int64], margin: float, index: int) -> str:
-        """A partition's file: its ``core`` (sorted vertex ids), the faces with a vertex
-        within ``margin`` of the core's box, and their vertices (so that every vertex in the
-        box is in the partition with all its faces)."""
-        lower = self.points[core].min(axis=0) - margin
-        upper = self.points[core].max(axis=0) + margin
-        inside = ((self.points >= lower) & (self.points <= upper)).all(axis=1)
-        faces = self.faces[inside[self.faces].any(axis=1)]
-        used = np.zeros(self.n, bool)
-        used[faces] = True
-        ids = np.flatnonzero(used)
-        mine = np.zeros(len(ids), bool)
-        mine[np.searchsorted(ids, core)] = True
-        faces = (np.cumsum(used) - 1)[faces]
-        complete = np.bincount(faces.ravel(), minlength=len(ids)) == self.valence[ids]
+        """Partition ``index``'s file (:func:`.regions.write_region`), a new one."""
         path = str(self.directory / f"part{index}-{self.next_version()}.npz")
-        regions.write_region(path, ids, self.points[ids], faces, complete, mine,
-                             np.stack([lower, upper]))
+        regions.write_region(path, self.points, self.faces, self.valence, core, margin)
         return path
 
     def _assemble(self, figures: list[dict[str, Any]]) -> None:
@@ -311,17 +302,16 @@ class PartitionedKernel:
     def _lanczos(self, nodes: list[Any], figures: list[dict[str, Any]]) -> float:
         """The bound of the whole mesh's ``S`` (:func:`.expm.largest_eigenvalue`: the same
         start vector, keyed by the nodes' first vertices), its products by the partitions."""
-        client = self.workers
         count = len(self.keys)
 
         def multiply(x: NDArray) -> NDArray:
             x = np.asarray(x, dtype=np.float64).ravel()
             futures = []
-            for future, (canon, _) in zip(nodes, self._maps, strict=True):
+            for p, (future, (canon, _)) in enumerate(zip(nodes, self._maps, strict=True)):
                 local = np.where(canon >= 0, x[np.maximum(canon, 0)], 0.0)
-                futures.append(client.submit(regions.product, future, local, pure=False))
+                futures.append((self.homes.submit(p, regions.product, future, local), p))
             y = np.empty(count)
-            for (canon, _), f, out in zip(self._maps, figures, client.gather(futures),
+            for (canon, _), f, out in zip(self._maps, figures, self.homes.results(futures),
                                           strict=True):
                 y[canon[f["owned"]]] = out
             return y
@@ -378,26 +368,37 @@ class PartitionedKernel:
         self._parts.append(None)
         self._maps.append(None)
         self.margins.append(0.0)
-        self._build(index, np.sort(vertices), margin)
+        self._built.append((np.sort(vertices), margin))
+        self._build(index, *self._built[index])
         return index
 
     def drop_parts(self, count: int) -> None:
         """Release the partitions after the first ``count``."""
-        del self._parts[count:], self._maps[count:], self.margins[count:]
+        self.homes.forget(range(count, len(self._parts)))
+        del self._parts[count:], self._maps[count:], self.margins[count:], self._built[count:]
+
+    def recover(self, parts: list[int]) -> None:
+        """Partitions ``parts``, whose home left (:class:`.placement.HomeLostError`), built again
+        on the workers left, from their files."""
+        self.homes.forget(parts)
+        for index in parts:
+            self._build(index, *self._built[index])
 
     def _build(self, index: int, core: NDArray[np.int64], margin: float) -> None:
-        client = self.workers
-        hosts = list(client.scheduler_info()["workers"])
-        region = client.submit(regions.read_region, self._write(core, margin, index),
-                               self.kind, self.epsilon, pure=False,
-                               workers=[hosts[index % len(hosts)]], allow_other_workers=True)
-        nodes = client.submit(regions.merge_nodes, region, self.medians, self.merge_limit,
-                              self.soften, pure=False)
-        keys = client.submit(regions.node_figures, nodes, pure=False).result()["keys"]
+        homes, path = self.homes, self._write(core, margin, index)
+        while True:
+            region = homes.submit(index, regions.read_region, path, self.kind, self.epsilon)
+            nodes = homes.submit(index, regions.merge_nodes, region, self.medians,
+                                 self.merge_limit, self.soften)
+            try:
+                keys = homes.result(homes.submit(index, regions.node_figures, nodes),
+                                    index)["keys"]
+                break
+            except HomeLostError:
+                homes.forget([index])
         self._maps[index] = self._map(keys)
-        self._parts[index] = client.submit(regions.make_part, nodes, self.figures(),
-                                           pure=False)
-        self.margins[index] = margin
+        self._parts[index] = homes.submit(index, regions.make_part, nodes, self.figures())
+        self.margins[index], self._built[index] = margin, (core, margin)
 
     def need_rows(self, t_max: float) -> None:
         """Partitions that serve kernel rows up to ``t_max``: with their k-d trees, and

@@ -110,12 +110,27 @@ class Region(Sized):
     M: NDArray[np.float64]
 
 
-def write_region(path: str, ids: NDArray[np.int64], points: NDArray, faces: NDArray,
-                 complete: NDArray, core: NDArray, box: NDArray) -> None:
-    """Write a partition's file (``numpy.savez``): the arrays :class:`Region` reads."""
+def write_region(path: str, points: NDArray[np.float64], faces: NDArray[np.int64],
+                 valence: NDArray[np.int64], core: NDArray[np.int64], margin: float) -> None:
+    """Write the file (``numpy.savez``, the arrays :class:`Region` reads) of the partition
+    of the mesh ``points`` ``(N, 3)``, ``faces`` ``(F, 3)`` (``valence`` ``(N,)``: each
+    vertex's faces) whose core is the sorted vertex ids ``core``: the faces with a vertex
+    within ``margin`` of the core's box, and their vertices (so that every vertex in the box
+    is in the partition with all its faces)."""
+    lower = points[core].min(axis=0) - margin
+    upper = points[core].max(axis=0) + margin
+    inside = ((points >= lower) & (points <= upper)).all(axis=1)
+    faces = faces[inside[faces].any(axis=1)]
+    used = np.zeros(len(points), bool)
+    used[faces] = True
+    ids = np.flatnonzero(used)
+    mine = np.zeros(len(ids), bool)
+    mine[np.searchsorted(ids, core)] = True
+    faces = (np.cumsum(used) - 1)[faces]
+    complete = np.bincount(faces.ravel(), minlength=len(ids)) == valence[ids]
     with open(path, "wb") as stream:
-        np.savez(stream, ids=ids, points=points, faces=faces, complete=complete, core=core,
-                 box=box)
+        np.savez(stream, ids=ids, points=points[ids], faces=faces, complete=complete,
+                 core=mine, box=np.stack([lower, upper]))
 
 
 def read_region(path: str, kind: str, epsilon: float | None = None) -> Region:
