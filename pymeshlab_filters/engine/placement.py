@@ -82,7 +82,7 @@ class Homes:
         """The result of a task of partition ``index`` (raises what the task raised, or
         :class:`HomeLostError` if the partition's home leaves before it is done). It waits
         without ``Future.result(timeout=)``, whose timeout can race with the answer
-        (distributed 2025: an ``UnboundLocalError`` on a loaded machine)."""
+        (distributed 2026.11: an ``UnboundLocalError`` on a loaded machine)."""
         self.first({future: index})
         return future.result()
 
