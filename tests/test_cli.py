@@ -160,29 +160,19 @@ def _alive(pid: int) -> bool:
 @pytest.mark.slow
 @pytest.mark.parametrize("how", ["kill the parent", "Ctrl-C"])
 def test_stopping_the_command_leaves_no_workers(tmp_path, how):
-    """Stopped while its worker processes run, the command leaves none behind (Ctrl-C: exit
-    130, "interrupted"). A run that had finished its file before the signal landed (seen
-    once in CI on a loaded machine: exit 0) tests nothing, and is run again, three times at
-    most."""
-    for _ in range(3):
-        if _stop_a_run(tmp_path, how):
-            return
-    pytest.fail("every run finished before it could be stopped")
-
-
-def _stop_a_run(tmp_path, how: str) -> bool:
     import os
     import signal
     import time
 
     from conftest import SAMPLES
 
-    output = tmp_path / "out.ply"
-    output.unlink(missing_ok=True)
     command = [sys.executable, "-m", "pymeshlab_filters.cli", str(SAMPLES / "bunny.obj"),
-               "-o", str(output), "--t", "30", "--no-png", "--workers", "2"]
+               "-o", str(tmp_path / "out.ply"), "--t", "30", "--no-png", "--workers", "2"]
+    # as from a terminal: a shell without job control starts background commands with SIGINT
+    # ignored (a CI script run with "&" did), and Python then keeps it ignored
     run = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                           start_new_session=True)
+                           start_new_session=True,
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     workers: list[int] = []
     while time.monotonic() < deadline and len(workers) < 2 and run.poll() is None:
@@ -191,10 +181,7 @@ def _stop_a_run(tmp_path, how: str) -> bool:
     assert len(workers) == 2, "the filter's worker processes never started"
     if how == "Ctrl-C":   # a terminal sends SIGINT to the whole process group
         os.killpg(run.pid, signal.SIGINT)
-        code = run.wait(timeout=60)
-        if code == 0 and output.exists():
-            return False   # finished before the signal landed
-        assert code == 130
+        assert run.wait(timeout=60) == 130
         assert "mahf: interrupted" in run.stderr.read().decode()
     else:
         run.kill()
@@ -203,7 +190,6 @@ def _stop_a_run(tmp_path, how: str) -> bool:
     while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
         time.sleep(0.1)
     assert not any(_alive(pid) for pid in workers)
-    return True
 
 
 def test_progress_is_a_line_every_few_seconds_without_a_terminal(capsys):
