@@ -16,6 +16,7 @@ column of ``exp(-t S) X`` for unit columns of ``X``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 
@@ -96,7 +97,18 @@ def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
     coefficients : (T, d + 1) float, one degree for all times, the lowest that meets every
         time's accuracy
     """
+    times = np.asarray(times, dtype=np.float64)
     accuracy = np.broadcast_to(np.asarray(accuracy, dtype=np.float64), times.shape)
+    # every patch of a query asks for the same expansion: computed once (read-only)
+    return _coefficients(times.tobytes(), float(bound),
+                         np.ascontiguousarray(accuracy).tobytes())
+
+
+@functools.lru_cache(maxsize=16)
+def _coefficients(times_bytes: bytes, bound: float, accuracy_bytes: bytes) -> NDArray[np.float64]:
+    """:func:`chebyshev_coefficients` of times and accuracies given as their float64 bytes."""
+    times = np.frombuffer(times_bytes)
+    accuracy = np.frombuffer(accuracy_bytes)
     a = times * bound / 2.0
     # |c_m| ~ exp(-m^2 / 2a) / sqrt(2 pi a) while m < a, faster after: this degree is enough.
     top = _top_degree(times, bound, float(accuracy.min()))
@@ -110,7 +122,9 @@ def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
     tail = np.cumsum(np.abs(coeffs[:, ::-1]), axis=1)[:, ::-1]
     below = np.flatnonzero((tail < accuracy[:, None]).all(axis=0))
     degree = max(1, int(below[0]) - 1) if below.size else top
-    return coeffs[:, : degree + 1]
+    out = coeffs[:, : degree + 1]
+    out.setflags(write=False)
+    return out
 
 
 def _top_degree(times: NDArray[np.float64], bound: float, accuracy: float) -> int:

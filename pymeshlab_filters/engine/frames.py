@@ -97,11 +97,16 @@ def planar_differences(points: NDArray[np.float64], rows: NDArray[np.int64],
     below which ``hypot(x, y)`` means ``p_j = p_i``: ``(x, y, roundoff)``, ``x``, ``y``
     ``(len(rows), len(cols))``. For callers that take ``hypot`` anyway.
     """
-    # (p_j - p_i)·e = p_j·e - p_i·e: two small matrix products instead of a (C, P, 3) array.
+    # (p_j - p_i)·e = p_j·e - p_i·e, for e1 and e2 at once: one small product of the frames
+    # and offsets (2C, 4) by the homogeneous points (4, P) instead of a (C, P, 3) array
     base, near = points[rows], points[cols]
-    x = e1[rows] @ near.T - np.einsum("ij,ij->i", e1[rows], base)[:, None]
-    y = e2[rows] @ near.T - np.einsum("ij,ij->i", e2[rows], base)[:, None]
-    return x, y, 1e-12 * max(float(np.abs(near).max()), float(np.abs(base).max()))
+    frames = np.concatenate([e1[rows], e2[rows]])
+    offsets = np.einsum("ij,ij->i", frames, np.concatenate([base, base]))
+    homogeneous = np.ones((4, len(cols)))
+    homogeneous[:3] = near.T
+    both = np.concatenate([frames, -offsets[:, None]], axis=1) @ homogeneous
+    return (both[: len(rows)], both[len(rows):],
+            1e-12 * max(float(np.abs(near).max()), float(np.abs(base).max())))
 
 
 def tangent_offsets(points: NDArray[np.float64], rows: NDArray[np.int64],

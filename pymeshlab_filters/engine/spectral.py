@@ -180,24 +180,29 @@ def finish(kernel: KernelData, rows: NDArray, cols: NDArray, columns: NDArray) -
     """From columns of ``exp(-tS)`` ``(T, P, C)`` at nodes to the block of thresholded rows
     of ``H`` at vertices, without the columns that no row reaches."""
     mass = kernel.node_mass
-    # H[i, j] = exp(-tS)[j, i] sqrt(M_j / M_i): one pass, from the columns to float64 rows
-    scale = np.sqrt(mass[cols])[None, :] / np.sqrt(mass[rows])[:, None]
-    values = np.multiply(np.swapaxes(columns, 1, 2), scale[None], dtype=np.float64)
     aggregation = kernel.aggregation
     if aggregation.merged:
-        # a node's row is its vertices' row; a node's column is shared by mass
+        # a node's row is its vertices' row; a node's column is shared by mass: the columns
+        # (single precision) are taken at the vertices first, then scaled in one pass
         row_vertices, row_at = aggregation.members(rows)
         col_vertices, col_at = aggregation.members(cols)
-        share = kernel.M[col_vertices] / mass[cols[col_at]]
-        values = values[:, row_at][:, :, col_at] * share[None, None, :]
+        col_nodes = cols[col_at]
+        columns = columns[:, col_at][:, :, row_at]
+        column_scale = np.sqrt(mass[col_nodes]) * (kernel.M[col_vertices] / mass[col_nodes])
+        row_root = np.sqrt(mass[rows[row_at]])
         rows, cols = row_vertices, col_vertices
+    else:
+        column_scale, row_root = np.sqrt(mass[cols]), np.sqrt(mass[rows])
+    # H[i, j] = exp(-tS)[j, i] sqrt(M_j / M_i): one pass, from the columns to float64 rows
+    scale = column_scale[None, :] / row_root[:, None]
+    values = np.multiply(np.swapaxes(columns, 1, 2), scale[None], dtype=np.float64)
     if kernel.tol > 0:
         magnitude = np.abs(values)
         np.multiply(values, magnitude >= kernel.tol * magnitude.max(axis=2, keepdims=True),
                     out=values)
         reached = values.any(axis=(0, 1))
         if not reached.all():
-            return KernelBlock(rows, cols[reached], np.ascontiguousarray(values[:, :, reached]))
+            return KernelBlock(rows, cols[reached], np.compress(reached, values, axis=2))
     return KernelBlock(rows, cols, values)
 
 
@@ -292,9 +297,10 @@ def held(kernel: KernelData, rows: NDArray[np.int64], outer: NDArray[np.bool_],
         return np.ones(columns.shape[2], bool)
     # H's row i times sqrt(M_i), over the patch
     values = columns[int(np.argmax(times))] * np.sqrt(kernel.node_mass[cols])[:, None]
-    magnitude = np.abs(values)
+    # the largest magnitudes by two reductions (no array of magnitudes)
+    peak = np.maximum(values.max(axis=0), -values.min(axis=0))
     limit = max(kernel.tol, kernel.accuracy)
-    edge = magnitude[outer].max(axis=0) <= HALO_EDGE * limit * magnitude.max(axis=0)
+    edge = np.abs(values[outer]).max(axis=0) <= HALO_EDGE * limit * peak
     # the row's kernel mass beyond the patch: what its sum misses of one
     sums = values.sum(axis=0, dtype=np.float64) / np.sqrt(kernel.node_mass[rows])
     return edge & (np.abs(sums - 1.0) <= HALO_LEAK * limit)

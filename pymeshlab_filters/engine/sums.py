@@ -20,9 +20,13 @@ def harmonic_sums(points: NDArray, e1: NDArray, e2: NDArray, block: KernelBlock,
     ``sin theta``, in real arithmetic (a complex product would cost four times the flops).
     """
     x, y, roundoff = planar_differences(points, block.rows, block.cols, e1, e2)
-    # coincident pairs (p_j = p_i to round-off) have no azimuth: their cos and sin are 0
-    distance = np.hypot(x, y)
-    inverse = np.divide(1.0, distance, out=np.zeros_like(distance), where=distance > roundoff)
+    # the distance as sqrt(x² + y²), not hypot (whose care against overflow costs several
+    # times as much); coincident pairs (p_j = p_i to round-off) have no azimuth: cos, sin 0
+    distance = np.multiply(x, x)
+    distance += y * y
+    np.sqrt(distance, out=distance)
+    distance[distance <= roundoff] = np.inf
+    inverse = np.reciprocal(distance, out=distance)
     cos1, sin1 = np.multiply(x, inverse, out=x), np.multiply(y, inverse, out=y)
     local_signal = signal[block.cols]
     times, rows = block.values.shape[0], len(block.rows)
