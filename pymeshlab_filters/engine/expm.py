@@ -168,6 +168,31 @@ def contour_nodes(n: int = RATIONAL_NODES) -> tuple[NDArray[np.complex128], NDAr
     return z, weights
 
 
+def chebyshev_matrix(S: sp.spmatrix, bound: float, dtype: type | np.dtype) -> sp.csr_matrix:
+    """``A = (4 / bound) S - 2 I`` in ``dtype``, canonical CSR (sorted indices): the
+    recursion's matrix (``y = (2/bound) x - 1`` maps the spectrum to ``[-1, 1]``; ``A = 2Y``
+    folds the recursion's factor 2).
+
+    Where every row of ``S`` has its diagonal entry (a Laplacian's), ``A`` is made from
+    ``S``'s arrays in one pass, with the values scipy's ``(4/bound) * S - 2 * identity``
+    gives; otherwise by that expression.
+    """
+    S = sp.csr_matrix(S)
+    if not S.has_canonical_format:
+        S = S.copy()
+        S.sum_duplicates()
+    n = S.shape[0]
+    row_of = np.repeat(np.arange(n), np.diff(S.indptr))
+    diagonal = S.indices == row_of
+    if S.shape[0] == S.shape[1] and np.count_nonzero(diagonal) == n:
+        data = (4.0 / bound) * S.data
+        data[diagonal] -= 2.0
+        if np.all(data != 0):   # scipy's difference drops exact zeros
+            return sp.csr_matrix((data.astype(dtype), S.indices.copy(), S.indptr.copy()),
+                                 shape=S.shape)
+    return ((4.0 / bound) * S - 2.0 * sp.identity(n)).astype(dtype).tocsr()
+
+
 def chebyshev_apply(S: sp.spmatrix, X: NDArray, times: NDArray, bound: float,
                     accuracy: float | ArrayLike,
                     progress: Callable[[int, int], None] | None = None) -> NDArray:
@@ -187,7 +212,7 @@ def chebyshev_apply(S: sp.spmatrix, X: NDArray, times: NDArray, bound: float,
     """
     coeffs = chebyshev_coefficients(times, bound, accuracy).astype(X.dtype)
     # y = (2/bound) x - 1 maps the spectrum to [-1, 1]; A = 2 Y folds the recursion's factor 2.
-    A = ((4.0 / bound) * S - 2.0 * sp.identity(S.shape[0])).astype(X.dtype).tocsr()
+    A = chebyshev_matrix(S, bound, X.dtype)
     degree = coeffs.shape[1] - 1
     prev = X
     cur = 0.5 * (A @ X)
@@ -255,7 +280,7 @@ def chebyshev_columns(S: sp.spmatrix, local: NDArray[np.int64], times: NDArray,
     columns = np.arange(width)
     coeffs = chebyshev_coefficients(times, bound, accuracy).astype(np.float32)
     degree = coeffs.shape[1] - 1
-    A = ((4.0 / bound) * S - 2.0 * sp.identity(P)).astype(np.float32).tocsr()
+    A = chebyshev_matrix(S, bound, np.float32)
     step = _Steps(A)
     if levels is None:
         reach = np.full(degree + 2, P)

@@ -265,14 +265,27 @@ def patch_columns(kernel: KernelData, patch: Patch, times: NDArray, method: str,
         order = reached[np.argsort(levels[reached], kind="stable")]
         position = np.empty(len(levels), np.int64)
         position[order] = np.arange(len(order))
-        columns = chebyshev_columns(S[order][:, order], position[patch.local_rows], times,
-                                    bound, accuracy, levels[order])
+        columns = chebyshev_columns(_reordered(S, order, position),
+                                    position[patch.local_rows], times, bound, accuracy,
+                                    levels[order])
         return patch.cols[order], columns, outer[order]
     if method == "rational":
         # the contour rule's error is about 3.2^-nodes
         nodes = 2 * math.ceil(math.log(1.0 / float(accuracy.min())) / math.log(3.2) / 2)
         return patch.cols, rational_columns(S, patch.local_rows, times, nodes), outer
     raise ValueError(f"unknown method {method!r}")
+
+
+def _reordered(S: sp.csr_matrix, order: NDArray[np.int64], position: NDArray[np.int64]
+               ) -> sp.csr_matrix:
+    """``S[order][:, order]`` in canonical form, for ``order`` closed under ``S``'s
+    neighbours (the nodes a breadth-first search reached), ``position[order] = 0, 1, ...``:
+    its rows taken, their columns renumbered and sorted (no pass over columns)."""
+    rows = S[order]
+    out = sp.csr_matrix((rows.data, position[rows.indices].astype(rows.indices.dtype),
+                         rows.indptr), shape=(len(order), len(order)))
+    out.sort_indices()
+    return out
 
 
 def held(kernel: KernelData, rows: NDArray[np.int64], outer: NDArray[np.bool_],
