@@ -179,6 +179,68 @@ def test_chebyshev_steps_by_scipys_kernel_match_the_public_product(monkeypatch):
         np.testing.assert_allclose(fast, public, rtol=0, atol=1e-6 * float(np.abs(public).max()))
 
 
+def _same_csr(a, b):
+    """Two CSR matrices stored alike: the same pattern, entry order and bits."""
+    for name in ("indptr", "indices", "data"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.data.dtype == b.data.dtype and a.shape == b.shape
+
+
+def test_chebyshev_matrix_is_scipys_expression_bit_for_bit():
+    """``(4/b) S - 2 I`` made from the operator's arrays holds, entry for entry, what scipy's
+    sparse expression gives: for a Laplacian (every diagonal present), in both precisions,
+    stored alike for sorted rows and sorted for unsorted ones; by that expression where a
+    diagonal is missing or becomes 0."""
+    import scipy.sparse as sp
+
+    from pymeshlab_filters.engine.expm import chebyshev_matrix
+
+    vertices, faces = sphere_mesh(3)
+    S = HeatKernel(vertices, faces).S.tocsr()
+    S.sort_indices()
+    order = np.random.default_rng(3).permutation(S.shape[0])
+    shuffled = S[order][:, order]             # scipy's column indexing leaves rows unsorted
+    assert not shuffled.has_sorted_indices
+    for matrix in (S, shuffled):
+        for dtype in (np.float32, np.float64):
+            expected = ((4.0 / 7.3) * matrix - 2.0 * sp.identity(S.shape[0])).astype(dtype)
+            expected = expected.tocsr()
+            expected.sort_indices()
+            got = chebyshev_matrix(matrix, 7.3, dtype)
+            assert got.has_sorted_indices
+            _same_csr(got, expected)
+    missing = sp.csr_matrix(np.array([[1.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 2.0]]))
+    missing.eliminate_zeros()                 # row 1 has no diagonal entry
+    vanishing = sp.csr_matrix(np.array([[2.0, -1.0], [-1.0, 3.0]]))   # (4/4) 2 - 2 = 0
+    for matrix, bound in ((missing, 3.0), (vanishing, 4.0)):
+        expected = ((4.0 / bound) * matrix - 2.0 * sp.identity(matrix.shape[0]))
+        _same_csr(chebyshev_matrix(matrix, bound, np.float64), expected.astype(np.float64).tocsr())
+    assert chebyshev_matrix(vanishing, 4.0, np.float64).nnz == 3
+
+
+def test_a_patch_in_hop_order_is_its_submatrix_renumbered():
+    """The hop-ordered operator of a patch's reached nodes equals ``S[order][:, order]``,
+    in canonical form; nodes no path reaches (another component) are left out."""
+    import scipy.sparse as sp
+
+    from pymeshlab_filters.engine.patches import hop_levels
+    from pymeshlab_filters.engine.spectral import _reordered
+
+    vertices, faces = sphere_mesh(3)
+    one = HeatKernel(vertices, faces).S.tocsr()
+    S = sp.block_diag([one, one], format="csr")      # two spheres: the second is not reached
+    levels = hop_levels(S, np.array([0, 7]))
+    reached = np.flatnonzero(levels >= 0)
+    assert len(reached) == one.shape[0]
+    order = reached[np.argsort(levels[reached], kind="stable")]
+    position = np.empty(S.shape[0], np.int64)
+    position[order] = np.arange(len(order))
+    got = _reordered(S, order, position)
+    expected = S[order][:, order].tocsr()
+    expected.sort_indices()
+    _same_csr(got, expected)
+
+
 def _reference_rows(L, M, rows, t):
     """Rows of ``exp(-t M^-1 L)`` by scipy's ``expm_multiply``: ``H^T e_i = exp(-t L M^-1) e_i``."""
     import scipy.sparse as sp

@@ -23,7 +23,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike, DTypeLike, NDArray
 from scipy.special import ive
 
 try:  # scipy's CSR-times-dense kernel, private but unchanged for years; else the public product
@@ -95,7 +95,7 @@ def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
     Returns
     -------
     coefficients : (T, d + 1) float, one degree for all times, the lowest that meets every
-        time's accuracy
+        time's accuracy; read-only (one array per times, bound and accuracy, computed once)
     """
     times = np.asarray(times, dtype=np.float64)
     accuracy = np.broadcast_to(np.asarray(accuracy, dtype=np.float64), times.shape)
@@ -168,7 +168,7 @@ def contour_nodes(n: int = RATIONAL_NODES) -> tuple[NDArray[np.complex128], NDAr
     return z, weights
 
 
-def chebyshev_matrix(S: sp.spmatrix, bound: float, dtype: type | np.dtype) -> sp.csr_matrix:
+def chebyshev_matrix(S: sp.spmatrix, bound: float, dtype: DTypeLike) -> sp.csr_matrix:
     """``A = (4 / bound) S - 2 I`` in ``dtype``, canonical CSR (sorted indices): the
     recursion's matrix (``y = (2/bound) x - 1`` maps the spectrum to ``[-1, 1]``; ``A = 2Y``
     folds the recursion's factor 2).

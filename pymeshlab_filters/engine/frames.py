@@ -95,7 +95,7 @@ def planar_differences(points: NDArray[np.float64], rows: NDArray[np.int64],
                        e2: NDArray[np.float64]) -> tuple[NDArray, NDArray, float]:
     """:func:`tangent_coordinates` before coincident pairs are zeroed, and the round-off
     below which ``hypot(x, y)`` means ``p_j = p_i``: ``(x, y, roundoff)``, ``x``, ``y``
-    ``(len(rows), len(cols))``. For callers that take ``hypot`` anyway.
+    ``(len(rows), len(cols))``. For callers that take the distance anyway.
     """
     # (p_j - p_i)·e = p_j·e - p_i·e, for e1 and e2 at once: one small product of the frames
     # and offsets (2C, 4) by the homogeneous points (4, P) instead of a (C, P, 3) array
