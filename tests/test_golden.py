@@ -29,6 +29,16 @@ with merged nodes moved: the textured bunny's paper case and the cloud's, every 
 at most 3.8e-5 of its peak (the bound moves within Lanczos's tolerance, and the rows within
 the kernel's accuracy); their labels and the other four cases kept their numbers.
 
+And once more (issue 27): the paper variant's halo check weighs a row's value on its patch's
+outer layer by the largest node mass next to it, and holds it to 3 times ``max(tol,
+accuracy)`` of the peak instead of 4 (:func:`pymeshlab_filters.engine.spectral.held`): beside
+the 1.34M scan's border, accepted rows were off by up to 8.4e-4 of their peak beyond their
+patch (4.6e-4 now). A few rows are computed again over a larger halo: the sphere's 13
+vertices moved by at most 1.5e-5 of R²'s peak, the cloud's attributes at about 100 points
+by at most 2.7e-4 of their peak (the principal direction; R² 5.9e-6) and its feature
+strength by 2.5e-6; the labels and the other four cases kept their numbers. The rest of
+that round's changes (cheaper azimuths, scaling and recursion matrices) kept every number.
+
 Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
 and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre
 variants, fusion of normals and luminance, two scales), MHW (fusion, two scales), the engine

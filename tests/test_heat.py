@@ -319,6 +319,52 @@ def test_rows_beside_long_edges_meet_the_accuracy_the_halo_is_checked(monkeypatc
     assert error(dense, reference[len(rows):]) <= 3 * kernel.accuracy
 
 
+def test_rows_beside_a_scans_border_are_held_by_mass_weighed_edges():
+    """Beside the border of the face scan subdivided once (336k vertices), the heavy nodes
+    just outside a patch hold more of a row than its outer layer shows. With the outer layer
+    weighed by the largest mass next to it (``reach_mass``), the rows of the 36 clusters of
+    the 200 vertices with the longest edges are within 4e-4 of their peak against the same
+    rows over patches of twice the halo (3.5e-4 measured; the unweighed check at 4 times
+    ``accuracy`` let rows through off by 7.0e-4)."""
+    import pymeshlab
+
+    import pymeshlab_filters.engine.spectral as spectral
+
+    vertices, faces, _ = load_sample("rangemaps/face000.ply")
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertices, faces))
+    ms.meshing_surface_subdivision_midpoint(iterations=1, threshold=pymeshlab.PercentageValue(0))
+    vertices, faces = ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix()
+    kernel = HeatKernel(vertices, faces)
+    times = np.array([10 * engine.length_unit(vertices, faces) ** 2])
+    work = kernel.work("chebyshev", times)
+    lengths = np.linalg.norm(vertices[faces] - vertices[np.roll(faces, 1, axis=1)], axis=2)
+    longest = np.zeros(len(vertices))
+    np.maximum.at(longest, faces.ravel(), np.repeat(lengths.max(axis=1), 3))
+    owner = np.empty(len(kernel.nodes), np.int64)
+    for number, item in enumerate(work):
+        owner[item.rows] = number
+    label = kernel.aggregation.label if kernel.aggregation.merged else np.arange(len(vertices))
+    clusters = np.unique(owner[label[np.argsort(-longest, kind="stable")[:200]]])
+    assert len(clusters) >= 20
+    halo = kernel.halo(float(times.max()))
+    worst = 0.0
+    for number in clusters:
+        kernel.halo = lambda t: halo
+        block = spectral.patch_block(kernel, work[number])
+        kernel.halo = lambda t: 2 * halo
+        wide = spectral.patch_block(kernel, work[number])
+        cols = np.union1d(block.cols, wide.cols)
+        got, reference = (np.zeros((len(block.rows), len(cols))) for _ in range(2))
+        got[:, np.searchsorted(cols, block.cols)] = block.values[0]
+        order = np.argsort(wide.rows)
+        at = np.searchsorted(wide.rows[order], block.rows)
+        reference[:, np.searchsorted(cols, wide.cols)] = wide.values[0][order][at]
+        error = np.abs(got - reference).max(axis=1) / np.abs(reference).max(axis=1)
+        worst = max(worst, float(error.max()))
+    assert worst <= 4e-4, worst
+
+
 def test_negative_entries_are_kept_and_rows_sum_to_one():
     """cow.obj's cotan kernel has negative entries; they are truncated by magnitude, so rows
     still sum to one (they summed to 1 ± 1.2e-2 when only positive entries were kept)."""

@@ -65,6 +65,7 @@ from .spectral import (
     patch_block,
     patch_bounds_pay,
     patch_of,
+    reach_masses,
     spatial_order,
     submatrix,
 )
@@ -153,6 +154,8 @@ class HeatKernel:
     spatial, rank : ``S`` numbered in spatial order and each node's number in it (None for
         ``rows=False``)
     degrees : (K,) int, the entries of each row of ``S``
+    reach_mass : (K,) float, each node's largest mass among itself and its neighbours (what
+        the halo check weighs a patch's outer layer by)
     eig : the eigendecomposition of ``S`` where ``"exact"`` is the method, else None
     """
 
@@ -218,6 +221,7 @@ class HeatKernel:
         self.tree: cKDTree | None = cKDTree(self.nodes) if rows else None
         self.spatial, self.rank = spatial_order(self.S, self.nodes) if rows else (None, None)
         self.degrees = np.diff(self.S.indptr)
+        self.reach_mass = reach_masses(self.S, self.node_mass)
         exact = method == "exact" or (method == "auto" and self.n <= AUTO_EXACT_VERTICES)
         self.eig = eigendecomposition(self.S) if exact else None
 

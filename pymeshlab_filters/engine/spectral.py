@@ -37,9 +37,11 @@ from .patches import EscapedError, Patch, hop_levels, make_patch, spatial_cluste
 
 EXACT_MAX_VERTICES = 6000
 HALO_MARGIN = 1.0
-# A row may be worth this many times max(tol, accuracy) of its peak at its patch's edge (clean
-# meshes: at most 2.5), else it is computed again with a halo HALO_GROWTH times larger.
-HALO_EDGE = 4.0
+# A row may be worth this many times max(tol, accuracy) of its peak at its patch's edge,
+# weighed by the largest mass next to it (clean meshes: at most 2.5), else it is computed again
+# with a halo HALO_GROWTH times larger. Unweighed at 4, rows beside the 1.34M scan's border
+# were off by up to 8.4e-4 of their peak beyond their patch; weighed at 3, by 4.6e-4.
+HALO_EDGE = 3.0
 HALO_GROWTH = 1.5
 # ... and may miss this many times max(tol, accuracy) of its mass (clean meshes: up to 1.9).
 HALO_LEAK = 3.0
@@ -99,6 +101,7 @@ class KernelData(Protocol):
     spatial: sp.csr_matrix | None
     rank: NDArray[np.int64] | None
     degrees: NDArray[np.int64]
+    reach_mass: NDArray[np.float64]
     eig: tuple[NDArray, NDArray] | None
     tol: float
     accuracy: float
@@ -174,6 +177,18 @@ def patch_bounds_pay(kernel: KernelData, clusters: list[NDArray], times: NDArray
     ratios = [largest_eigenvalue(submatrix(kernel, patch_of(kernel, rows, times).cols))
               / kernel.bound for rows in sample]
     return float(np.median(ratios)) < LOCAL_BOUND_RATIO
+
+
+def reach_masses(S: sp.csr_matrix, mass: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Each node's largest mass among itself and its neighbours in ``S``, ``(K,)``: what a
+    node just outside a patch may weigh, next to the patch's outer node."""
+    S = sp.csr_matrix(S)
+    out = np.array(mass, dtype=np.float64)
+    filled = np.flatnonzero(np.diff(S.indptr) > 0)
+    if len(filled):
+        out[filled] = np.maximum(out[filled],
+                                 np.maximum.reduceat(out[S.indices], S.indptr[filled]))
+    return out
 
 
 def finish(kernel: KernelData, rows: NDArray, cols: NDArray, columns: NDArray) -> KernelBlock:
@@ -292,7 +307,10 @@ def held(kernel: KernelData, rows: NDArray[np.int64], outer: NDArray[np.bool_],
          cols: NDArray[np.int64], columns: NDArray, times: NDArray) -> NDArray[np.bool_]:
     """Which of the nodes ``rows`` the patch holds, at the largest time: those at most
     ``HALO_EDGE * max(tol, accuracy)`` of their peak on the patch's outer layer ``outer``
-    (its nodes with a neighbour outside it) and whose sum misses at most
+    (its nodes with a neighbour outside it), each outer entry weighed by the largest mass next
+    to its node over its own (``reach_mass``: beyond the patch an entry is the heat density
+    times the mass there, and beside a scan's border slivers the next nodes are several times
+    heavier), and whose sum misses at most
     ``HALO_LEAK * max(tol, accuracy)`` of one. ``columns`` are ``(T, P, C)`` of
     ``exp(-tS)`` over the patch's nodes ``cols``; returns ``(C,)`` bool.
 
@@ -313,7 +331,13 @@ def held(kernel: KernelData, rows: NDArray[np.int64], outer: NDArray[np.bool_],
     # the largest magnitudes by two reductions (no array of magnitudes)
     peak = np.maximum(values.max(axis=0), -values.min(axis=0))
     limit = max(kernel.tol, kernel.accuracy)
-    edge = np.abs(values[outer]).max(axis=0) <= HALO_EDGE * limit * peak
+    # Beyond the patch a row's entry is its heat density there times the node's mass: at most
+    # the outer layer's density times the largest mass next to it, which beside a scan's
+    # border slivers is several times the outer node's own.
+    edge_nodes = cols[outer]
+    beyond = np.abs(values[outer]) * (kernel.reach_mass[edge_nodes]
+                                      / kernel.node_mass[edge_nodes])[:, None]
+    edge = beyond.max(axis=0) <= HALO_EDGE * limit * peak
     # the row's kernel mass beyond the patch: what its sum misses of one
     sums = values.sum(axis=0, dtype=np.float64) / np.sqrt(kernel.node_mass[rows])
     return edge & (np.abs(sums - 1.0) <= HALO_LEAK * limit)
