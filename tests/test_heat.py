@@ -63,6 +63,23 @@ def test_chebyshev_expansion_is_accurate():
         assert np.abs(approx - np.exp(-a * x)).max() < 1e-9
 
 
+def test_chebyshev_coefficients_are_computed_once_and_long_ones_not_kept():
+    """Every patch of a query asks for the same expansion: the second call returns the first
+    one's (read-only) array; an estimate's long expansion is computed and not kept, so a
+    long-running service's cache stays at 16 short expansions."""
+    import pymeshlab_filters.engine.expm as expm
+
+    times = np.array([0.37])
+    first = chebyshev_coefficients(times, 61.0, 1e-7)
+    assert chebyshev_coefficients(times, 61.0, np.array([1e-7])) is first
+    assert not first.flags.writeable
+    kept = expm._coefficients.cache_info().currsize
+    long = chebyshev_coefficients(times, 4e6, 1e-7)
+    assert long.shape[1] - 1 > expm.CACHED_DEGREE_LIMIT
+    assert expm._coefficients.cache_info().currsize == kept
+    np.testing.assert_array_equal(long, chebyshev_coefficients(times, 4e6, 1e-7))
+
+
 def test_contour_quadrature_is_accurate():
     x = np.concatenate([np.linspace(0, 60, 3001), np.logspace(-6, 8, 500)])
     nodes, weights = contour_nodes(16)

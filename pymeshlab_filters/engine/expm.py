@@ -35,6 +35,8 @@ RATIONAL_NODES = 12
 # the highest Chebyshev degree whose coefficients are computed (a run at t = 10 h² needs
 # tens; every variant's estimate refuses far lower degrees as too slow)
 EXACT_DEGREE_LIMIT = 200_000
+# the longest expansion kept between calls (16 of them, T x 2,001 floats each at most)
+CACHED_DEGREE_LIMIT = 2000
 
 
 def symmetric_operator(L: sp.spmatrix, M: NDArray[np.float64]) -> sp.csr_matrix:
@@ -98,10 +100,14 @@ def chebyshev_coefficients(times: NDArray[np.float64], bound: float,
         time's accuracy; read-only (one array per times, bound and accuracy, computed once)
     """
     times = np.asarray(times, dtype=np.float64)
-    accuracy = np.broadcast_to(np.asarray(accuracy, dtype=np.float64), times.shape)
-    # every patch of a query asks for the same expansion: computed once (read-only)
-    return _coefficients(times.tobytes(), float(bound),
-                         np.ascontiguousarray(accuracy).tobytes())
+    accuracy = np.ascontiguousarray(
+        np.broadcast_to(np.asarray(accuracy, dtype=np.float64), times.shape))
+    key = (times.tobytes(), float(bound), accuracy.tobytes())
+    # every patch of a query asks for the same expansion: computed once (read-only); the long
+    # ones of an estimate (up to EXACT_DEGREE_LIMIT terms) are not kept
+    if _top_degree(times, bound, float(accuracy.min())) > CACHED_DEGREE_LIMIT:
+        return _coefficients.__wrapped__(*key)
+    return _coefficients(*key)
 
 
 @functools.lru_cache(maxsize=16)
