@@ -337,8 +337,9 @@ def test_the_estimate_allows_for_the_share_of_a_core_the_run_gets():
         for process in busy:
             process.kill()
             process.wait()
-    assert alone["share"] > 0.6, alone
-    assert loaded["share"] < 0.45, loaded
+    # relative to the share alone, which a shared machine's other tenants lower too (0.42 was
+    # seen alone in a CI run): three loops on the core leave the child about a quarter of it
+    assert loaded["share"] < 0.6 * alone["share"], (alone, loaded)
     # the model's seconds divided by the share: the ratio follows the shares
     ratio = (loaded["seconds"] * loaded["share"]) / (alone["seconds"] * alone["share"])
     assert 0.9 < ratio < 1.1, (alone, loaded)
