@@ -39,6 +39,15 @@ by at most 2.7e-4 of their peak (the principal direction; R² 5.9e-6) and its fe
 strength by 2.5e-6; the labels and the other four cases kept their numbers. The rest of
 that round's changes (cheaper azimuths, scaling and recursion matrices) kept every number.
 
+And once more (issue 30): the spectral bound is plain Lanczos's top Ritz value (three
+vectors held, :func:`pymeshlab_filters.engine.expm.top_ritz_value`) instead of ARPACK's
+restarted iteration (twenty), to the same tolerance (1e-3) and margin (2%): on a cluster's
+client those vectors were the set-up's largest item. The bounds move within that tolerance
+(the textured bunny's by 3e-8 relative, the 1.34M scan's by 1.8e-5), so the paper variant's
+rows move within the kernel's accuracy: the textured bunny's paper case by at most 2.7e-5 of
+an attribute's peak (the direction; R² 2.2e-6), the cloud's by 1.1e-5 (R² 8.4e-7), the
+sphere's R² by 5.2e-7; the labels and the other three cases kept their numbers.
+
 Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
 and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre
 variants, fusion of normals and luminance, two scales), MHW (fusion, two scales), the engine

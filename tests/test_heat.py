@@ -80,6 +80,75 @@ def test_chebyshev_coefficients_are_computed_once_and_long_ones_not_kept():
     np.testing.assert_array_equal(long, chebyshev_coefficients(times, 4e6, 1e-7))
 
 
+def _sphere_operator(subdiv: int):
+    from pymeshlab_filters.engine.expm import symmetric_operator
+
+    V, F = sphere_mesh(subdiv)
+    V = V * np.array([1.0, 1.0, 0.3])   # an ellipsoid: its spectrum's top is not degenerate
+    L, M = engine.laplacian(V, F)
+    return symmetric_operator(L, M)
+
+
+def test_the_spectral_bound_is_just_above_the_top_eigenvalue():
+    """Within the 2% margin above the top eigenvalue (dense ``eigvalsh`` of a 2,562-node
+    ellipsoid's ``S``), the same through a LinearOperator, and Gershgorin's where Lanczos is
+    not allowed the steps to settle."""
+    import scipy.sparse.linalg as spla
+
+    from pymeshlab_filters.engine import expm
+
+    S = _sphere_operator(4)
+    top = np.linalg.eigvalsh(S.toarray())[-1]
+    bound = expm.largest_eigenvalue(S)
+    assert top * 1.018 <= bound <= top * 1.022
+    gershgorin = float(abs(S).sum(axis=1).max())
+    assert gershgorin > bound * 1.05
+    operator = spla.LinearOperator(S.shape, matvec=S.dot, dtype=np.float64)
+    assert expm.largest_eigenvalue(operator, gershgorin=gershgorin) == bound
+    start = np.random.default_rng(0).uniform(0.5, 1.5, S.shape[0])
+    assert expm.top_ritz_value(S.dot, start, tol=1e-3, max_steps=3) is None
+    saved = expm.LANCZOS_STEPS
+    try:
+        expm.LANCZOS_STEPS = 3
+        assert expm.largest_eigenvalue(S) == gershgorin
+    finally:
+        expm.LANCZOS_STEPS = saved
+
+
+def test_lanczos_stops_on_an_invariant_subspace_with_its_exact_top():
+    """A start inside a 3-dimensional invariant subspace: the third step's residual is 0 and
+    the top Ritz value is that subspace's top eigenvalue, not the matrix's."""
+    import scipy.sparse as sp
+
+    from pymeshlab_filters.engine.expm import top_ritz_value
+
+    diagonal = np.arange(1.0, 301.0)
+    start = np.zeros(300)
+    start[[4, 9, 99]] = 1.0
+    top = top_ritz_value(sp.diags(diagonal).tocsr().dot, start, tol=1e-12, max_steps=300)
+    assert top == pytest.approx(100.0, rel=1e-12)
+
+
+def test_the_spectral_bound_holds_a_few_vectors():
+    """The bound of a 40,962-node operator allocates at most 5 vectors of its size at once
+    (ARPACK's restarted Lanczos, which it replaced, held 44): on a cluster's client, whose
+    products are the partitions', this was the set-up's largest item."""
+    import tracemalloc
+
+    from pymeshlab_filters.engine import expm
+
+    S = _sphere_operator(6)
+    n = S.shape[0]
+    gershgorin = float(abs(S).sum(axis=1).max())
+    tracemalloc.start()
+    try:
+        expm.largest_eigenvalue(S, gershgorin=gershgorin)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 5 * 8 * n
+
+
 def test_contour_quadrature_is_accurate():
     x = np.concatenate([np.linspace(0, 60, 3001), np.logspace(-6, 8, 500)])
     nodes, weights = contour_nodes(16)

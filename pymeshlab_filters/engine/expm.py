@@ -37,6 +37,8 @@ RATIONAL_NODES = 12
 EXACT_DEGREE_LIMIT = 200_000
 # the longest expansion kept between calls (16 of them, T x 2,001 floats each at most)
 CACHED_DEGREE_LIMIT = 2000
+# the Lanczos steps of a spectral bound, at most (a 1.34M scan's takes 55)
+LANCZOS_STEPS = 2000
 
 
 def symmetric_operator(L: sp.spmatrix, M: NDArray[np.float64]) -> sp.csr_matrix:
@@ -62,9 +64,13 @@ def largest_eigenvalue(S: sp.spmatrix | spla.LinearOperator, start: NDArray | No
     The start vector is pseudo-random (seeded): a constant one lies in the null space of a
     graph Laplacian, from which Lanczos cannot start. ``start`` ``(n,)`` replaces it (a
     kernel's is keyed by its nodes' first vertices, so that a partitioned operator, whose
-    nodes are numbered otherwise, gives the same bound). Where ARPACK fails, the Gershgorin
-    bound is returned. ``S`` may be a ``LinearOperator`` (the product over a cluster's
-    partitions) given with its ``gershgorin`` bound.
+    nodes are numbered otherwise, gives the same bound). Where Lanczos does not settle, the
+    Gershgorin bound is returned. ``S`` may be a ``LinearOperator`` (the product over a
+    cluster's partitions) given with its ``gershgorin`` bound.
+
+    The iteration holds three vectors of ``S``'s size (plain Lanczos, :func:`top_ritz_value`),
+    not the twenty of ARPACK's restarted one: on a cluster's client, whose products are done
+    by the partitions, they are the largest thing it holds.
     """
     n = S.shape[0]
     if gershgorin is None:
@@ -73,14 +79,50 @@ def largest_eigenvalue(S: sp.spmatrix | spla.LinearOperator, start: NDArray | No
         return float(np.linalg.eigvalsh(S.toarray())[-1]) * 1.001 + 1e-12
     if start is None:
         start = np.random.default_rng(0).uniform(0.5, 1.5, n)
-    try:
-        # The Ritz value is within tol (relative) of the top eigenvalue; the margin is 20
-        # times that, since a bound below the spectrum makes the Chebyshev terms grow.
-        value = spla.eigsh(S, k=1, which="LA", tol=1e-3, return_eigenvectors=False,
-                           v0=start, maxiter=max(1000, n))[0]
-    except (spla.ArpackNoConvergence, spla.ArpackError):
+    # The Ritz value is within tol (relative) of the top eigenvalue; the margin is 20 times
+    # that, since a bound below the spectrum makes the Chebyshev terms grow.
+    value = top_ritz_value(S.dot, start, tol=1e-3, max_steps=min(n, LANCZOS_STEPS))
+    if value is None:
         return gershgorin
-    return min(float(value) * 1.02, gershgorin)
+    return min(value * 1.02, gershgorin)
+
+
+def top_ritz_value(multiply: Callable[[NDArray], NDArray], start: NDArray, *, tol: float,
+                   max_steps: int, every: int = 5) -> float | None:
+    """The largest Ritz value of plain (unrestarted) Lanczos from ``start`` ``(n,)``, once its
+    residual ``|beta_m s_m|`` is below ``tol`` times it (checked every ``every`` steps), else
+    None after ``max_steps``. ``multiply(x)`` is ``S x`` for ``(n,)`` ``x``, a new array (it
+    is updated in place).
+
+    Without reorthogonalisation the Lanczos vectors lose orthogonality once a Ritz value
+    converges, which brings copies of it, never a value above the spectrum: the top one is
+    still the top eigenvalue's. Three vectors are held (updated in place by BLAS).
+    """
+    from scipy.linalg import eigh_tridiagonal
+    from scipy.linalg.blas import daxpy
+
+    q = np.array(start, dtype=np.float64)
+    q /= np.linalg.norm(q)
+    previous = np.zeros_like(q)
+    alphas: list[float] = []
+    betas: list[float] = []
+    beta = 0.0
+    for step in range(1, max_steps + 1):
+        w = np.asarray(multiply(q), dtype=np.float64).ravel()
+        alpha = float(q @ w)
+        w = daxpy(previous, daxpy(q, w, a=-alpha), a=-beta)
+        beta = float(np.linalg.norm(w))
+        alphas.append(alpha)
+        betas.append(beta)
+        if step % every == 0 or beta == 0.0 or step == max_steps:
+            values, vectors = eigh_tridiagonal(np.array(alphas), np.array(betas[:-1]),
+                                               select="i", select_range=(step - 1, step - 1))
+            top = float(values[0])
+            if beta * abs(vectors[-1, 0]) <= tol * abs(top) or beta == 0.0:
+                return top
+        previous, q = q, w
+        q /= beta
+    return None
 
 
 def chebyshev_coefficients(times: NDArray[np.float64], bound: float,

@@ -49,15 +49,31 @@ def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
     e1, e2 : (N, 3) float each
     """
     n = unit_normals(normals, np.shape(normals)[0])
-    axes = np.eye(3)[np.argmin(np.abs(n), axis=1)]
-    if reference is None:
-        ref = axes
-    else:
-        ref = np.array(reference, dtype=np.float64, copy=True)
-        if ref.shape != n.shape:
-            raise ValueError(f"frames must have shape {n.shape}, got {ref.shape}")
-        if not np.isfinite(ref).all():
+    if reference is not None:
+        reference = np.array(reference, dtype=np.float64, copy=True)
+        if reference.shape != n.shape:
+            raise ValueError(f"frames must have shape {n.shape}, got {reference.shape}")
+        if not np.isfinite(reference).all():
             raise ValueError("frames contain NaN or infinite values")
+    e1, e2 = np.empty_like(n), np.empty_like(n)
+    # a block of vertices at a time (each row's numbers are its own): the temporaries are
+    # the block's, not seven arrays of the mesh's on a cluster's client
+    for start in range(0, len(n), FRAME_BLOCK):
+        rows = slice(start, start + FRAME_BLOCK)
+        e1[rows], e2[rows] = _frames(n[rows], None if reference is None else reference[rows])
+    return e1, e2
+
+
+# vertices framed at a time
+FRAME_BLOCK = 1 << 16
+
+
+def _frames(n: NDArray[np.float64], ref: NDArray[np.float64] | None
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`tangent_frames` of unit normals ``n`` ``(B, 3)`` and a checked ``ref``."""
+    axes = np.eye(3)[np.argmin(np.abs(n), axis=1)]
+    if ref is None:
+        ref = axes
     tangent = ref - np.einsum("ij,ij->i", ref, n)[:, None] * n
     length = np.linalg.norm(tangent, axis=1)
     weak = length <= 1e-9 * np.maximum(np.linalg.norm(ref, axis=1), 1e-300)
@@ -66,8 +82,7 @@ def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
         tangent[weak] = fallback
         length[weak] = np.linalg.norm(fallback, axis=1)
     e1 = tangent / length[:, None]
-    e2 = np.cross(n, e1)
-    return e1, e2
+    return e1, np.cross(n, e1)
 
 
 def tangent_coordinates(points: NDArray[np.float64], rows: NDArray[np.int64],

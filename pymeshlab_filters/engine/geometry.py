@@ -17,7 +17,14 @@ def as_vertices(vertices: ArrayLike, name: str = "vertices") -> NDArray[np.float
     ValueError
         If the shape is not ``(N, 3)`` with ``N >= 1`` or a coordinate is NaN or infinite.
     """
-    array = np.array(vertices, dtype=np.float64, copy=True)
+    return np.ascontiguousarray(checked_vertices(np.array(vertices, dtype=np.float64,
+                                                          copy=True), name))
+
+
+def checked_vertices(vertices: ArrayLike, name: str = "vertices") -> NDArray[np.float64]:
+    """``vertices`` as an ``(N, 3)`` float64 array, not copied where it is one (for a
+    measurement that keeps nothing); the errors of :func:`as_vertices`."""
+    array = np.asarray(vertices, dtype=np.float64)
     if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
         raise ValueError(f"{name} must have shape (N, 3) with N >= 1, got {array.shape}")
     bad = ~np.isfinite(array).all(axis=1)
@@ -26,7 +33,7 @@ def as_vertices(vertices: ArrayLike, name: str = "vertices") -> NDArray[np.float
             f"{name} has {int(bad.sum())} rows with NaN or infinite coordinates "
             f"(first at index {int(np.flatnonzero(bad)[0])})"
         )
-    return np.ascontiguousarray(array)
+    return array
 
 
 def as_faces(faces: ArrayLike, n_vertices: int) -> NDArray[np.int64]:
@@ -38,31 +45,38 @@ def as_faces(faces: ArrayLike, n_vertices: int) -> NDArray[np.int64]:
         If the shape is not ``(F, 3)`` with ``F >= 1``, an entry is not an integer, an index is
         outside ``[0, n_vertices)``, or a face repeats a vertex.
     """
+    return checked_faces(faces, n_vertices).astype(np.int64)
+
+
+def checked_faces(faces: ArrayLike, n_vertices: int) -> NDArray[np.integer]:
+    """``faces`` checked as :func:`as_faces` checks them, in their own integer type where they
+    have one (not copied: for a measurement that keeps nothing, or a holder that keeps them
+    at 4 bytes an index)."""
     raw = np.asarray(faces)
     if raw.ndim != 2 or raw.shape[1] != 3 or raw.shape[0] == 0:
         raise ValueError(f"faces must have shape (F, 3) with F >= 1, got {raw.shape}")
     if raw.dtype.kind == "f":
         if not (np.isfinite(raw).all() and np.all(raw == np.round(raw))):
             raise ValueError("faces must hold integer vertex indices")
+        raw = raw.astype(np.int64)
     elif raw.dtype.kind not in "iu":
         raise ValueError(f"faces must hold integer vertex indices, got dtype {raw.dtype}")
-    array = raw.astype(np.int64)
-    out_of_range = (array < 0) | (array >= n_vertices)
+    out_of_range = (raw < 0) | (raw >= n_vertices)
     if out_of_range.any():
         row = int(np.flatnonzero(out_of_range.any(axis=1))[0])
         raise ValueError(
-            f"faces index vertices outside [0, {n_vertices}): face {row} is {array[row].tolist()}"
+            f"faces index vertices outside [0, {n_vertices}): face {row} is {raw[row].tolist()}"
         )
     repeated = (
-        (array[:, 0] == array[:, 1]) | (array[:, 1] == array[:, 2]) | (array[:, 0] == array[:, 2])
+        (raw[:, 0] == raw[:, 1]) | (raw[:, 1] == raw[:, 2]) | (raw[:, 0] == raw[:, 2])
     )
     if repeated.any():
         row = int(np.flatnonzero(repeated)[0])
         raise ValueError(
             f"{int(repeated.sum())} faces repeat a vertex "
-            f"(first: face {row} = {array[row].tolist()})"
+            f"(first: face {row} = {raw[row].tolist()})"
         )
-    return array
+    return raw
 
 
 def unique_edges(faces: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -122,7 +136,7 @@ def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> flo
         On any mesh without long edges, the length that ``t_unit="edge"`` squares
         (see :func:`length_unit`).
     """
-    points = as_vertices(vertices)
+    points = checked_vertices(vertices)
     if faces is None:
         from scipy.spatial import cKDTree
 
@@ -130,7 +144,7 @@ def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> flo
             raise ValueError("a point cloud needs at least 2 points to measure spacing")
         distances, _ = cKDTree(points).query(points, k=2)
         return float(distances[:, 1].mean())
-    keys, n = _edge_keys(as_faces(faces, len(points)))
+    keys, n = _edge_keys(checked_faces(faces, len(points)))
     # the lengths a block of edges at a time (the same numbers as one pass, a fraction of
     # its memory on the 1.34M scan's 4M edges)
     lengths = np.empty(len(keys))

@@ -170,6 +170,8 @@ class MahfSolver:
             kernel = make_kernel(self.points, faces, kind=kind, method=method, tol=tol,
                                  operator=operator, workers=workers, normals=self.normals,
                                  **options)
+            if isinstance(kernel, PartitionedKernel):
+                self.points = kernel.points   # the same numbers: one copy on the client
         elif kernel.n != len(self.points):
             raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")
         self.kernel = kernel
@@ -279,8 +281,10 @@ class MahfSolver:
             for s, t in enumerate(times):
                 for a, order in enumerate(orders):
                     piece = result[s, a, :, start:start + width]
-                    out[name, float(t), order] = piece[:, 0].copy() if array.ndim == 1 else \
-                        piece.copy()
+                    # a contiguous piece (one signal) is a view of result, whose other
+                    # pieces are returned too; the rest are copies of their own
+                    out[name, float(t), order] = np.ascontiguousarray(
+                        piece[:, 0] if array.ndim == 1 else piece)
             start += width
         return out
 

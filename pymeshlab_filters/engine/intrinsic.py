@@ -97,6 +97,7 @@ def whole_mollification(points: NDArray[np.float64], faces: NDArray[np.int64],
     Raises NonManifoldError where an edge has more than two faces (the tufted cover is then
     not the one used).
     """
+    faces = np.asarray(faces, dtype=np.int64)   # the edges' keys below are i * N + j
     step = points[np.roll(faces, -1, axis=1)] - points[faces]
     lengths = np.sqrt(np.einsum("fkd,fkd->fk", step, step))
     edges = np.sort(np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2),

@@ -258,7 +258,9 @@ def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArr
     reach = degree + (what == "mhw")
     kernel.need_reach(reach)
     centre = kernel.points.mean(axis=0)
-    scale = float(np.abs(kernel.points - centre).max()) or 1.0
+    # max |p - centre| from the extremes (the same number, no (N, 3) temporaries)
+    scale = float(max(np.abs(kernel.points.max(axis=0) - centre).max(),
+                      np.abs(kernel.points.min(axis=0) - centre).max())) or 1.0
     query = write_query(kernel, stacked, e1, e2)
     out = []
     try:

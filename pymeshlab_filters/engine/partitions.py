@@ -42,7 +42,7 @@ from mahf.choices import DEFAULT_T, DEFAULT_TOL
 from . import partitioned, regions
 from .coarsen import STIFFNESS_LIMIT
 from .expm import chebyshev_degree, largest_eigenvalue
-from .geometry import as_faces, as_vertices, mean_edge_length
+from .geometry import as_vertices, checked_faces, mean_edge_length
 from .heat import HeatKernel, as_times
 from .intrinsic import whole_mollification
 from .laplacian import face_areas
@@ -116,7 +116,9 @@ class PartitionedKernel:
             raise ValueError(f"a partitioned kernel's method is auto, chebyshev or rational, "
                              f"not {method!r}")
         self.points = as_vertices(vertices)
-        self.faces = as_faces(faces, len(self.points))
+        # 4 bytes an index where they fit: the client's largest array of the mesh
+        self.faces = checked_faces(faces, len(self.points)).astype(
+            np.int32 if self.n < 2**31 else np.int64)
         if self.n < MIN_VERTICES:
             raise ValueError(f"a partitioned kernel is for meshes of {MIN_VERTICES} vertices "
                              f"or more, got {self.n}")
@@ -214,17 +216,11 @@ class PartitionedKernel:
             if any(f["incomplete"] for f in first):
                 raise ThinMarginError("a core has vertices whose faces are not all in its "
                                       "partition")
-            stiffness = np.concatenate([f["stiffness"] for f in first])
-            stiffness = stiffness[stiffness > 0]
-            masses = np.concatenate([f["mass"] for f in first])
-            self.medians = (float(np.median(stiffness)) if stiffness.size else 0.0,
-                            float(np.median(masses)))
+            self.medians, positive, self.length_scale, self.soften = \
+                regions.whole_medians(first)
             # no positive edge: nothing merges (as locally)
-            self.merge_limit = self.stiffness_limit if stiffness.size else math.inf
-            ratio = np.concatenate([f["ratio"] for f in first])
-            self.length_scale = float(np.median(ratio[ratio > 0])) if (ratio > 0).any() \
-                else 1.0
-            self.soften = not any(f["negative"] for f in first)
+            self.merge_limit = self.stiffness_limit if positive else math.inf
+            del first   # (its arrays are views of the messages' buffers)
             nodes = [homes.submit(p, regions.merge_nodes, future, self.medians,
                                   self.merge_limit, self.soften)
                      for p, future in enumerate(laplacians)]
@@ -232,8 +228,8 @@ class PartitionedKernel:
             figures = homes.results((homes.submit(p, regions.node_figures, future), p)
                                     for p, future in enumerate(nodes))
             self._assemble(figures)
-            # what the bound needs of them
-            figures = [{"owned": f["owned"], "gershgorin": f["gershgorin"],
+            # what the bound needs of them (copied: a view would keep its message's buffer)
+            figures = [{"owned": f["owned"].copy(), "gershgorin": f["gershgorin"],
                         "diagonal": f["diagonal"]} for f in figures]
             last = trial == trials[-1]
             if not last and max(f["diagonal"] for f in figures) > limit:

@@ -171,6 +171,24 @@ def laplacian_figures(region: Region) -> dict[str, NDArray]:
             "incomplete": int((region.core & ~region.complete).sum())}
 
 
+def whole_medians(figures: list[dict[str, Any]]
+                  ) -> tuple[tuple[float, float], bool, float, bool]:
+    """The whole mesh's figures from every partition's :func:`laplacian_figures`: the
+    medians (positive edge stiffness, vertex mass), whether an edge is positive, the length
+    scale (the median positive ratio, 1 without one) and whether merged weights soften (no
+    negative weight). Each temporary is dropped as soon as its median is taken."""
+    stiffness = np.concatenate([f["stiffness"] for f in figures])
+    stiffness = stiffness[stiffness > 0]
+    positive = bool(stiffness.size)
+    stiff = float(np.median(stiffness)) if positive else 0.0
+    del stiffness
+    mass = float(np.median(np.concatenate([f["mass"] for f in figures])))
+    ratio = np.concatenate([f["ratio"] for f in figures])
+    ratio = ratio[ratio > 0]
+    scale = float(np.median(ratio)) if ratio.size else 1.0
+    return (stiff, mass), positive, scale, not any(f["negative"] for f in figures)
+
+
 @dataclass(frozen=True)
 class Nodes(Sized):
     """A partition's merged nodes.
