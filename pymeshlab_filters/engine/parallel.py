@@ -208,3 +208,27 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
         yield from pool.map(_run, items, chunksize=max(1, len(items) // (workers * 16)))
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim``, or None where the C library has none (musl, macOS)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+def release_freed_memory() -> None:
+    """Give the pages the C allocator holds free back to the system (glibc's
+    ``malloc_trim(0)``, what Dask's nanny asks of its workers through
+    ``MALLOC_TRIM_THRESHOLD_``). A cluster's client receives its partitions' figures on
+    Dask's communication thread, whose allocator arena keeps the messages' memory once they
+    are freed; called between the set-up's phases, the next phase's peak starts from what is
+    held, not from what was. A no-op without glibc."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import regions
 from .expm import chebyshev_degree
-from .parallel import TASKS_PER_THREAD, worker_count
+from .parallel import TASKS_PER_THREAD, release_freed_memory, worker_count
 from .patches import EscapedError, spatial_clusters
 from .placement import HomeLostError, Homes
 from .spectral import CLUSTER_SIZES, DIFFUSION_ACCURACY, LOCAL_BOUND_RATIO, MAX_DIFFUSION_DEGREE
@@ -71,6 +71,7 @@ def write_query(kernel: PartitionedKernel, stacked: NDArray, e1: NDArray | None 
     for name, array in (("stacked", stacked), ("e1", e1), ("e2", e2)):
         if array is not None:
             np.save(folder / f"{name}.npy", np.ascontiguousarray(array, np.float64))
+    release_freed_memory()   # the query's work starts from what the client holds
     return str(folder)
 
 

@@ -47,7 +47,7 @@ from .heat import HeatKernel, as_times
 from .intrinsic import whole_mollification
 from .laplacian import face_areas
 from .operators import AUTO_COTAN_BOUND
-from .parallel import on_this_host, worker_count
+from .parallel import on_this_host, release_freed_memory, worker_count
 from .patches import spatial_clusters
 from .placement import HomeLostError, Homes
 from .spectral import DIFFUSION_ACCURACY, HALO_GROWTH
@@ -117,8 +117,7 @@ class PartitionedKernel:
                              f"not {method!r}")
         self.points = as_vertices(vertices)
         # 4 bytes an index where they fit: the client's largest array of the mesh
-        self.faces = checked_faces(faces, len(self.points)).astype(
-            np.int32 if self.n < 2**31 else np.int64)
+        self.faces = checked_faces(faces, self.n).astype(np.int32 if self.n < 2**31 else np.int64)
         if self.n < MIN_VERTICES:
             raise ValueError(f"a partitioned kernel is for meshes of {MIN_VERTICES} vertices "
                              f"or more, got {self.n}")
@@ -177,6 +176,7 @@ class PartitionedKernel:
                                        "tried") from None
             except HomeLostError as lost:   # the set-up again, on the workers left
                 self.homes.forget(lost.parts)
+        release_freed_memory()   # the partitions' figures, received and reduced
 
     @property
     def n(self) -> int:
@@ -234,6 +234,7 @@ class PartitionedKernel:
             last = trial == trials[-1]
             if not last and max(f["diagonal"] for f in figures) > limit:
                 continue
+            release_freed_memory()   # the nodes' figures, reduced
             self.bound = self._lanczos(nodes, figures)
             if last or self.bound <= limit:
                 break
@@ -265,11 +266,13 @@ class PartitionedKernel:
         self.keys = keys[order]
         if (np.diff(self.keys) == 0).any():
             raise ThinMarginError("two partitions own the same node")
-        self.centroids = np.concatenate([f["centroid"] for f in figures])[order]
-        self.node_mass = np.concatenate([f["mass"] for f in figures])[order]
-        members = np.concatenate([f["members"] for f in figures])[order]
-        self.node_part = np.concatenate([np.full(int(f["owned"].sum()), p)
-                                         for p, f in enumerate(figures)])[order]
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        self.centroids = regions.in_order(rank, [f["centroid"] for f in figures])
+        self.node_mass = regions.in_order(rank, [f["mass"] for f in figures])
+        members = regions.in_order(rank, [f["members"] for f in figures])
+        self.node_part = regions.in_order(rank, [np.full(len(f["mass"]), p)
+                                                 for p, f in enumerate(figures)])
         vertex_key = np.empty(self.n, np.int64)
         for core, f in zip(self.cores, figures, strict=True):
             vertex_key[core] = f["core_keys"]
@@ -444,3 +447,4 @@ class PartitionedKernel:
         cleanup = getattr(self, "_cleanup", None)
         if cleanup is not None:
             cleanup()
+

@@ -189,6 +189,17 @@ def whole_medians(figures: list[dict[str, Any]]
     return (stiff, mass), positive, scale, not any(f["negative"] for f in figures)
 
 
+def in_order(rank: NDArray[np.int64], pieces: list[NDArray]) -> NDArray:
+    """``np.concatenate(pieces)[order]`` for the ``order`` whose inverse is ``rank`` ``(K,)``:
+    each piece's rows put straight where they sort, without the concatenated copy."""
+    out = np.empty((len(rank), *pieces[0].shape[1:]), pieces[0].dtype)
+    start = 0
+    for piece in pieces:
+        out[rank[start:start + len(piece)]] = piece
+        start += len(piece)
+    return out
+
+
 @dataclass(frozen=True)
 class Nodes(Sized):
     """A partition's merged nodes.
