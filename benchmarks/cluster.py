@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import resource
 import subprocess
 import sys
@@ -135,12 +134,7 @@ def start_cluster(folder: Path, workers: int, memory_limit: str
         port = s.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
     dask = str(Path(sys.executable).parent / "dask")
-    # the environment Dask's nanny gives the workers it spawns (distributed.yaml's
-    # nanny.pre-spawn-environ): freed memory trimmed, one BLAS thread
-    environ = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536", "OMP_NUM_THREADS": "1",
-               "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "cwd": folder,
-             "env": environ}
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "cwd": folder}
     processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port",
                                    str(port), "--no-dashboard"], **quiet)]
     processes += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny",

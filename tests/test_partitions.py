@@ -54,6 +54,10 @@ def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunn
                                t_max=times[-1])
     kernel = remote.kernel
     assert isinstance(kernel, PartitionedKernel) and kernel.parts == 4
+    # the client's copy of the mesh: one of the points (the solver's are the kernel's), the
+    # faces at 4 bytes an index
+    assert remote.points is kernel.points and kernel.faces.dtype == np.int32
+    np.testing.assert_array_equal(kernel.faces, faces)
     # the whole mesh's figures, reduced from the partitions', are the local run's
     assert (kernel.kind, kernel.bound, kernel.length_scale, kernel.small_mass) == (
         local.kernel.kind, local.kernel.bound, local.kernel.length_scale,
