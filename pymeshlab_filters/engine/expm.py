@@ -37,7 +37,7 @@ RATIONAL_NODES = 12
 EXACT_DEGREE_LIMIT = 200_000
 # the longest expansion kept between calls (16 of them, T x 2,001 floats each at most)
 CACHED_DEGREE_LIMIT = 2000
-# the Lanczos steps of a spectral bound, at most (a 1.34M scan's takes 55)
+# the Lanczos steps of a spectral bound, at most (the 335k face scan's takes 55)
 LANCZOS_STEPS = 2000
 
 

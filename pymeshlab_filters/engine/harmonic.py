@@ -218,7 +218,8 @@ class MahfSolver:
         columns = [a.reshape(self.n, -1) for a in arrays.values()]
         if centered:  # the response to the constant 1, the last column
             columns.append(np.ones((self.n, 1)))
-        stacked = np.concatenate(columns, axis=1)
+        # one signal is its own stack (check_signal's copy), not a second copy of it
+        stacked = columns[0] if len(columns) == 1 else np.concatenate(columns, axis=1)
         started = time.perf_counter()
         support = None
         if isinstance(self.kernel, PartitionedKernel):
