@@ -121,3 +121,28 @@ def test_no_scheduler_at_the_address_is_one_clear_error():
     with pytest.raises(ValueError, match=rf"^no Dask scheduler answers at tcp://127.0.0.1:{port}"):
         cluster(f"tcp://127.0.0.1:{port}")
     assert time.monotonic() - started < 30
+
+
+@pytest.mark.skipif(engine.parallel._malloc_trim() is None,
+                    reason="glibc's malloc_trim only (musl, macOS: a no-op)")
+def test_freed_memory_held_by_the_allocator_is_given_back():
+    """What a cluster's client calls between its set-up's phases: 3,000 arrays of 64 kB
+    (below glibc's mmap threshold, so on its heap), nine in ten freed, leave about 170 MB
+    resident that free() does not return; ``release_freed_memory`` returns most of it."""
+    from pathlib import Path
+
+    from pymeshlab_filters.engine.parallel import release_freed_memory
+
+    def resident_mb() -> float:
+        return int(Path("/proc/self/statm").read_text().split()[1]) * 4096 / 2**20
+
+    release_freed_memory()
+    before = resident_mb()
+    arrays = [np.ones(8000) for _ in range(3000)]
+    kept = arrays[::10]
+    del arrays
+    held = resident_mb()
+    assert held - before > 120
+    release_freed_memory()
+    assert held - resident_mb() > 100
+    assert len(kept) == 300
