@@ -447,4 +447,3 @@ class PartitionedKernel:
         cleanup = getattr(self, "_cleanup", None)
         if cleanup is not None:
             cleanup()
-
