@@ -32,6 +32,10 @@ def unit_normals(normals: ArrayLike, n_vertices: int) -> NDArray[np.float64]:
     return array / length[:, None]
 
 
+# vertices framed at a time
+FRAME_BLOCK = 1 << 16
+
+
 def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """An orthonormal tangent frame ``(e1, e2)`` at each vertex, ``e1 × e2 = n``.
@@ -62,10 +66,6 @@ def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
         rows = slice(start, start + FRAME_BLOCK)
         e1[rows], e2[rows] = _frames(n[rows], None if reference is None else reference[rows])
     return e1, e2
-
-
-# vertices framed at a time
-FRAME_BLOCK = 1 << 16
 
 
 def _frames(n: NDArray[np.float64], ref: NDArray[np.float64] | None

@@ -170,8 +170,8 @@ class MahfSolver:
             kernel = make_kernel(self.points, faces, kind=kind, method=method, tol=tol,
                                  operator=operator, workers=workers, normals=self.normals,
                                  **options)
-            if isinstance(kernel, PartitionedKernel):
-                self.points = kernel.points   # the same numbers: one copy on the client
+            # every kernel keeps its checked copy of these same numbers: one copy, not two
+            self.points = kernel.points
         elif kernel.n != len(self.points):
             raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")
         self.kernel = kernel
