@@ -224,11 +224,7 @@ def session_alive(sid: int) -> list[int]:
 
 @pytest.mark.slow
 def test_fifty_jobs_on_two_replicas_one_killed_mid_run(tmp_path, database):
-    # 8 s: with a 4 s lease, one job of the fifty ended "failed" once in a full CI run on
-    # a loaded 2-core machine (not reproduced alone, nor beside 4 busy processes; the logs
-    # were gone). The likely cause is a stalled heartbeat taken over before the kill, which
-    # leaves the job at max_attempts when its replica dies.
-    leases = {"lease_s": "8", "heartbeat_s": "0.5"}
+    leases = {"lease_s": "4", "heartbeat_s": "0.5"}
     (a, base_a), (b, base_b) = (replica(tmp_path, database, "a", **leases),
                                 replica(tmp_path, database, "b", **leases))
     mesh = sphere_obj()
@@ -245,7 +241,7 @@ def test_fifty_jobs_on_two_replicas_one_killed_mid_run(tmp_path, database):
                  "replica a running a job, one of its jobs done", every=0.05)
         os.kill(a.pid, signal.SIGKILL)   # a crash: the replica's process alone
         a.wait()
-        victims = running_on_a()   # what it held when it died (its lease has 8 s to run)
+        victims = running_on_a()   # what it held when it died (its lease has 4 s to run)
         assert victims
         # its computations end with it (they watch it), so none can finish a second time
         wait_for(lambda: not session_alive(a.pid), 10, "the killed replica's computations end")
