@@ -222,15 +222,26 @@ def session_alive(sid: int) -> list[int]:
     return alive
 
 
+def replica_warnings(tmp_path) -> dict[str, list[str]]:
+    """The last lines the replicas logged (at warning level: what a failure's message
+    shows)."""
+    return {log.stem: log.read_text(errors="replace").splitlines()[-20:]
+            for log in sorted(tmp_path.glob("*.log"))}
+
+
 @pytest.mark.slow
 def test_fifty_jobs_on_two_replicas_one_killed_mid_run(tmp_path, database):
-    leases = {"lease_s": "4", "heartbeat_s": "0.5"}
+    leases = {"lease_s": "6", "heartbeat_s": "0.5"}
     (a, base_a), (b, base_b) = (replica(tmp_path, database, "a", **leases),
                                 replica(tmp_path, database, "b", **leases))
     mesh = sphere_obj()
     try:
+        # twenty jobs through both replicas; the other thirty through b while a is killed, so
+        # that the queue is not empty then, however slow the machine is
         with ThreadPoolExecutor(8) as pool:
-            ids = list(pool.map(lambda i: submit((base_a, base_b)[i % 2], mesh), range(50)))
+            ids = list(pool.map(lambda i: submit((base_a, base_b)[i % 2], mesh), range(20)))
+        pool = ThreadPoolExecutor(4)
+        later = pool.map(lambda i: submit(base_b, mesh), range(30))
         probe = JobStore(Settings(data_dir=tmp_path / "data", database_url=database))
 
         def running_on_a():
@@ -241,19 +252,25 @@ def test_fifty_jobs_on_two_replicas_one_killed_mid_run(tmp_path, database):
                  "replica a running a job, one of its jobs done", every=0.05)
         os.kill(a.pid, signal.SIGKILL)   # a crash: the replica's process alone
         a.wait()
-        victims = running_on_a()   # what it held when it died (its lease has 4 s to run)
+        victims = running_on_a()   # what it held when it died (its lease has 6 s to run)
         assert victims
         # its computations end with it (they watch it), so none can finish a second time
         wait_for(lambda: not session_alive(a.pid), 10, "the killed replica's computations end")
+        ids += list(later)
+        pool.shutdown()
         finals = {job_id: wait_for(lambda j=job_id: (s := state_of(base_b, j))["state"] in
                                    ("done", "failed", "cancelled") and s, 300,
                                    f"job {job_id} ending") for job_id in ids}
-        assert {s["state"] for s in finals.values()} == {"done"}, finals
         rows = {r["id"]: r for r in probe.db.fetch("SELECT * FROM jobs")}
+        unfinished = {j: (s["state"], s.get("error"), rows[j]["attempts"], rows[j]["owner"])
+                      for j, s in finals.items() if s["state"] != "done"}
+        assert not unfinished, (unfinished, victims, replica_warnings(tmp_path))
         assert len(rows) == 50
         # the jobs a was running ran again, on b, and once more only
-        assert all(rows[v]["attempts"] == 2 and rows[v]["owner"] == "b" for v in victims)
-        assert all(rows[j]["attempts"] == 1 for j in ids if j not in victims)
+        runs = {j: (rows[j]["attempts"], rows[j]["owner"]) for j in ids}
+        assert all(runs[v] == (2, "b") for v in victims), (runs, replica_warnings(tmp_path))
+        assert all(runs[j][0] == 1 for j in ids if j not in victims), (
+            runs, victims, replica_warnings(tmp_path))
         owners = {rows[j]["owner"] for j in ids}
         assert owners == {"a", "b"}   # both replicas ran jobs to the end
         # every result is served by the replica that is left, the same for the same input
