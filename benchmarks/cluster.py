@@ -56,6 +56,7 @@ def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
     loaded_mb = resident_mb()
     idle_mb = max(client.run(resident_mb).values()) if client is not None else 0.0
     sent = loopback_bytes()
+    cpu = cpu_seconds(client)
     started = time.perf_counter()
     serves = "rows" if variant == "paper" else "diffusion"
     solver = engine.MahfSolver(vertices, faces, normals, workers=client or 2,
@@ -75,12 +76,14 @@ def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
         r2 = engine.squared_modulus(response)
     filtering = time.perf_counter() - started
     sent = loopback_bytes() - sent
+    cpu = {where: spent - cpu[where] for where, spent in cpu_seconds(client).items()}
     np.save(out, r2)
     del response
     result = {"vertices": len(vertices), "setup_s": setup, "filter_s": filtering,
               "patches": totals[-1] if totals else 0, "loopback_bytes": sent,
               "setup_bytes": setup_sent, "loaded_mb": loaded_mb, "idle_mb": idle_mb,
-              "start_mb": start_mb,
+              "start_mb": start_mb, "client_cpu_s": cpu.pop("client"),
+              "workers_cpu_s": sum(cpu.values()),
               "client_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     if client is None:
         result["children_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
@@ -97,6 +100,19 @@ def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
         solver.kernel.homes.submit(p, _region_vertices, solver.kernel.part(p))
         for p in range(solver.kernel.parts)]))
     return result
+
+
+def cpu_seconds(client: object) -> dict[str, float]:
+    """Processor seconds (user and system) spent so far by this process (``client``), its
+    children (the local run's pool: those it has waited for) and every Dask worker."""
+    def spent(who: int = resource.RUSAGE_SELF) -> float:
+        usage = resource.getrusage(who)
+        return usage.ru_utime + usage.ru_stime
+
+    seconds = {"client": spent(), "children": spent(resource.RUSAGE_CHILDREN)}
+    if client is not None:
+        seconds.update(client.run(spent))
+    return seconds
 
 
 def _region_vertices(part: object) -> int:
@@ -232,8 +248,10 @@ def main() -> int:
                       f"{remote['worker_mb'] / local_mb:>7.2f}{difference:>9.1e}", flush=True)
                 print(f"    set-up {local['setup_s']:.1f} / {remote['setup_s']:.1f} s, "
                       f"filter {local['filter_s']:.1f} / {remote['filter_s']:.1f} s, "
-                      f"{remote['parts']} partitions, margins (h) {remote['margins']}",
-                      flush=True)
+                      f"{remote['parts']} partitions, margins (h) {remote['margins']}; "
+                      f"processor s (client + workers) {local['client_cpu_s']:.0f} + "
+                      f"{local['workers_cpu_s']:.0f} / {remote['client_cpu_s']:.0f} + "
+                      f"{remote['workers_cpu_s']:.0f}", flush=True)
             if variant == "paper":
                 model(local, runs)
     return 0
