@@ -17,7 +17,7 @@ from plyfile import PlyData
 
 from pymeshlab_filters import engine
 from pymeshlab_filters.cli import main
-from pymeshlab_filters.engine.parallel import cluster
+from pymeshlab_filters.engine.parallel import cluster, profiler_paused
 
 pytestmark = pytest.mark.slow
 
@@ -42,16 +42,42 @@ def bunny():
     return vertices, faces, normals, t, local
 
 
+def profilers(client) -> list[bool]:
+    """Whether each worker's statistical profiler runs."""
+    def running(dask_worker) -> bool:   # nested: sent by value (the workers lack this module)
+        return dask_worker.periodic_callbacks["profile"].is_running()
+
+    return sorted(client.run(running).values())
+
+
 def test_the_cluster_gives_the_local_result(scheduler, bunny):
     _, client, _ = scheduler
     vertices, faces, normals, t, local = bunny
-    done = []
+    done, seen = [], []
+
+    def progress(k: int, total: int) -> None:
+        done.append((k, total))
+        if k == total // 2:
+            seen.append(profilers(client))
+
     solver = engine.MahfSolver(vertices, faces, normals, workers=client)
-    remote = solver.responses({"n": normals}, t, 1,
-                              progress=lambda k, total: done.append((k, total)))["n", t, 1]
+    remote = solver.responses({"n": normals}, t, 1, progress=progress)["n", t, 1]
     assert len(vertices) == 28088
     np.testing.assert_allclose(remote, local, rtol=0, atol=1e-12)
     assert done[-1][0] == done[-1][1] > 100   # progress as today, patch by patch
+    # the workers' profiler stopped while the patches ran, running again after
+    assert seen == [[False, False]]
+    assert profilers(client) == [True, True]
+
+
+def test_the_profiler_pauses_count_nested_and_shared_blocks(scheduler):
+    _, client, _ = scheduler
+    assert profilers(client) == [True, True]
+    with profiler_paused(client):
+        with profiler_paused(client):   # another query, or another client's
+            assert profilers(client) == [False, False]
+        assert profilers(client) == [False, False]   # the first holds it
+    assert profilers(client) == [True, True]
 
 
 def test_the_laguerre_variant_runs_partition_wise_on_the_cluster(scheduler, bunny):

@@ -10,6 +10,7 @@ the results not yet yielded. A task lost with its worker is run again by Dask.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import multiprocessing
 import os
@@ -140,8 +141,49 @@ def _apply(function: Callable, context: Any, items: Sequence[Any]) -> list[Any]:
     return [function(context, item) for item in items]
 
 
+def _profiler(pause: bool, dask_worker: Any) -> bool:
+    """On a Dask worker: one more (``pause``) or one fewer block that wants its statistical
+    profiler stopped; stopped at the first, started again after the last. False where the
+    worker's configuration has no profiler."""
+    callback = dask_worker.periodic_callbacks.get("profile")
+    if callback is None:
+        return False
+    pauses = max(0, getattr(dask_worker, "mahf_profiler_pauses", 0) + (1 if pause else -1))
+    dask_worker.mahf_profiler_pauses = pauses
+    if pauses and callback.is_running():
+        callback.stop()
+    elif not pauses and not callback.is_running():
+        callback.start()
+    return True
+
+
+@contextlib.contextmanager
+def profiler_paused(client: Any) -> Iterator[None]:
+    """Dask's statistical profiler stopped on every worker of ``client`` while the block
+    runs, and started again after it (blocks nested or run by several clients count: the
+    last one to end starts it).
+
+    A worker samples its threads' stacks every 10 ms (``distributed.worker.profile``) and
+    keeps a profile a second: through the paper variant's patches, which are this
+    library's code and not the user's to profile, that history grew each worker by about
+    0.07 MB a second (measured: 12 MB of a 246 MB peak on a 336k mesh, 60 MB over a 14-minute
+    filter of the 1.34M scan). A worker that cannot be reached is left as it is.
+    """
+    client.run(_profiler, True, on_error="ignore")
+    try:
+        yield
+    finally:
+        client.run(_profiler, False, on_error="ignore")
+
+
 def _map_cluster(function: Callable, context: Any, items: Sequence[Any], client: Any,
                  in_flight: int, per_task: int) -> Iterator[Any]:
+    with profiler_paused(client):
+        yield from _map_cluster_tasks(function, context, items, client, in_flight, per_task)
+
+
+def _map_cluster_tasks(function: Callable, context: Any, items: Sequence[Any], client: Any,
+                       in_flight: int, per_task: int) -> Iterator[Any]:
     from distributed import as_completed
 
     # a list of one: scatter would split a tuple or list context into pieces

@@ -13,6 +13,7 @@ submitted again.
 
 from __future__ import annotations
 
+import functools
 import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -23,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import regions
 from .expm import chebyshev_degree
-from .parallel import TASKS_PER_THREAD, release_freed_memory, worker_count
+from .parallel import TASKS_PER_THREAD, profiler_paused, release_freed_memory, worker_count
 from .patches import EscapedError, spatial_clusters
 from .placement import HomeLostError, Homes
 from .spectral import CLUSTER_SIZES, DIFFUSION_ACCURACY, LOCAL_BOUND_RATIO, MAX_DIFFUSION_DEGREE
@@ -77,6 +78,18 @@ def write_query(kernel: PartitionedKernel, stacked: NDArray, e1: NDArray | None 
 
 # -- the paper variant's rows ---------------------------------------------------------------
 
+def _quiet(query: Callable) -> Callable:
+    """The query run with the workers' statistical profiler paused
+    (:func:`.parallel.profiler_paused`)."""
+    @functools.wraps(query)
+    def run(kernel: PartitionedKernel, *args: Any, **kwargs: Any) -> Any:
+        with profiler_paused(kernel.workers):
+            return query(kernel, *args, **kwargs)
+
+    return run
+
+
+@_quiet
 def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: list[int],
           e1: NDArray, e2: NDArray, progress: Callable[[int, int], None] | None = None
           ) -> tuple[NDArray, str, list[float]]:
@@ -291,6 +304,7 @@ def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArr
         shutil.rmtree(query, ignore_errors=True)
 
 
+@_quiet
 def laguerre(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: list[int],
              e1: NDArray, e2: NDArray) -> tuple[NDArray, str]:
     """The Laguerre variant's responses ``(T, K, N, C)`` and how they were diffused."""
@@ -301,6 +315,7 @@ def laguerre(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders
     return result, f"chebyshev diffusion (degree {degree}), partitioned"
 
 
+@_quiet
 def mexican_hat(kernel: PartitionedKernel, signal: ArrayLike, times: NDArray) -> NDArray:
     """``t M^-1 L H_t u`` for every time: ``(T,) + signal.shape``."""
     u = np.asarray(signal, dtype=np.float64)
