@@ -164,10 +164,10 @@ def profiler_paused(client: Any) -> Iterator[None]:
     last one to end starts it).
 
     A worker samples its threads' stacks every 10 ms (``distributed.worker.profile``) and
-    keeps a profile a second: through the paper variant's patches, which are this
-    library's code and not the user's to profile, that history grew each worker by about
-    0.07 MB a second (measured: 12 MB of a 246 MB peak on a 336k mesh, 60 MB over a 14-minute
-    filter of the 1.34M scan). A worker that cannot be reached is left as it is.
+    keeps a profile a second. Through the paper variant's patches, which are this library's
+    code and not the user's to profile, that history grew each worker by about 0.1 MB a
+    second: with the profiler off, a worker's peak on a 336k scan was 233-234 MB against
+    245-246 (three runs each). A worker that cannot be reached is left as it is.
     """
     client.run(_profiler, True, on_error="ignore")
     try:
