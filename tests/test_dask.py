@@ -50,6 +50,16 @@ def profilers(client) -> list[bool]:
     return sorted(client.run(running).values())
 
 
+def inputs_held(client) -> list[int]:
+    """How many queries' inputs each worker keeps."""
+    def held() -> int:
+        from pymeshlab_filters.engine import regions
+
+        return regions._inputs.cache_info().currsize
+
+    return sorted(client.run(held).values())
+
+
 def test_the_cluster_gives_the_local_result(scheduler, bunny):
     _, client, _ = scheduler
     vertices, faces, normals, t, local = bunny
@@ -58,16 +68,18 @@ def test_the_cluster_gives_the_local_result(scheduler, bunny):
     def progress(k: int, total: int) -> None:
         done.append((k, total))
         if k == total // 2:
-            seen.append(profilers(client))
+            seen.append((profilers(client), inputs_held(client)))
 
     solver = engine.MahfSolver(vertices, faces, normals, workers=client)
     remote = solver.responses({"n": normals}, t, 1, progress=progress)["n", t, 1]
     assert len(vertices) == 28088
     np.testing.assert_allclose(remote, local, rtol=0, atol=1e-12)
     assert done[-1][0] == done[-1][1] > 100   # progress as today, patch by patch
-    # the workers' profiler stopped while the patches ran, running again after
-    assert seen == [[False, False]]
+    # the workers' profiler stopped while the patches ran, running again after; each
+    # worker read its partition's inputs of the query, and forgot them once it was over
+    assert seen == [([False, False], [1, 1])]
     assert profilers(client) == [True, True]
+    assert inputs_held(client) == [0, 0]
 
 
 def test_the_profiler_pauses_count_nested_and_shared_blocks(scheduler):

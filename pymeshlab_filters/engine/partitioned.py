@@ -76,6 +76,13 @@ def write_query(kernel: PartitionedKernel, stacked: NDArray, e1: NDArray | None 
     return str(folder)
 
 
+def end_query(kernel: PartitionedKernel, query: str) -> None:
+    """A query's folder removed, and its inputs forgotten by every worker that read them
+    (:func:`.regions.forget_inputs`; a worker that cannot be reached is left as it is)."""
+    shutil.rmtree(query, ignore_errors=True)
+    kernel.workers.run(regions.forget_inputs, on_error="ignore")
+
+
 # -- the paper variant's rows ---------------------------------------------------------------
 
 def _quiet(query: Callable) -> Callable:
@@ -135,7 +142,7 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
             raise RuntimeError(f"{len(escaped)} patches leave every partition tried")
     finally:
         kernel.drop_parts(extra)
-        shutil.rmtree(query, ignore_errors=True)
+        end_query(kernel, query)
     return result, method, (support / kernel.n).tolist()
 
 
@@ -301,7 +308,7 @@ def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArr
             pending = shallow
         raise RuntimeError("a partition stays shallower than the diffusion's reach")
     finally:
-        shutil.rmtree(query, ignore_errors=True)
+        end_query(kernel, query)
 
 
 @_quiet

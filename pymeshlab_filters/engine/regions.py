@@ -331,6 +331,13 @@ def _inputs(query: str, path: str) -> tuple:
                  for name in ("e1", "e2", "stacked"))
 
 
+def forget_inputs() -> None:
+    """Drop the queries' inputs this worker read (:func:`frame`'s cache), once its query is
+    over: a cache entry holds ``(V, 9)`` floats of a partition (72 B a vertex) for as long
+    as it stays, four of them at most."""
+    _inputs.cache_clear()
+
+
 def frame(part: Part, query: str) -> Frame:
     """The query's inputs (written by the client in the folder ``query``) at this
     partition's vertices, read once per worker process."""
