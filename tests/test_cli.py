@@ -37,12 +37,14 @@ def test_no_arguments_filters_the_bundled_bunny(tmp_path):
         p.name for p in vertex.properties}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "fusion" in out.stdout
-    # no progress bar without a terminal: the estimate of a run expected over 5 s, and a
-    # progress line every 10 s
+    # no progress bar without a terminal: the estimate of a run expected over 5 s, a
+    # progress line every 10 s, and (on a machine that got busier) a new estimate
     import re
 
-    assert all(re.fullmatch(r"mahf: (about .* s|(load|clean|filter|save) \d+% \(\d+ s\))", line)
-               for line in out.stderr.splitlines()), out.stderr
+    lines = (r"about .* s|(load|clean|filter|save) \d+% \(\d+ s\)|the filter now expects "
+             r"about \d+ s in all \(\d+% done\): the machine is busier than when it started")
+    assert all(re.fullmatch(f"mahf: ({lines})", line) for line in out.stderr.splitlines()), \
+        out.stderr
 
 
 def test_json_figures_and_several_scales(tmp_path, sphere_obj, capsys):
