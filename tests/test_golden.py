@@ -48,6 +48,14 @@ rows move within the kernel's accuracy: the textured bunny's paper case by at mo
 an attribute's peak (the direction; R² 2.2e-6), the cloud's by 1.1e-5 (R² 8.4e-7), the
 sphere's R² by 5.2e-7; the labels and the other three cases kept their numbers.
 
+The goldens are the numbers of an x86-64-v3 machine (AVX2). numpy and OpenBLAS pick other
+kernels where the processor has AVX-512, which sum in other orders: on an AVX-512 Xeon the
+sphere's responses moved by 4.2e-5 of their peak (numpy's kernels: the spectral bound's
+Lanczos iteration stopped elsewhere within its tolerance) and one of the cloud's 5,051
+feature labels flipped (OpenBLAS's), every other number the same to 1e-9. So the cases run
+in a child process held to the AVX2 kernels (:data:`REFERENCE_KERNELS`), on any x86
+machine; with them, that Xeon gives every golden number to 1e-9.
+
 Cases (one worker, so that no sum's order depends on a pool), every attribute a filter writes
 and the quality: the textured bunny through the pymeshlab filter (paper and Laguerre
 variants, fusion of normals and luminance, two scales), MHW (fusion, two scales), the engine
@@ -57,6 +65,8 @@ the sharp features), and the sharp-feature labels of a box mesh.
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -66,6 +76,12 @@ import pytest
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 RTOL = 1e-9
+# the kernels of an AVX2 machine, where the goldens were made: OpenBLAS's Haswell kernels,
+# numpy's dispatch without AVX-512 (features the processor lacks are ignored)
+REFERENCE_KERNELS = {
+    "OPENBLAS_CORETYPE": "Haswell",
+    "NPY_DISABLE_CPU_FEATURES": "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL "
+                                "AVX512_ICL AVX512_SPR X86_V4"}
 
 
 def _bunny() -> pymeshlab.MeshSet:
@@ -148,13 +164,34 @@ def case_box_features() -> dict[str, np.ndarray]:
 CASES = {name[5:]: value for name, value in globals().items() if name.startswith("case_")}
 
 
+def compute(folder: Path) -> None:
+    """Every case's numbers, as ``folder/NAME.npz``, with :data:`REFERENCE_KERNELS` (this
+    file run again as a child process when they are not this process's)."""
+    if any(os.environ.get(name) != value for name, value in REFERENCE_KERNELS.items()):
+        done = subprocess.run([sys.executable, __file__, "--compute", str(folder)],
+                              env={**os.environ, **REFERENCE_KERNELS}, capture_output=True,
+                              text=True, timeout=1200)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    for case, make in CASES.items():
+        np.savez_compressed(folder / f"{case}.npz", **make())
+
+
+@pytest.fixture(scope="module")
+def computed(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("golden")
+    compute(folder)
+    return folder
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_the_numbers_are_the_pinned_ones(name):
+def test_the_numbers_are_the_pinned_ones(name, computed):
     path = GOLDEN / f"{name}.npz"
     assert path.is_file(), f"no golden file {path}: python tests/test_golden.py --update"
     pinned = np.load(path)
-    got = CASES[name]()
-    assert sorted(got) == sorted(pinned.files)
+    got = np.load(computed / f"{name}.npz")
+    assert sorted(got.files) == sorted(pinned.files)
     for key in pinned.files:
         expected = pinned[key]
         assert got[key].shape == expected.shape, key
@@ -164,10 +201,11 @@ def test_the_numbers_are_the_pinned_ones(name):
 
 
 if __name__ == "__main__":
-    if "--update" not in sys.argv[1:]:
-        raise SystemExit("python tests/test_golden.py --update   # rewrites tests/golden/")
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    GOLDEN.mkdir(exist_ok=True)
-    for case, make in CASES.items():
-        np.savez_compressed(GOLDEN / f"{case}.npz", **make())
-        print(GOLDEN / f"{case}.npz")
+    if sys.argv[1:2] == ["--compute"]:
+        compute(Path(sys.argv[2]))
+    elif "--update" in sys.argv[1:]:
+        compute(GOLDEN)
+        print(*(GOLDEN / f"{case}.npz" for case in CASES), sep="\n")
+    else:
+        raise SystemExit("python tests/test_golden.py --update   # rewrites tests/golden/")
