@@ -222,7 +222,7 @@ def session_alive(sid: int) -> list[int]:
     return alive
 
 
-def replica_warnings(tmp_path) -> dict[str, list[str]]:
+def replica_logs(tmp_path) -> dict[str, list[str]]:
     """The last lines the replicas logged (at warning level: what a failure's message
     shows)."""
     return {log.stem: log.read_text(errors="replace").splitlines()[-20:]
@@ -240,8 +240,8 @@ def test_fifty_jobs_on_two_replicas_one_killed_mid_run(tmp_path, database):
         # that the queue is not empty then, however slow the machine is
         with ThreadPoolExecutor(8) as pool:
             ids = list(pool.map(lambda i: submit((base_a, base_b)[i % 2], mesh), range(20)))
-        pool = ThreadPoolExecutor(4)
-        later = pool.map(lambda i: submit(base_b, mesh), range(30))
+        feeding = ThreadPoolExecutor(4)
+        later = feeding.map(lambda i: submit(base_b, mesh), range(30))
         probe = JobStore(Settings(data_dir=tmp_path / "data", database_url=database))
 
         def running_on_a():
@@ -257,20 +257,20 @@ def test_fifty_jobs_on_two_replicas_one_killed_mid_run(tmp_path, database):
         # its computations end with it (they watch it), so none can finish a second time
         wait_for(lambda: not session_alive(a.pid), 10, "the killed replica's computations end")
         ids += list(later)
-        pool.shutdown()
+        feeding.shutdown()
         finals = {job_id: wait_for(lambda j=job_id: (s := state_of(base_b, j))["state"] in
                                    ("done", "failed", "cancelled") and s, 300,
                                    f"job {job_id} ending") for job_id in ids}
         rows = {r["id"]: r for r in probe.db.fetch("SELECT * FROM jobs")}
         unfinished = {j: (s["state"], s.get("error"), rows[j]["attempts"], rows[j]["owner"])
                       for j, s in finals.items() if s["state"] != "done"}
-        assert not unfinished, (unfinished, victims, replica_warnings(tmp_path))
+        assert not unfinished, (unfinished, victims, replica_logs(tmp_path))
         assert len(rows) == 50
         # the jobs a was running ran again, on b, and once more only
         runs = {j: (rows[j]["attempts"], rows[j]["owner"]) for j in ids}
-        assert all(runs[v] == (2, "b") for v in victims), (runs, replica_warnings(tmp_path))
+        assert all(runs[v] == (2, "b") for v in victims), (runs, replica_logs(tmp_path))
         assert all(runs[j][0] == 1 for j in ids if j not in victims), (
-            runs, victims, replica_warnings(tmp_path))
+            runs, victims, replica_logs(tmp_path))
         owners = {rows[j]["owner"] for j in ids}
         assert owners == {"a", "b"}   # both replicas ran jobs to the end
         # every result is served by the replica that is left, the same for the same input

@@ -141,20 +141,19 @@ def _apply(function: Callable, context: Any, items: Sequence[Any]) -> list[Any]:
     return [function(context, item) for item in items]
 
 
-def _profiler(pause: bool, dask_worker: Any) -> bool:
+def _profiler(pause: bool, dask_worker: Any) -> None:
     """On a Dask worker: one more (``pause``) or one fewer block that wants its statistical
-    profiler stopped; stopped at the first, started again after the last. False where the
-    worker's configuration has no profiler."""
+    profiler stopped; stopped at the first, started again after the last (nothing where the
+    worker's configuration has no profiler)."""
     callback = dask_worker.periodic_callbacks.get("profile")
     if callback is None:
-        return False
+        return
     pauses = max(0, getattr(dask_worker, "mahf_profiler_pauses", 0) + (1 if pause else -1))
     dask_worker.mahf_profiler_pauses = pauses
     if pauses and callback.is_running():
         callback.stop()
     elif not pauses and not callback.is_running():
         callback.start()
-    return True
 
 
 @contextlib.contextmanager
@@ -178,12 +177,6 @@ def profiler_paused(client: Any) -> Iterator[None]:
 
 def _map_cluster(function: Callable, context: Any, items: Sequence[Any], client: Any,
                  in_flight: int, per_task: int) -> Iterator[Any]:
-    with profiler_paused(client):
-        yield from _map_cluster_tasks(function, context, items, client, in_flight, per_task)
-
-
-def _map_cluster_tasks(function: Callable, context: Any, items: Sequence[Any], client: Any,
-                       in_flight: int, per_task: int) -> Iterator[Any]:
     from distributed import as_completed
 
     # a list of one: scatter would split a tuple or list context into pieces
@@ -235,8 +228,9 @@ def map_patches(function: Callable[[Any, Item], Result], context: Any, items: Se
     """
     if is_client(workers):
         threads = worker_count(workers)
-        yield from _map_cluster(function, context, items, workers, in_flight=4 * threads,
-                                per_task=max(1, len(items) // (TASKS_PER_THREAD * threads)))
+        with profiler_paused(workers):
+            yield from _map_cluster(function, context, items, workers, in_flight=4 * threads,
+                                    per_task=max(1, len(items) // (TASKS_PER_THREAD * threads)))
         return
     workers = default_workers() if workers is None else workers
     if workers <= 1 or len(items) < 2 * workers or not can_fork():
