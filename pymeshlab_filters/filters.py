@@ -257,7 +257,7 @@ def apply_mahf(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKernel,
             main = parts.get("luminance", next(iter(parts.values())))
             if signal == "fusion":
                 main = np.concatenate([parts["luminance"][:, None], parts["normals"]], axis=1)
-            d = engine.direction(main, solver.e1, solver.e2, k)
+            d = engine.direction(main, *solver.frames, k)
             for c, axis in enumerate("xyz"):
                 attributes[f"{prefix}_dir_{axis}_{suffix}"] = d[:, c]
         quality = quality or f"{prefix}_r2_{suffix}"
@@ -412,8 +412,9 @@ def apply_features(ms: pymeshlab.MeshSet, scales: Scales, kernel: engine.HeatKer
                                  progress=progress)
     r2 = np.array([engine.squared_modulus(responses["normals", float(t_abs), 1])
                    for t_abs in times])
-    directions = np.array([engine.direction(responses["normals", float(t_abs), 1], solver.e1,
-                                            solver.e2, 1) for t_abs in times])
+    e1, e2 = solver.frames
+    directions = np.array([engine.direction(responses["normals", float(t_abs), 1], e1, e2, 1)
+                           for t_abs in times])
     found = sharp_features(vertices, r2, directions, normals=signal, min_length=min_length)
     decided = "response"
     if faces is not None and creases != "response":

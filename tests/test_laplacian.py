@@ -443,3 +443,23 @@ def test_given_normals_of_any_length_and_sign_make_the_same_triangles():
     inside = inner[faces].all(axis=1)
     mixed = top[faces].any(axis=1) & ~top[faces].all(axis=1) & inside
     assert mixed.sum() < 0.002 * inside.sum(), (int(mixed.sum()), int(inside.sum()))
+
+
+@pytest.mark.parametrize("dtype", [np.int32, np.int64, np.uint64])
+def test_edges_compacted_in_blocks_are_numpys_unique_pairs(dtype, monkeypatch):
+    """The undirected edges, deduplicated in place a block at a time (blocks of 7 keys here,
+    so that runs of equal keys straddle blocks), are np.unique's rows of the sorted pairs,
+    for faces of any integer type; the mean edge length is the same float."""
+    from pymeshlab_filters.engine import geometry
+
+    faces = np.random.default_rng(3).integers(0, 40, (600, 3)).astype(dtype)
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
+                  & (faces[:, 0] != faces[:, 2])]
+    pairs = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(int)
+    expected = np.unique(np.sort(pairs, axis=1), axis=0)
+    points = np.random.default_rng(4).normal(size=(40, 3))
+    mean = np.linalg.norm(points[expected[:, 0]] - points[expected[:, 1]], axis=1).mean()
+    whole = geometry.mean_edge_length(points, faces)
+    monkeypatch.setattr(geometry, "EDGE_BLOCK", 7)
+    assert np.array_equal(geometry.unique_edges(faces), expected)
+    assert geometry.mean_edge_length(points, faces) == whole == pytest.approx(mean, rel=1e-15)

@@ -54,11 +54,7 @@ def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
     """
     n = unit_normals(normals, np.shape(normals)[0])
     if reference is not None:
-        reference = np.array(reference, dtype=np.float64, copy=True)
-        if reference.shape != n.shape:
-            raise ValueError(f"frames must have shape {n.shape}, got {reference.shape}")
-        if not np.isfinite(reference).all():
-            raise ValueError("frames contain NaN or infinite values")
+        reference = checked_reference(reference, len(n))
     e1, e2 = np.empty_like(n), np.empty_like(n)
     # a block of vertices at a time (each row's numbers are its own): the temporaries are
     # the block's, not seven arrays of the mesh's on a cluster's client
@@ -66,6 +62,22 @@ def tangent_frames(normals: ArrayLike, reference: ArrayLike | None = None
         rows = slice(start, start + FRAME_BLOCK)
         e1[rows], e2[rows] = _frames(n[rows], None if reference is None else reference[rows])
     return e1, e2
+
+
+def checked_reference(reference: ArrayLike, n_vertices: int) -> NDArray[np.float64]:
+    """A copy of :func:`tangent_frames`' ``reference`` directions ``(N, 3)``, checked.
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape, or NaN/inf.
+    """
+    array = np.array(reference, dtype=np.float64, copy=True)
+    if array.shape != (n_vertices, 3):
+        raise ValueError(f"frames must have shape ({n_vertices}, 3), got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError("frames contain NaN or infinite values")
+    return array
 
 
 def _frames(n: NDArray[np.float64], ref: NDArray[np.float64] | None

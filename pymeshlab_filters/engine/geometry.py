@@ -79,6 +79,11 @@ def checked_faces(faces: ArrayLike, n_vertices: int) -> NDArray[np.integer]:
     return raw
 
 
+# edges compacted or measured at a time (a fraction of the memory of one pass on the 1.34M
+# scan's 8M keys)
+EDGE_BLOCK = 1 << 16
+
+
 def unique_edges(faces: NDArray[np.int64]) -> NDArray[np.int64]:
     """Undirected edges of a triangle mesh, each once.
 
@@ -99,26 +104,33 @@ def _edge_keys(faces: NDArray[np.int64]) -> tuple[NDArray[np.int64], int]:
 
     One int64 key a pair, lexicographic, deduplicated by a sort: np.unique(axis=0) took 8.3 s
     on the 1.34M scan's 8M pairs, and numpy 2.4's 1-D np.unique (hashing) still 5 s. The keys
-    are made a column of faces at a time, so that one array of them is alive at once.
+    are made a column of faces at a time into one array, sorted and compacted in place a
+    block at a time: one array of ``3 F`` keys is the whole memory (the first part of it is
+    returned, a view).
     """
     count = len(faces)
     if not count:
         return np.zeros(0, np.int64), 1
     n = int(faces.max()) + 1
+    if faces.dtype == np.uint64:   # (its sum with an int64 would be a float)
+        faces = faces.astype(np.int64)
     keys = np.empty(3 * count, np.int64)
     for k in range(3):
-        a = faces[:, k].astype(np.int64)
-        b = faces[:, (k + 1) % 3].astype(np.int64)
+        a, b = faces[:, k], faces[:, (k + 1) % 3]
         block = keys[k * count:(k + 1) * count]
         np.minimum(a, b, out=block)
         block *= n
         block += np.maximum(a, b)
     keys.sort()
-    return keys[np.concatenate([[True], keys[1:] != keys[:-1]])], n
-
-
-# edges measured at a time by mean_edge_length
-EDGE_BLOCK = 1 << 20
+    # each run of equal keys kept once; a block's survivors move down, never past a key
+    # still to be read
+    kept = 1
+    for start in range(1, len(keys), EDGE_BLOCK):
+        stop = min(start + EDGE_BLOCK, len(keys))
+        survivors = keys[start:stop][keys[start:stop] != keys[start - 1:stop - 1]]
+        keys[kept:kept + len(survivors)] = survivors
+        kept += len(survivors)
+    return keys[:kept], n
 
 
 def mean_edge_length(vertices: ArrayLike, faces: ArrayLike | None = None) -> float:

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from mahf.choices import DEFAULT_TOL, MAX_ORDER, VARIANTS
 
 from . import laguerre
-from .frames import tangent_frames, unit_normals
+from .frames import checked_reference, tangent_frames, unit_normals
 from .geometry import as_vertices
 from .heat import HeatKernel, as_times
 from .kernels import make_kernel
@@ -42,9 +42,11 @@ def check_order(k: int) -> int:
     return int(k)
 
 
-def check_signal(signal: ArrayLike, n: int, name: str = "signal") -> NDArray[np.float64]:
-    """A finite ``(N,)`` or ``(N, C)`` float array (copied), else ValueError."""
-    array = np.array(signal, dtype=np.float64, copy=True)
+def check_signal(signal: ArrayLike, n: int, name: str = "signal", *, copy: bool = True
+                 ) -> NDArray[np.float64]:
+    """A finite ``(N,)`` or ``(N, C)`` float array (copied, or with ``copy=False`` the
+    signal itself where it is one already), else ValueError."""
+    array = np.array(signal, dtype=np.float64, copy=copy or None)
     if array.ndim not in (1, 2) or array.shape[0] != n:
         raise ValueError(f"{name} must have shape ({n},) or ({n}, C), got {array.shape}")
     if not np.isfinite(array).all():
@@ -166,6 +168,7 @@ class MahfSolver:
         started = time.perf_counter()
         self.points = as_vertices(vertices)
         self.normals = unit_normals(normals, len(self.points))
+        reference = None if frames is None else checked_reference(frames, self.n)
         if kernel is None:
             kernel = make_kernel(self.points, faces, kind=kind, method=method, tol=tol,
                                  operator=operator, workers=workers, normals=self.normals,
@@ -175,8 +178,28 @@ class MahfSolver:
         elif kernel.n != len(self.points):
             raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")
         self.kernel = kernel
-        self.e1, self.e2 = tangent_frames(self.normals, frames)
+        # a partitioned kernel's frames are made where its partitions are, and here only
+        # when asked for: the client holds no (N, 3) frames
+        partitioned = isinstance(kernel, PartitionedKernel)
+        self._reference = reference if partitioned else None
+        self._frames = None if partitioned else tangent_frames(self.normals, reference)
         self.setup_seconds = time.perf_counter() - started
+
+    @property
+    def frames(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The tangent frames ``(e1, e2)``, ``(N, 3)`` each (:func:`.frames.tangent_frames`;
+        made on each call where the kernel is partitioned)."""
+        return self._frames or tangent_frames(self.normals, self._reference)
+
+    @property
+    def e1(self) -> NDArray[np.float64]:
+        """The frames' first axis ``(N, 3)``, the azimuth's zero (:attr:`frames`)."""
+        return self.frames[0]
+
+    @property
+    def e2(self) -> NDArray[np.float64]:
+        """The frames' second axis ``(N, 3)``, ``n × e1`` (:attr:`frames`)."""
+        return self.frames[1]
 
     @property
     def n(self) -> int:
@@ -214,20 +237,24 @@ class MahfSolver:
         orders = [check_order(order) for order in np.atleast_1d(k).tolist()]
         if not signals:
             raise ValueError("signals must name at least one signal")
-        arrays = {name: check_signal(value, self.n, name) for name, value in signals.items()}
+        # read, never written: a float64 signal is used as it is, not copied
+        arrays = {name: check_signal(value, self.n, name, copy=False)
+                  for name, value in signals.items()}
         columns = [a.reshape(self.n, -1) for a in arrays.values()]
         if centered:  # the response to the constant 1, the last column
             columns.append(np.ones((self.n, 1)))
-        # one signal is its own stack (check_signal's copy), not a second copy of it
+        # one signal is its own stack, not a copy of it
         stacked = columns[0] if len(columns) == 1 else np.concatenate(columns, axis=1)
         started = time.perf_counter()
         support = None
         if isinstance(self.kernel, PartitionedKernel):
             if variant == "laguerre":
-                result, method = self.kernel.laguerre(stacked, times, orders, self.e1, self.e2)
+                result, method = self.kernel.laguerre(stacked, times, orders, self.normals,
+                                                      self._reference)
             else:
-                result, method, support = self.kernel.paper(stacked, times, orders, self.e1,
-                                                            self.e2, progress)
+                result, method, support = self.kernel.paper(stacked, times, orders,
+                                                            self.normals, self._reference,
+                                                            progress)
         elif variant == "laguerre":
             result, method = laguerre.responses(laguerre.Context(
                 self.kernel, self.points, self.e1, self.e2, stacked, orders), times, progress)

@@ -63,13 +63,16 @@ class PartitionedKernel(Protocol):
     def rebuild(self, part: int, margin: float) -> None: ...
     def recover(self, parts: list[int]) -> None: ...
 
-def write_query(kernel: PartitionedKernel, stacked: NDArray, e1: NDArray | None = None,
-                e2: NDArray | None = None) -> str:
-    """A folder of the kernel's directory holding a query's per-vertex inputs, ``(N, C)``
-    and ``(N, 3)`` each (``.npy``, read memory-mapped by the partitions)."""
+def write_query(kernel: PartitionedKernel, stacked: NDArray, normals: NDArray | None = None,
+                reference: NDArray | None = None) -> str:
+    """A folder of the kernel's directory holding a query's per-vertex inputs (``.npy``,
+    read memory-mapped by the partitions): the stacked signal ``(N, C)``, and for the frames
+    the unit normals and reference directions ``(N, 3)`` each (optional), from which each
+    partition makes its own vertices' frames (:func:`.regions.frame`): the client holds no
+    ``(N, 3)`` frames."""
     folder = kernel.directory / f"query-{kernel.next_version()}"
     folder.mkdir()
-    for name, array in (("stacked", stacked), ("e1", e1), ("e2", e2)):
+    for name, array in (("stacked", stacked), ("normals", normals), ("reference", reference)):
         if array is not None:
             np.save(folder / f"{name}.npy", np.ascontiguousarray(array, np.float64))
     release_freed_memory()   # the query's work starts from what the client holds
@@ -98,12 +101,13 @@ def _quiet(query: Callable) -> Callable:
 
 @_quiet
 def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: list[int],
-          e1: NDArray, e2: NDArray, progress: Callable[[int, int], None] | None = None
-          ) -> tuple[NDArray, str, list[float]]:
-    """The paper variant's responses ``(T, K, N, C)``, how the rows were computed and their
-    mean support per time: the local run's clusters (cut on the nodes' centroids), each on
-    the partition owning its first node; patches the partition cannot hold on partitions of
-    their own."""
+          normals: NDArray, reference: NDArray | None,
+          progress: Callable[[int, int], None] | None = None) -> tuple[NDArray, str, list[float]]:
+    """The paper variant's responses ``(T, K, N, C)`` in the frames of ``normals`` (unit,
+    ``(N, 3)``) and ``reference`` (:func:`.frames.tangent_frames`), how the rows were
+    computed and their mean support per time: the local run's clusters (cut on the nodes'
+    centroids), each on the partition owning its first node; patches the partition cannot
+    hold on partitions of their own."""
     method = kernel.choose_method(times)
     kernel.need_rows(float(times.max()))
     clusters = spatial_clusters(kernel.centroids,
@@ -112,7 +116,7 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
     local = method == "chebyshev" and bounds_pay(kernel, clusters, owner, times)
     result = np.zeros((len(times), len(orders), kernel.n, stacked.shape[1]), np.complex128)
     support = np.zeros(len(times))
-    query = write_query(kernel, stacked, e1, e2)
+    query = write_query(kernel, stacked, normals, reference)
     extra = len(kernel.margins)
     try:
         pending, done, margin = list(range(len(clusters))), 0, kernel.paper_margin(
@@ -134,8 +138,10 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
             margin *= kernel.growth
             owner = owner.copy()
             for group in _groups(kernel, clusters, escaped, margin):
+                # a table over the nodes, not a sort of every vertex's label (the client's
+                # peak while patches escape)
                 vertices = np.flatnonzero(np.isin(kernel.label, np.concatenate(
-                    [clusters[number] for number in group])))
+                    [clusters[number] for number in group]), kind="table"))
                 owner[group] = kernel.extra_part(vertices, margin)
             pending = escaped
         else:
@@ -256,7 +262,8 @@ def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArra
                     < LOCAL_BOUND_RATIO
             margin *= kernel.growth
             for at in left:
-                vertices = np.flatnonzero(np.isin(kernel.label, clusters[sample[at]]))
+                vertices = np.flatnonzero(np.isin(kernel.label, clusters[sample[at]],
+                                                  kind="table"))
                 parts[at] = kernel.extra_part(vertices, margin)
         raise RuntimeError("a sampled patch leaves every partition tried")
     finally:
@@ -266,7 +273,8 @@ def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArra
 # -- whole-signal diffusions: the Laguerre variant and MHW ----------------------------------
 
 def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArray,
-            orders: list[int], e1: NDArray | None, e2: NDArray | None) -> list[tuple]:
+            orders: list[int], normals: NDArray | None, reference: NDArray | None
+            ) -> list[tuple]:
     """Each partition's core values of one Chebyshev diffusion
     (:func:`.regions.diffusion_task`): exact, since a partition whose margin is shallower
     than the recursion's reach is rebuilt wider."""
@@ -282,7 +290,7 @@ def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArr
     # max |p - centre| from the extremes (the same number, no (N, 3) temporaries)
     scale = float(max(np.abs(kernel.points.max(axis=0) - centre).max(),
                       np.abs(kernel.points.min(axis=0) - centre).max())) or 1.0
-    query = write_query(kernel, stacked, e1, e2)
+    query = write_query(kernel, stacked, normals, reference)
     out = []
     try:
         pending = list(range(kernel.parts))
@@ -313,10 +321,12 @@ def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArr
 
 @_quiet
 def laguerre(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: list[int],
-             e1: NDArray, e2: NDArray) -> tuple[NDArray, str]:
-    """The Laguerre variant's responses ``(T, K, N, C)`` and how they were diffused."""
+             normals: NDArray, reference: NDArray | None) -> tuple[NDArray, str]:
+    """The Laguerre variant's responses ``(T, K, N, C)`` in the frames of ``normals`` and
+    ``reference`` (as :func:`paper`), and how they were diffused."""
     result = np.zeros((len(times), len(orders), kernel.n, stacked.shape[1]), np.complex128)
-    for vertices, values in diffuse(kernel, "laguerre", stacked, times, orders, e1, e2):
+    for vertices, values in diffuse(kernel, "laguerre", stacked, times, orders, normals,
+                                    reference):
         result[:, :, vertices] = values
     degree = chebyshev_degree(times, kernel.bound, DIFFUSION_ACCURACY)
     return result, f"chebyshev diffusion (degree {degree}), partitioned"

@@ -39,13 +39,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from mahf.choices import DEFAULT_T, DEFAULT_TOL
 
-from . import partitioned, regions
+from . import nodeset, partitioned, regions
 from .coarsen import STIFFNESS_LIMIT
 from .expm import chebyshev_degree, largest_eigenvalue
 from .geometry import as_vertices, checked_faces, mean_edge_length
 from .heat import HeatKernel, as_times
 from .intrinsic import whole_mollification
 from .laplacian import face_areas
+from .nodeset import ThinMarginError
 from .operators import AUTO_COTAN_BOUND
 from .parallel import on_this_host, release_freed_memory, worker_count
 from .patches import spatial_clusters
@@ -62,11 +63,6 @@ DIRECTORY_VARIABLE = "MAHF_PARTITIONS_DIR"
 # meshes below this size are not partitioned (one machine holds them easily)
 MIN_VERTICES = 2000
 ACCURACY = DEFAULT_TOL
-
-
-class ThinMarginError(Exception):
-    """A partition's margin is too thin for what it was asked (its core incomplete, its
-    nodes not the whole mesh's, its work beyond it)."""
 
 
 class PartitionedKernel:
@@ -116,8 +112,10 @@ class PartitionedKernel:
             raise ValueError(f"a partitioned kernel's method is auto, chebyshev or rational, "
                              f"not {method!r}")
         self.points = as_vertices(vertices)
-        # 4 bytes an index where they fit: the client's largest array of the mesh
-        self.faces = checked_faces(faces, self.n).astype(np.int32 if self.n < 2**31 else np.int64)
+        # 4 bytes an index where they fit (int32 faces are used as given, not copied): the
+        # client's largest array of the mesh; its other index arrays are as narrow
+        self.index = np.int32 if self.n < 2**31 else np.int64
+        self.faces = checked_faces(faces, self.n).astype(self.index, copy=False)
         if self.n < MIN_VERTICES:
             raise ValueError(f"a partitioned kernel is for meshes of {MIN_VERTICES} vertices "
                              f"or more, got {self.n}")
@@ -127,13 +125,14 @@ class PartitionedKernel:
         self.stiffness_limit = float(stiffness_limit)
         self.cluster_size = cluster_size
         self.h = mean_edge_length(self.points, self.faces)
-        self.valence = np.bincount(self.faces.ravel(), minlength=self.n)
+        self.valence = np.bincount(self.faces.ravel(), minlength=self.n).astype(self.index)
         if (self.valence == 0).any():
             raise ValueError(f"{int((self.valence == 0).sum())} vertices belong to no face "
                              f"(first: vertex {int(np.flatnonzero(self.valence == 0)[0])}); "
                              "remove unreferenced vertices")
-        self.cores = [np.sort(core) for core in spatial_clusters(self.points, math.ceil(
-            self.n / int(parts or max(2, worker_count(client)))))]
+        size = math.ceil(self.n / int(parts or max(2, worker_count(client))))
+        self.cores = [np.sort(core).astype(self.index)
+                      for core in spatial_clusters(self.points, size)]
         self.parts = len(self.cores)
         directory = directory or os.environ.get(DIRECTORY_VARIABLE) or None
         if directory is None:
@@ -143,13 +142,9 @@ class PartitionedKernel:
                 raise ValueError(f"the cluster has workers on other hosts ({remote[0]}): give "
                                  f"directory= (or {DIRECTORY_VARIABLE}) a folder every "
                                  "worker sees, for the partitions' files")
-            directory = tempfile.mkdtemp(prefix="mahf-partitions-")
-            self._cleanup = weakref.finalize(self, shutil.rmtree, directory, True)
-        else:
-            # a folder of its own in the shared one, removed with the kernel
-            directory = tempfile.mkdtemp(prefix="mahf-partitions-", dir=directory)
-            self._cleanup = weakref.finalize(self, shutil.rmtree, directory, True)
-        self.directory = Path(directory)
+        # a folder of its own (in the shared one, where given), removed with the kernel
+        self.directory = Path(tempfile.mkdtemp(prefix="mahf-partitions-", dir=directory))
+        self._cleanup = weakref.finalize(self, shutil.rmtree, self.directory, True)
         self._version = 0
         self.length_scale = 1.0
         self.growth, self.max_growths = GROWTH, MAX_GROWTHS
@@ -221,6 +216,7 @@ class PartitionedKernel:
             # no positive edge: nothing merges (as locally)
             self.merge_limit = self.stiffness_limit if positive else math.inf
             del first   # (its arrays are views of the messages' buffers)
+            release_freed_memory()   # the edges' figures, before the nodes' arrive
             nodes = [homes.submit(p, regions.merge_nodes, future, self.medians,
                                   self.merge_limit, self.soften)
                      for p, future in enumerate(laplacians)]
@@ -256,46 +252,19 @@ class PartitionedKernel:
         return path
 
     def _assemble(self, figures: list[dict[str, Any]]) -> None:
-        """The whole mesh's nodes from the partitions' owned ones, checked: each vertex's
-        node (reported by its core's partition) must hold as many vertices as the node's
-        owner says."""
-        if min(f["depth"] for f in figures) < regions.BORDER:
-            raise ThinMarginError("an owned node lies too near its partition's edge")
-        keys = np.concatenate([f["keys"][f["owned"]] for f in figures])
-        order = np.argsort(keys, kind="stable")
-        self.keys = keys[order]
-        if (np.diff(self.keys) == 0).any():
-            raise ThinMarginError("two partitions own the same node")
-        rank = np.empty_like(order)
-        rank[order] = np.arange(len(order))
-        self.centroids = regions.in_order(rank, [f["centroid"] for f in figures])
-        self.node_mass = regions.in_order(rank, [f["mass"] for f in figures])
-        members = regions.in_order(rank, [f["members"] for f in figures])
-        self.node_part = regions.in_order(rank, [np.full(len(f["mass"]), p)
-                                                 for p, f in enumerate(figures)])
-        vertex_key = np.empty(self.n, np.int64)
-        for core, f in zip(self.cores, figures, strict=True):
-            vertex_key[core] = f["core_keys"]
-        self.label = np.minimum(np.searchsorted(self.keys, vertex_key), len(self.keys) - 1)
-        if (self.keys[self.label] != vertex_key).any() or \
-                (np.bincount(self.label, minlength=len(self.keys)) != members).any():
-            raise ThinMarginError("the partitions disagree on which vertices a node holds")
-        self._maps = [self._map(f["keys"]) for f in figures]
+        """The whole mesh's nodes from the partitions' owned ones (:func:`.nodeset.assemble`),
+        and each partition's map of its nodes."""
+        nodes = nodeset.assemble(figures, self.cores, self.n, self.index)
+        self.keys, self.centroids, self.node_mass = nodes.keys, nodes.centroids, nodes.node_mass
+        self.node_part, self.label = nodes.node_part, nodes.label
+        self._maps = [nodeset.numbering(self.keys, f["keys"]) for f in figures]
         self._nnz = sum(f["nnz"] for f in figures)
-
-    def _map(self, keys: NDArray[np.int64]) -> tuple[NDArray, NDArray]:
-        """A partition's nodes as the whole mesh's (-1 where not one of them), and the
-        order that sorts those."""
-        at = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        canon = np.where(self.keys[at] == keys, at, -1)
-        return canon, np.argsort(canon, kind="stable")
 
     def local_nodes(self, part: int, nodes: NDArray[np.int64]) -> NDArray[np.int64] | None:
         """The whole mesh's ``nodes`` numbered as partition ``part``'s (None where one is not
         in it)."""
-        canon, order = self._maps[part]
-        at = np.minimum(np.searchsorted(canon[order], nodes), len(order) - 1)
-        local = order[at]
+        canon, order, ordered = self._maps[part]
+        local = order[nodeset.find(ordered, nodes.astype(ordered.dtype))]
         return local if (canon[local] == nodes).all() else None
 
     def _lanczos(self, nodes: list[Any], figures: list[dict[str, Any]]) -> float:
@@ -306,11 +275,11 @@ class PartitionedKernel:
         def multiply(x: NDArray) -> NDArray:
             x = np.asarray(x, dtype=np.float64).ravel()
             futures = []
-            for p, (future, (canon, _)) in enumerate(zip(nodes, self._maps, strict=True)):
+            for p, (future, (canon, *_)) in enumerate(zip(nodes, self._maps, strict=True)):
                 local = np.where(canon >= 0, x[np.maximum(canon, 0)], 0.0)
                 futures.append((self.homes.submit(p, regions.product, future, local), p))
             y = np.empty(count)
-            for (canon, _), f, out in zip(self._maps, figures, self.homes.results(futures),
+            for (canon, *_), f, out in zip(self._maps, figures, self.homes.results(futures),
                                           strict=True):
                 y[canon[f["owned"]]] = out
             return y
@@ -395,7 +364,7 @@ class PartitionedKernel:
                 break
             except HomeLostError:
                 homes.forget([index])
-        self._maps[index] = self._map(keys)
+        self._maps[index] = nodeset.numbering(self.keys, keys)
         self._parts[index] = homes.submit(index, regions.make_part, nodes, self.figures())
         self.margins[index], self._built[index] = margin, (core, margin)
 
@@ -417,19 +386,22 @@ class PartitionedKernel:
             if self.margins[part] < margin:
                 self.rebuild(part, margin)
 
-    def paper(self, stacked: NDArray, times: NDArray, orders: list[int], e1: NDArray,
-              e2: NDArray, progress: Callable[[int, int], None] | None = None
+    def paper(self, stacked: NDArray, times: NDArray, orders: list[int], normals: NDArray,
+              reference: NDArray | None = None,
+              progress: Callable[[int, int], None] | None = None
               ) -> tuple[NDArray, str, list[float]]:
         """The paper variant's responses ``(T, K, N, C)`` of ``stacked`` ``(N, C)`` in the
-        frames ``e1, e2`` ``(N, 3)``, how the rows were computed, and the rows' mean
-        support per time (:func:`.partitioned.paper`)."""
-        return partitioned.paper(self, stacked, times, orders, e1, e2, progress)
+        frames of the unit ``normals`` and ``reference`` ``(N, 3)``
+        (:func:`.frames.tangent_frames`, made by each partition for its own vertices), how
+        the rows were computed, and the rows' mean support per time
+        (:func:`.partitioned.paper`)."""
+        return partitioned.paper(self, stacked, times, orders, normals, reference, progress)
 
-    def laguerre(self, stacked: NDArray, times: NDArray, orders: list[int], e1: NDArray,
-                 e2: NDArray) -> tuple[NDArray, str]:
-        """The Laguerre variant's responses ``(T, K, N, C)`` and how they were diffused
-        (:func:`.partitioned.laguerre`)."""
-        return partitioned.laguerre(self, stacked, times, orders, e1, e2)
+    def laguerre(self, stacked: NDArray, times: NDArray, orders: list[int], normals: NDArray,
+                 reference: NDArray | None = None) -> tuple[NDArray, str]:
+        """The Laguerre variant's responses ``(T, K, N, C)`` in the frames of ``normals`` and
+        ``reference``, and how they were diffused (:func:`.partitioned.laguerre`)."""
+        return partitioned.laguerre(self, stacked, times, orders, normals, reference)
 
     def mexican_hat(self, signal: ArrayLike, times: ArrayLike, *,
                     progress: Callable[[int, int], None] | None = None) -> NDArray:
@@ -441,9 +413,6 @@ class PartitionedKernel:
         return out
 
     def close(self) -> None:
-        """Release the partitions on the workers and remove their files (if the kernel made
-        the folder)."""
+        """Release the partitions on the workers and remove their files."""
         self._parts = []
-        cleanup = getattr(self, "_cleanup", None)
-        if cleanup is not None:
-            cleanup()
+        self._cleanup()

@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from .coarsen import Aggregation, aggregate_stiff
 from .expm import largest_eigenvalue, symmetric_operator
+from .frames import tangent_frames
 from .heat import HeatKernel
 from .laplacian import laplacian, robust_laplacian_of, without_round_off
 from .operators import Operator, length_ratios
@@ -126,7 +127,9 @@ def write_region(path: str, points: NDArray[np.float64], faces: NDArray[np.int64
     ids = np.flatnonzero(used)
     mine = np.zeros(len(ids), bool)
     mine[np.searchsorted(ids, core)] = True
-    faces = (np.cumsum(used) - 1)[faces]
+    position = np.cumsum(used, dtype=faces.dtype)   # (as narrow as the faces)
+    position -= 1
+    faces = position[faces]
     complete = np.bincount(faces.ravel(), minlength=len(ids)) == valence[ids]
     with open(path, "wb") as stream:
         np.savez(stream, ids=ids, points=points[ids], faces=faces, complete=complete,
@@ -324,11 +327,18 @@ class Frame:
 
 @functools.lru_cache(maxsize=4)
 def _inputs(query: str, path: str) -> tuple:
+    """``(e1, e2, stacked)`` at a partition's vertices: the frames made here from the query's
+    unit normals (and reference directions, where it has them), row by row as the local run
+    makes them, so the same numbers."""
     with np.load(path) as data:
         ids = data["ids"]
-    return tuple(np.load(f"{query}/{name}.npy", mmap_mode="r")[ids]
-                 if Path(f"{query}/{name}.npy").exists() else None
-                 for name in ("e1", "e2", "stacked"))
+    read = {name: np.load(f"{query}/{name}.npy", mmap_mode="r")[ids]
+            for name in ("normals", "reference", "stacked")
+            if Path(f"{query}/{name}.npy").exists()}
+    e1 = e2 = None
+    if "normals" in read:
+        e1, e2 = tangent_frames(read["normals"], read.get("reference"))
+    return e1, e2, read["stacked"]
 
 
 def forget_inputs() -> None:
