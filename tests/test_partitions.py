@@ -70,13 +70,31 @@ def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunn
     held = [value for value in vars(kernel).values()
             for value in (value if isinstance(value, list) else [value])]
     assert not any(sp.issparse(value) or isinstance(value, cKDTree) for value in held)
+    unframed = {}
     for variant in ("paper", "laguerre"):
         a = local.responses({"n": normals}, times, [1, 2], variant=variant)
         b = remote.responses({"n": normals}, times, [1, 2], variant=variant)
         for key in a:
             _close(b[key], a[key])
+        unframed[variant] = a["n", times[0], 1]
     degree = engine.chebyshev_degree(np.array(times), kernel.bound, 1e-12)
     assert b.method == f"chebyshev diffusion (degree {degree}), partitioned"
+    # the frames are made by the partitions from the normals (and the reference directions
+    # where given): the client's solver holds no (N, 3) array but the points and normals
+    reference = np.cross(normals, [0.3, 0.5, 0.8]) + 0.2
+    framed = [engine.MahfSolver(vertices, faces, normals, frames=reference, kernel=k)
+              for k in (local.kernel, kernel)]
+    kept = [name for name, value in vars(framed[1]).items()
+            if isinstance(value, np.ndarray) and value.shape == vertices.shape]
+    assert sorted(kept) == ["_reference", "normals", "points"]
+    for axis in range(2):
+        np.testing.assert_array_equal(framed[1].frames[axis], framed[0].frames[axis])
+    for variant in ("paper", "laguerre"):
+        a = framed[0].responses({"n": normals}, times[:1], 1, variant=variant)
+        c = framed[1].responses({"n": normals}, times[:1], 1, variant=variant)
+        key = ("n", times[0], 1)
+        _close(c[key], a[key])
+        assert not np.allclose(a[key], unframed[variant])   # the reference turned them
     _close(remote.mhw(normals, times), local.mhw(normals, times))
     # the diffusion needed deeper margins than the rows: its partitions were rebuilt
     assert min(kernel.margins) >= kernel.diffusion_margin(degree + 1) > kernel.paper_margin(
