@@ -83,8 +83,9 @@ def numbering(keys: NDArray[np.integer], part_keys: NDArray[np.integer]
               ) -> tuple[NDArray, NDArray, NDArray]:
     """A partition's nodes (``part_keys``) as the whole mesh's (-1 where not one of them),
     the order that sorts those, and those sorted: all of ``keys``' type. A cluster's nodes
-    are found in the sorted ones in time of the cluster's size (sorting or widening them on
-    each call cost 3.8 ms a cluster of 64 on a partition of 450k nodes)."""
+    are found in the sorted ones in time of the cluster's size (gathering them in their
+    sorted order, or widening them, on each call cost 3.8 ms a cluster of 64 on a partition
+    of 450k nodes)."""
     part_keys = part_keys.astype(keys.dtype)
     at = find(keys, part_keys)
     canon = np.where(keys[at] == part_keys, at, -1).astype(keys.dtype)

@@ -138,10 +138,8 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
             margin *= kernel.growth
             owner = owner.copy()
             for group in _groups(kernel, clusters, escaped, margin):
-                # a table over the nodes, not a sort of every vertex's label (the client's
-                # peak while patches escape)
                 vertices = np.flatnonzero(np.isin(kernel.label, np.concatenate(
-                    [clusters[number] for number in group]), kind="table"))
+                    [clusters[number] for number in group])))
                 owner[group] = kernel.extra_part(vertices, margin)
             pending = escaped
         else:
@@ -262,8 +260,7 @@ def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArra
                     < LOCAL_BOUND_RATIO
             margin *= kernel.growth
             for at in left:
-                vertices = np.flatnonzero(np.isin(kernel.label, clusters[sample[at]],
-                                                  kind="table"))
+                vertices = np.flatnonzero(np.isin(kernel.label, clusters[sample[at]]))
                 parts[at] = kernel.extra_part(vertices, margin)
         raise RuntimeError("a sampled patch leaves every partition tried")
     finally:
