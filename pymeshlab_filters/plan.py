@@ -141,7 +141,7 @@ def resolve(ms: pymeshlab.MeshSet, params: RunParams, *, workers: Workers = None
                          serves=("both" if params.features else "diffusion") if diffusion
                          else "rows")
     channels = _channels(mesh, params.signal or "normals", params.centered)
-    area = float(kernel.node_mass.sum())
+    area = kernel.area
     # the disc of radius 2σ = 2 sqrt(2 t) holds 95% of a Gaussian kernel's weight
     coverage = float(min(1.0, 8 * np.pi * times.max() * kernel.length_scale / max(area, 1e-300)))
     cloud = CLOUD_SETUP_PER_POINT * n if faces is None else 0.0

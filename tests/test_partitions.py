@@ -59,9 +59,16 @@ def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunn
     assert remote.points is kernel.points and kernel.faces.dtype == np.int32
     np.testing.assert_array_equal(kernel.faces, faces)
     # the whole mesh's figures, reduced from the partitions', are the local run's
-    assert (kernel.kind, kernel.bound, kernel.length_scale, kernel.small_mass) == (
+    assert (kernel.kind, kernel.bound, kernel.length_scale, kernel.small_mass, kernel.area) == (
         local.kernel.kind, local.kernel.bound, local.kernel.length_scale,
-        local.kernel.small_mass)
+        local.kernel.small_mass, local.kernel.area)
+    # the nodes' centroids are the local ones, read from the kernel's folder, not held: the
+    # client keeps no float array of the nodes, and of the vertices only their points
+    assert isinstance(kernel.centroids, np.memmap)
+    np.testing.assert_array_equal(kernel.centroids, local.kernel.nodes)
+    floats = sorted(name for name, value in vars(kernel).items()
+                    if isinstance(value, np.ndarray) and value.dtype.kind == "f")
+    assert floats == ["points"], floats
     # partitioned for real: no partition holds the mesh, the client no operator or tree
     parts = client.gather([kernel.part(p) for p in range(kernel.parts)])
     sizes = [len(part.nodes.region.ids) for part in parts]
@@ -139,13 +146,21 @@ def test_a_patch_that_leaves_its_partition_is_done_on_one_of_its_own(dask_worker
     kernel.paper_margin = lambda t_max: thin
     for part in range(kernel.parts):
         kernel.rebuild(part, thin)
-    made = []
+    made, alive = [], []   # each extra partition's margin, and how many were held before it
     extra_part = kernel.extra_part
-    kernel.extra_part = lambda vertices, margin: made.append(margin) or extra_part(vertices,
-                                                                                  margin)
+
+    def counted(vertices, margin):
+        made.append(margin)
+        alive.append(len(kernel.margins) - kernel.parts)
+        return extra_part(vertices, margin)
+
+    kernel.extra_part = counted
     _close(solver.response(normals, t), local)
     assert made and min(made) == pytest.approx(thin * kernel.growth)
     assert len(kernel.margins) == kernel.parts   # the extra partitions are released
+    # built a wave at a time, a partition a worker thread, each wave dropped before the next
+    threads = sum(client.nthreads().values())
+    assert len(made) > threads and max(alive) == threads - 1, (len(made), alive)
 
 
 def test_bad_input_is_named(dask_workers, bunny):

@@ -29,7 +29,8 @@ def unit_normals(normals: ArrayLike, n_vertices: int) -> NDArray[np.float64]:
     if zero.any():
         raise ValueError(f"{int(zero.sum())} normals have zero length (first: vertex "
                          f"{int(np.flatnonzero(zero)[0])}); compute vertex normals first")
-    return array / length[:, None]
+    array /= length[:, None]   # in place: one (N, 3) array, the same numbers
+    return array
 
 
 # vertices framed at a time
@@ -118,20 +119,23 @@ def tangent_coordinates(points: NDArray[np.float64], rows: NDArray[np.int64],
 
 
 def planar_differences(points: NDArray[np.float64], rows: NDArray[np.int64],
-                       cols: NDArray[np.int64], e1: NDArray[np.float64],
-                       e2: NDArray[np.float64]) -> tuple[NDArray, NDArray, float]:
+                       cols: NDArray[np.int64], e1: NDArray[np.float64] | None,
+                       e2: NDArray[np.float64] | None, *,
+                       frames: tuple[NDArray, NDArray] | None = None
+                       ) -> tuple[NDArray, NDArray, float]:
     """:func:`tangent_coordinates` before coincident pairs are zeroed, and the round-off
     below which ``hypot(x, y)`` means ``p_j = p_i``: ``(x, y, roundoff)``, ``x``, ``y``
-    ``(len(rows), len(cols))``. For callers that take the distance anyway.
+    ``(len(rows), len(cols))``. For callers that take the distance anyway. ``frames``, if
+    given, are ``(e1[rows], e2[rows])`` (then ``e1`` and ``e2`` are not read).
     """
     # (p_j - p_i)·e = p_j·e - p_i·e, for e1 and e2 at once: one small product of the frames
     # and offsets (2C, 4) by the homogeneous points (4, P) instead of a (C, P, 3) array
     base, near = points[rows], points[cols]
-    frames = np.concatenate([e1[rows], e2[rows]])
-    offsets = np.einsum("ij,ij->i", frames, np.concatenate([base, base]))
+    axes = np.concatenate(frames if frames is not None else (e1[rows], e2[rows]))
+    offsets = np.einsum("ij,ij->i", axes, np.concatenate([base, base]))
     homogeneous = np.ones((4, len(cols)))
     homogeneous[:3] = near.T
-    both = np.concatenate([frames, -offsets[:, None]], axis=1) @ homogeneous
+    both = np.concatenate([axes, -offsets[:, None]], axis=1) @ homogeneous
     return (both[: len(rows)], both[len(rows):],
             1e-12 * max(float(np.abs(near).max()), float(np.abs(base).max())))
 

@@ -26,7 +26,7 @@ from mahf.choices import DEFAULT_TOL, MAX_ORDER, VARIANTS
 
 from . import laguerre
 from .frames import checked_reference, tangent_frames, unit_normals
-from .geometry import as_vertices
+from .geometry import as_vertices, checked_vertices
 from .heat import HeatKernel, as_times
 from .kernels import make_kernel
 from .parallel import map_patches
@@ -166,14 +166,15 @@ class MahfSolver:
                  workers: int | None = None, kernel: HeatKernel | None = None,
                  **options: Any) -> None:
         started = time.perf_counter()
-        self.points = as_vertices(vertices)
+        # checked here, copied once: by the kernel made for them, else here
+        self.points = checked_vertices(vertices) if kernel is None else as_vertices(vertices)
         self.normals = unit_normals(normals, len(self.points))
         reference = None if frames is None else checked_reference(frames, self.n)
         if kernel is None:
             kernel = make_kernel(self.points, faces, kind=kind, method=method, tol=tol,
                                  operator=operator, workers=workers, normals=self.normals,
                                  **options)
-            # every kernel keeps its checked copy of these same numbers: one copy, not two
+            # the kernel's copy of these same numbers: one copy, not two
             self.points = kernel.points
         elif kernel.n != len(self.points):
             raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")

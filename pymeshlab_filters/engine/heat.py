@@ -238,6 +238,11 @@ class HeatKernel:
         return len(self.points)
 
     @property
+    def area(self) -> float:
+        """The surface's area: the sum of the nodes' masses."""
+        return float(self.node_mass.sum())
+
+    @property
     def nnz(self) -> int:
         """Entries of the nodes' operator ``S``."""
         return int(self.S.nnz)

@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mahf.choices import DEFAULT_TOL
 
-from .geometry import as_vertices
+from .geometry import checked_vertices
 from .heat import HeatKernel
 from .intrinsic import NonManifoldError
 from .parallel import is_client
@@ -38,7 +38,7 @@ def make_kernel(vertices: ArrayLike, faces: ArrayLike | None, *, workers: Any = 
     :class:`PartitionedKernel`), else a :class:`.heat.HeatKernel` (``rows`` and
     ``normals`` are its; also where the partitions would need the robust Laplacian of a
     mesh with edges of more than two faces)."""
-    points = as_vertices(vertices)
+    points = checked_vertices(vertices)   # checked, not copied: each kernel keeps its copy
     if partitions_fit(points, faces, workers, kind, method, operator):
         try:
             return PartitionedKernel(points, faces, client=workers, kind=kind, method=method,

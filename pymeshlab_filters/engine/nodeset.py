@@ -80,14 +80,23 @@ def assemble(figures: list[dict[str, Any]], cores: list[NDArray], n: int,
 
 
 def numbering(keys: NDArray[np.integer], part_keys: NDArray[np.integer]
-              ) -> tuple[NDArray, NDArray, NDArray]:
-    """A partition's nodes (``part_keys``) as the whole mesh's (-1 where not one of them),
-    the order that sorts those, and those sorted: all of ``keys``' type. A cluster's nodes
-    are found in the sorted ones in time of the cluster's size (gathering them in their
-    sorted order, or widening them, on each call cost 3.8 ms a cluster of 64 on a partition
-    of 450k nodes)."""
+              ) -> tuple[NDArray, NDArray]:
+    """A partition's nodes (``part_keys``) as the whole mesh's, sorted (-1 first, for those
+    that are not the whole mesh's), and the order that sorts them (the partition's own
+    numbers): both of ``keys``' type. A cluster's nodes are found in the sorted ones in time
+    of the cluster's size (gathering them in their sorted order, or widening them, on each
+    call cost 3.8 ms a cluster of 64 on a partition of 450k nodes)."""
     part_keys = part_keys.astype(keys.dtype)
     at = find(keys, part_keys)
     canon = np.where(keys[at] == part_keys, at, -1).astype(keys.dtype)
+    del at, part_keys
     order = np.argsort(canon, kind="stable").astype(keys.dtype)
-    return canon, order, canon[order]
+    return order, canon[order]
+
+
+def canonical(order: NDArray[np.integer], ordered: NDArray[np.integer]) -> NDArray:
+    """The whole mesh's number of each of a partition's nodes (-1 where it is not one of
+    them), in the partition's order: :func:`numbering`'s, unsorted."""
+    canon = np.empty_like(ordered)
+    canon[order] = ordered
+    return canon

@@ -110,6 +110,7 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
     hold on partitions of their own."""
     method = kernel.choose_method(times)
     kernel.need_rows(float(times.max()))
+    # cut on the nodes' centroids (mapped from the kernel's file while they are cut)
     clusters = spatial_clusters(kernel.centroids,
                                 kernel.cluster_size or CLUSTER_SIZES.get(method, 64))
     owner = kernel.node_part[[int(cluster[0]) for cluster in clusters]]
@@ -119,29 +120,27 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
     query = write_query(kernel, stacked, normals, reference)
     extra = len(kernel.margins)
     try:
-        pending, done, margin = list(range(len(clusters))), 0, kernel.paper_margin(
-            float(times.max()))
+        done, margin = 0, kernel.paper_margin(float(times.max()))
+        waves: Iterator[tuple[list[int], Any]] = iter([(list(range(len(clusters))), owner)])
         for _ in range(kernel.max_growths):
             escaped = []
-            for number, vertices, values, count in run_clusters(
-                    kernel, pending, clusters, owner, times, method, local, query, orders):
-                if vertices is None:
-                    escaped.append(number)
-                    continue
-                result[:, :, vertices] = values
-                support += count
-                done += 1
-                if progress is not None:
-                    progress(done, len(clusters))
+            for pending, owners in waves:
+                for number, vertices, values, count in run_clusters(
+                        kernel, pending, clusters, owners, times, method, local, query,
+                        orders):
+                    if vertices is None:
+                        escaped.append(number)
+                        continue
+                    result[:, :, vertices] = values
+                    support += count
+                    done += 1
+                    if progress is not None:
+                        progress(done, len(clusters))
+                kernel.drop_parts(extra)   # a wave's partitions of their own, done with
             if not escaped:
                 break
             margin *= kernel.growth
-            owner = owner.copy()
-            for group in _groups(kernel, clusters, escaped, margin):
-                vertices = np.flatnonzero(np.isin(kernel.label, np.concatenate(
-                    [clusters[number] for number in group])))
-                owner[group] = kernel.extra_part(vertices, margin)
-            pending = escaped
+            waves = _extra_waves(kernel, clusters, escaped, margin)
         else:
             raise RuntimeError(f"{len(escaped)} patches leave every partition tried")
     finally:
@@ -150,12 +149,32 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
     return result, method, (support / kernel.n).tolist()
 
 
+def _extra_waves(kernel: PartitionedKernel, clusters: list[NDArray], escaped: list[int],
+                 margin: float) -> Iterator[tuple[list[int], dict[int, int]]]:
+    """The ``escaped`` clusters on partitions of their own ``margin`` wide
+    (:func:`_groups`), built a wave at a time, a partition a worker thread: each wave's
+    clusters and their partitions, which the caller drops before the next wave is built (a
+    worker holds one wave's, not every one of them)."""
+    groups = _groups(kernel, clusters, escaped, margin)
+    size = max(1, worker_count(kernel.workers))
+    for start in range(0, len(groups), size):
+        owners: dict[int, int] = {}
+        for group in groups[start:start + size]:
+            vertices = np.flatnonzero(np.isin(kernel.label, np.concatenate(
+                [clusters[number] for number in group])))
+            index = kernel.extra_part(vertices, margin)
+            owners.update(dict.fromkeys(group, index))
+        yield list(owners), owners
+
+
 def _groups(kernel: PartitionedKernel, clusters: list[NDArray], numbers: list[int],
             extent: float) -> list[list[int]]:
     """Escaped clusters in groups that share a partition: halved across their widest axis
     until each spans at most ``extent`` (or is one cluster), so that an extra partition is
     never much more than its patches need."""
-    centres = np.array([kernel.centroids[clusters[number]].mean(axis=0) for number in numbers])
+    centroids = kernel.centroids
+    centres = np.array([centroids[clusters[number]].mean(axis=0) for number in numbers])
+    del centroids
     out, stack = [], [np.arange(len(numbers))]
     while stack:
         group = stack.pop()
@@ -169,8 +188,8 @@ def _groups(kernel: PartitionedKernel, clusters: list[NDArray], numbers: list[in
 
 
 def run_clusters(kernel: PartitionedKernel, numbers: list[int], clusters: list[NDArray],
-                 owner: NDArray, times: NDArray, method: str, local: bool, query: str,
-                 orders: list[int]) -> Iterator[tuple]:
+                 owner: NDArray | dict[int, int], times: NDArray, method: str, local: bool,
+                 query: str, orders: list[int]) -> Iterator[tuple]:
     """The clusters ``numbers`` on their owners' partitions (:func:`.regions.paper_task`),
     several to a task, :data:`IN_FLIGHT` tasks a partition at a time: each cluster's
     ``(number, vertices, values, support)`` as tasks complete (``vertices`` None where it

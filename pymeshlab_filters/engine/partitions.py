@@ -90,9 +90,12 @@ class PartitionedKernel:
 
     Attributes
     ----------
-    n, kind, bound, length_scale, tol, accuracy, method, small_mass : as a HeatKernel's
-    node_mass, centroids : (K,) and (K, 3) float, the whole mesh's nodes, in the order of
-        their keys (each node's smallest vertex)
+    n, kind, bound, length_scale, tol, accuracy, method, small_mass, area : as a
+        HeatKernel's
+    keys : (K,) int, the whole mesh's nodes (each node's smallest vertex), sorted
+    centroids : (K, 3) float, the nodes' centroids in the order of their keys, read from
+        the kernel's folder (memory-mapped: the client holds them only while it cuts a
+        query's clusters)
     label : (N,) int, each vertex's node
     parts : int; margins : list of float, each partition's
     """
@@ -234,7 +237,6 @@ class PartitionedKernel:
             self.bound = self._lanczos(nodes, figures)
             if last or self.bound <= limit:
                 break
-        self.small_mass = float(np.percentile(self.node_mass, 5))
         self._parts = [homes.submit(p, regions.make_part, future, self.figures())
                        for p, future in enumerate(nodes)]
         self._built = [(core, margin) for core in self.cores]
@@ -253,34 +255,47 @@ class PartitionedKernel:
 
     def _assemble(self, figures: list[dict[str, Any]]) -> None:
         """The whole mesh's nodes from the partitions' owned ones (:func:`.nodeset.assemble`),
-        and each partition's map of its nodes."""
+        and each partition's map of its nodes. The client keeps the nodes' keys, owners and
+        each vertex's node; the masses give the smallest row peak (5th percentile) and are
+        not kept, the centroids are written to the kernel's folder."""
         nodes = nodeset.assemble(figures, self.cores, self.n, self.index)
-        self.keys, self.centroids, self.node_mass = nodes.keys, nodes.centroids, nodes.node_mass
-        self.node_part, self.label = nodes.node_part, nodes.label
+        self.keys, self.node_part, self.label = nodes.keys, nodes.node_part, nodes.label
+        self.small_mass = float(np.percentile(nodes.node_mass, 5))
+        self.area = float(nodes.node_mass.sum())   # the local kernel's sum, to the bit
+        np.save(self.directory / "centroids.npy", nodes.centroids)
+        del nodes
         self._maps = [nodeset.numbering(self.keys, f["keys"]) for f in figures]
         self._nnz = sum(f["nnz"] for f in figures)
+
+    @property
+    def centroids(self) -> NDArray[np.float64]:
+        """The nodes' centroids ``(K, 3)``, in the order of their keys: a read-only map of
+        the kernel's file (resident while it is used)."""
+        return np.load(self.directory / "centroids.npy", mmap_mode="r")
 
     def local_nodes(self, part: int, nodes: NDArray[np.int64]) -> NDArray[np.int64] | None:
         """The whole mesh's ``nodes`` numbered as partition ``part``'s (None where one is not
         in it)."""
-        canon, order, ordered = self._maps[part]
-        local = order[nodeset.find(ordered, nodes.astype(ordered.dtype))]
-        return local if (canon[local] == nodes).all() else None
+        order, ordered = self._maps[part]
+        at = nodeset.find(ordered, nodes.astype(ordered.dtype))
+        return order[at] if (ordered[at] == nodes).all() else None
 
     def _lanczos(self, nodes: list[Any], figures: list[dict[str, Any]]) -> float:
         """The bound of the whole mesh's ``S`` (:func:`.expm.largest_eigenvalue`: the same
         start vector, keyed by the nodes' first vertices), its products by the partitions."""
         count = len(self.keys)
+        # each partition's nodes as the whole mesh's (-1 where not one), for the products only
+        canons = [nodeset.canonical(*pair) for pair in self._maps]
 
         def multiply(x: NDArray) -> NDArray:
             x = np.asarray(x, dtype=np.float64).ravel()
             futures = []
-            for p, (future, (canon, *_)) in enumerate(zip(nodes, self._maps, strict=True)):
+            for p, (future, canon) in enumerate(zip(nodes, canons, strict=True)):
                 local = np.where(canon >= 0, x[np.maximum(canon, 0)], 0.0)
                 futures.append((self.homes.submit(p, regions.product, future, local), p))
             y = np.empty(count)
-            for (canon, *_), f, out in zip(self._maps, figures, self.homes.results(futures),
-                                          strict=True):
+            for canon, f, out in zip(canons, figures, self.homes.results(futures),
+                                     strict=True):
                 y[canon[f["owned"]]] = out
             return y
 

@@ -62,7 +62,8 @@ def spatial_clusters(points: NDArray[np.float64], size: int) -> list[NDArray[np.
         if len(index) <= size:
             out.append(index)
             continue
-        coords = points[index]
+        # the whole set read where it is (a memory-mapped one is not copied)
+        coords = points if len(index) == len(points) else points[index]
         axis = int(np.argmax(np.ptp(coords, axis=0)))
         # Cut at a multiple of ``size`` near the middle, so that the leaves come out full.
         half = size * max(1, round(len(index) / size / 2))

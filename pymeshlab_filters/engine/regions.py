@@ -316,43 +316,49 @@ def patch_ratio(part: Part, rows: NDArray[np.int64], times: NDArray) -> float:
 
 @dataclass(frozen=True)
 class Frame:
-    """A query's per-vertex inputs on a partition: ``points``, ``e1``, ``e2`` ``(V, 3)`` (None
-    for MHW) and the stacked signal ``(V, C)``."""
+    """A query's per-vertex inputs on a partition: its ``points`` ``(V, 3)``, the stacked
+    signal ``(V, C)``, and the frames of any of its vertices (:meth:`frames`), made from the
+    query's unit normals and reference directions where they are asked for."""
 
     points: NDArray[np.float64]
-    e1: NDArray[np.float64] | None
-    e2: NDArray[np.float64] | None
     stacked: NDArray[np.float64]
+    ids: NDArray[np.integer]
+    query: str
+
+    def frames(self, vertices: NDArray[np.integer]) -> tuple[NDArray, NDArray]:
+        """``(e1, e2)`` ``(R, 3)`` at the partition's ``vertices``, row by row as the local
+        run makes them (:func:`.frames.tangent_frames`), so the same numbers: read from the
+        query's memory-mapped normals (and reference directions, where it has them), so
+        that a partition holds no ``(V, 3)`` frames, only a block's."""
+        ids = self.ids[vertices]
+        read = [np.load(f"{self.query}/{name}.npy", mmap_mode="r")[ids]
+                for name in ("normals", "reference")
+                if Path(f"{self.query}/{name}.npy").exists()]
+        if not read:
+            raise ValueError("this query has no normals: its frames cannot be made")
+        return tangent_frames(*read)
 
 
 @functools.lru_cache(maxsize=4)
-def _inputs(query: str, path: str) -> tuple:
-    """``(e1, e2, stacked)`` at a partition's vertices: the frames made here from the query's
-    unit normals (and reference directions, where it has them), row by row as the local run
-    makes them, so the same numbers."""
+def _inputs(query: str, path: str) -> NDArray[np.float64]:
+    """The query's stacked signal at a partition's vertices ``(V, C)``."""
     with np.load(path) as data:
         ids = data["ids"]
-    read = {name: np.load(f"{query}/{name}.npy", mmap_mode="r")[ids]
-            for name in ("normals", "reference", "stacked")
-            if Path(f"{query}/{name}.npy").exists()}
-    e1 = e2 = None
-    if "normals" in read:
-        e1, e2 = tangent_frames(read["normals"], read.get("reference"))
-    return e1, e2, read["stacked"]
+    return np.load(f"{query}/stacked.npy", mmap_mode="r")[ids]
 
 
 def forget_inputs() -> None:
     """Drop the queries' inputs this worker read (:func:`frame`'s cache), once its query is
-    over: a cache entry holds ``(V, 9)`` floats of a partition (72 B a vertex) for as long
-    as it stays, four of them at most."""
+    over: a cache entry holds a partition's ``(V, C)`` signal for as long as it stays, four
+    of them at most."""
     _inputs.cache_clear()
 
 
 def frame(part: Part, query: str) -> Frame:
     """The query's inputs (written by the client in the folder ``query``) at this
-    partition's vertices, read once per worker process."""
+    partition's vertices, the signal read once per worker process."""
     region = part.nodes.region
-    return Frame(region.points, *_inputs(query, region.path))
+    return Frame(region.points, _inputs(query, region.path), region.ids, query)
 
 
 def paper_task(part: Part, query: str, items: list[tuple], orders: list[int]) -> list[tuple]:
@@ -370,8 +376,9 @@ def paper_task(part: Part, query: str, items: list[tuple], orders: list[int]) ->
         except EscapedError:
             out.append((number, None, None, None))
             continue
-        vertices, values, count = harmonic_sums(inputs.points, inputs.e1, inputs.e2, block,
-                                                inputs.stacked, orders)
+        vertices, values, count = harmonic_sums(inputs.points, None, None, block,
+                                                inputs.stacked, orders,
+                                                frames=inputs.frames(block.rows))
         out.append((number, part.nodes.region.ids[vertices], values, count))
     return out
 
@@ -404,6 +411,7 @@ def diffusion_task(part: Part, query: str, what: str, times: NDArray, orders: li
     fields = laguerre._monomial_fields(q, inputs.stacked, exponents)
     diffused = kernel.diffuse(fields.reshape(len(q), -1), times, method="chebyshev")
     diffused = diffused[:, core].reshape(len(times), int(core.sum()), len(exponents), -1)
-    axis = inputs.e1[core] + 1j * inputs.e2[core]
+    e1, e2 = inputs.frames(np.flatnonzero(core))
+    axis = e1 + 1j * e2
     return region.ids[core], laguerre.combine(q[core], scale, axis, diffused, exponents,
                                               orders, times)

@@ -10,16 +10,20 @@ from .frames import planar_differences
 from .spectral import KernelBlock
 
 
-def harmonic_sums(points: NDArray, e1: NDArray, e2: NDArray, block: KernelBlock,
-                  signal: NDArray, orders: list[int]) -> tuple[NDArray, NDArray, NDArray]:
+def harmonic_sums(points: NDArray, e1: NDArray | None, e2: NDArray | None,
+                  block: KernelBlock, signal: NDArray, orders: list[int], *,
+                  frames: tuple[NDArray, NDArray] | None = None
+                  ) -> tuple[NDArray, NDArray, NDArray]:
     """The paper variant's responses of one block's rows, ``sum_j H_ij e^{ik theta_ij} s_j``
     in the frames ``e1, e2`` at ``points`` (``(N, 3)`` each), of ``signal`` ``(N, C)``:
-    ``(rows, (T, K, R, C) complex, support (T,))``.
+    ``(rows, (T, K, R, C) complex, support (T,))``. ``frames``, if given, are the frames
+    at the block's rows only (``(R, 3)`` each), in place of ``e1, e2``.
 
     ``cos k theta`` and ``sin k theta`` by the angle-addition recurrence from ``cos theta``,
     ``sin theta``, in real arithmetic (a complex product would cost four times the flops).
     """
-    x, y, roundoff = planar_differences(points, block.rows, block.cols, e1, e2)
+    x, y, roundoff = planar_differences(points, block.rows, block.cols, e1, e2,
+                                        frames=frames)
     # the distance as sqrt(x² + y²), not hypot (whose care against overflow costs several
     # times as much); coincident pairs (p_j = p_i to round-off) have no azimuth: cos, sin 0
     distance = np.multiply(x, x)
