@@ -5,6 +5,9 @@ middle of a partitioned run: ``tests/test_dask.py``.)"""
 
 from __future__ import annotations
 
+import gc
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -16,6 +19,7 @@ from pymeshlab_filters.engine import regions
 from pymeshlab_filters.engine.heat import HeatKernel
 from pymeshlab_filters.engine.kernels import make_kernel
 from pymeshlab_filters.engine.parallel import cluster, on_this_host
+from pymeshlab_filters.engine.partitioned import end_query, write_query
 from pymeshlab_filters.engine.partitions import PartitionedKernel
 
 pytestmark = pytest.mark.slow
@@ -54,21 +58,23 @@ def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunn
                                t_max=times[-1])
     kernel = remote.kernel
     assert isinstance(kernel, PartitionedKernel) and kernel.parts == 4
-    # the client's copy of the mesh: one of the points (the solver's are the kernel's), the
-    # faces at 4 bytes an index
-    assert remote.points is kernel.points and kernel.faces.dtype == np.int32
+    # the client's copy of the mesh: the points in the kernel's folder, mapped (the solver's
+    # are the kernel's), the faces at 4 bytes an index
+    assert isinstance(remote.points, np.memmap) and isinstance(kernel.points, np.memmap)
+    np.testing.assert_array_equal(remote.points, vertices)
+    assert kernel.faces.dtype == np.int32
     np.testing.assert_array_equal(kernel.faces, faces)
     # the whole mesh's figures, reduced from the partitions', are the local run's
     assert (kernel.kind, kernel.bound, kernel.length_scale, kernel.small_mass, kernel.area) == (
         local.kernel.kind, local.kernel.bound, local.kernel.length_scale,
         local.kernel.small_mass, local.kernel.area)
     # the nodes' centroids are the local ones, read from the kernel's folder, not held: the
-    # client keeps no float array of the nodes, and of the vertices only their points
+    # client keeps no float array of the nodes or of the vertices
     assert isinstance(kernel.centroids, np.memmap)
     np.testing.assert_array_equal(kernel.centroids, local.kernel.nodes)
-    floats = sorted(name for name, value in vars(kernel).items()
-                    if isinstance(value, np.ndarray) and value.dtype.kind == "f")
-    assert floats == ["points"], floats
+    floats = [name for name, value in vars(kernel).items()
+              if isinstance(value, np.ndarray) and value.dtype.kind == "f" and value.size > 3]
+    assert floats == [], floats
     # partitioned for real: no partition holds the mesh, the client no operator or tree
     parts = client.gather([kernel.part(p) for p in range(kernel.parts)])
     sizes = [len(part.nodes.region.ids) for part in parts]
@@ -87,13 +93,25 @@ def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunn
     degree = engine.chebyshev_degree(np.array(times), kernel.bound, 1e-12)
     assert b.method == f"chebyshev diffusion (degree {degree}), partitioned"
     # the frames are made by the partitions from the normals (and the reference directions
-    # where given): the client's solver holds no (N, 3) array but the points and normals
+    # where given): the client's solver holds no (N, 3) array but maps of the points, unit
+    # normals and reference directions, files of the kernel's folder that each query's
+    # folder links to
     reference = np.cross(normals, [0.3, 0.5, 0.8]) + 0.2
     framed = [engine.MahfSolver(vertices, faces, normals, frames=reference, kernel=k)
               for k in (local.kernel, kernel)]
-    kept = [name for name, value in vars(framed[1]).items()
-            if isinstance(value, np.ndarray) and value.shape == vertices.shape]
+    kept = {name: value for name, value in vars(framed[1]).items()
+            if isinstance(value, np.ndarray) and value.shape == vertices.shape}
     assert sorted(kept) == ["_reference", "normals", "points"]
+    assert all(isinstance(value, np.memmap) for value in kept.values())
+    np.testing.assert_array_equal(kept["normals"], framed[0].normals)
+    np.testing.assert_array_equal(kept["_reference"], reference)
+    query = Path(write_query(kernel, normals, kept["normals"], kept["_reference"]))
+    assert (query / "normals.npy").samefile(kept["normals"].filename)
+    assert (query / "reference.npy").samefile(kept["_reference"].filename)
+    # the signal (not a map of a whole file) is written
+    assert (query / "stacked.npy").stat().st_nlink == 1
+    np.testing.assert_array_equal(np.load(query / "stacked.npy"), normals)
+    end_query(kernel, query)
     for axis in range(2):
         np.testing.assert_array_equal(framed[1].frames[axis], framed[0].frames[axis])
     for variant in ("paper", "laguerre"):
@@ -102,6 +120,10 @@ def test_the_partitions_give_the_local_results_of_every_route(dask_workers, bunn
         key = ("n", times[0], 1)
         _close(c[key], a[key])
         assert not np.allclose(a[key], unframed[variant])   # the reference turned them
+    kept_file = Path(kept["normals"].filename)
+    del framed[1], kept
+    gc.collect()
+    assert not kept_file.exists()   # removed with its solver
     _close(remote.mhw(normals, times), local.mhw(normals, times))
     # the diffusion needed deeper margins than the rows: its partitions were rebuilt
     assert min(kernel.margins) >= kernel.diffusion_margin(degree + 1) > kernel.paper_margin(

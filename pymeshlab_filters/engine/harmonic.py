@@ -30,6 +30,7 @@ from .geometry import as_vertices, checked_vertices
 from .heat import HeatKernel, as_times
 from .kernels import make_kernel
 from .parallel import map_patches
+from .partitioned import keep_input
 from .partitions import PartitionedKernel
 from .spectral import PatchWork, patch_block
 from .sums import harmonic_sums
@@ -61,8 +62,13 @@ def squared_modulus(response: NDArray[np.complex128]) -> NDArray[np.float64]:
     -------
     r2 : (N,) float
     """
-    power = np.abs(response) ** 2
-    return power if power.ndim == 1 else power.sum(axis=1)
+    response = np.asarray(response)
+    # re² + im² over the channels, from the complex numbers' floats: no (N, C) temporaries
+    parts = response.reshape(len(response), -1).view(np.float64) \
+        if response.dtype == np.complex128 and response.flags.c_contiguous \
+        else np.ascontiguousarray(response, np.complex128).reshape(len(response), -1).view(
+            np.float64)
+    return np.einsum("ij,ij->i", parts, parts)
 
 
 def direction(response: NDArray[np.complex128], e1: NDArray, e2: NDArray, k: int
@@ -166,22 +172,29 @@ class MahfSolver:
                  workers: int | None = None, kernel: HeatKernel | None = None,
                  **options: Any) -> None:
         started = time.perf_counter()
-        # checked here, copied once: by the kernel made for them, else here
-        self.points = checked_vertices(vertices) if kernel is None else as_vertices(vertices)
+        # checked here, copied once: by the kernel made for them, else here (a partitioned
+        # kernel's are its folder's file)
+        self.points = (checked_vertices(vertices) if kernel is None
+                       or isinstance(kernel, PartitionedKernel) else as_vertices(vertices))
         self.normals = unit_normals(normals, len(self.points))
         reference = None if frames is None else checked_reference(frames, self.n)
-        if kernel is None:
+        made = kernel is None
+        if made:
             kernel = make_kernel(self.points, faces, kind=kind, method=method, tol=tol,
                                  operator=operator, workers=workers, normals=self.normals,
                                  **options)
-            # the kernel's copy of these same numbers: one copy, not two
-            self.points = kernel.points
         elif kernel.n != len(self.points):
             raise ValueError(f"kernel is set up for {kernel.n} vertices, not {len(self.points)}")
         self.kernel = kernel
-        # a partitioned kernel's frames are made where its partitions are, and here only
-        # when asked for: the client holds no (N, 3) frames
         partitioned = isinstance(kernel, PartitionedKernel)
+        if made or partitioned:   # the kernel's copy of these same numbers: one, not two
+            self.points = kernel.points
+        # a partitioned kernel's frames are made where its partitions are, and here only
+        # when asked for: the client holds no (N, 3) frames, and its normals and reference
+        # directions are files of the kernel's folder, mapped (:func:`.partitioned.keep_input`)
+        if partitioned:
+            self.normals = keep_input(kernel, self.normals, self)
+            reference = None if reference is None else keep_input(kernel, reference, self)
         self._reference = reference if partitioned else None
         self._frames = None if partitioned else tangent_frames(self.normals, reference)
         self.setup_seconds = time.perf_counter() - started

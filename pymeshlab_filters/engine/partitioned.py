@@ -14,7 +14,9 @@ submitted again.
 from __future__ import annotations
 
 import functools
+import os
 import shutil
+import weakref
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Protocol
@@ -39,7 +41,7 @@ class PartitionedKernel(Protocol):
     n: int
     workers: Any
     homes: Homes
-    points: NDArray[np.float64]
+    box: tuple[NDArray[np.float64], float]
     centroids: NDArray[np.float64]
     label: NDArray[np.int64]
     node_part: NDArray[np.int64]
@@ -69,14 +71,46 @@ def write_query(kernel: PartitionedKernel, stacked: NDArray, normals: NDArray | 
     read memory-mapped by the partitions): the stacked signal ``(N, C)``, and for the frames
     the unit normals and reference directions ``(N, 3)`` each (optional), from which each
     partition makes its own vertices' frames (:func:`.regions.frame`): the client holds no
-    ``(N, 3)`` frames."""
+    ``(N, 3)`` frames. An input that is a whole ``.npy`` file's map (as
+    :func:`keep_input` gives) is linked to, not read and written."""
     folder = kernel.directory / f"query-{kernel.next_version()}"
     folder.mkdir()
     for name, array in (("stacked", stacked), ("normals", normals), ("reference", reference)):
-        if array is not None:
-            np.save(folder / f"{name}.npy", np.ascontiguousarray(array, np.float64))
+        if array is None:
+            continue
+        target, source = folder / f"{name}.npy", _whole_file(array)
+        if source is None:
+            np.save(target, np.ascontiguousarray(array, np.float64))
+            continue
+        try:
+            os.link(source, target)
+        except OSError:   # (a file system without hard links)
+            shutil.copyfile(source, target)
     release_freed_memory()   # the query's work starts from what the client holds
     return str(folder)
+
+
+def keep_input(kernel: PartitionedKernel, array: NDArray[np.float64], owner: object
+               ) -> NDArray[np.float64]:
+    """``array``, a per-vertex input of the queries (such as the unit normals ``(N, 3)``), as
+    a file of the kernel's folder, and its read-only map: what the client holds of it, which
+    each query's folder links to instead of writing it again (:func:`write_query`). The file
+    is removed with ``owner``."""
+    path = kernel.directory / f"kept-{kernel.next_version()}.npy"
+    np.save(path, np.ascontiguousarray(array, np.float64))
+    weakref.finalize(owner, path.unlink, missing_ok=True)
+    return np.load(path, mmap_mode="r")
+
+
+def _whole_file(array: NDArray) -> str | None:
+    """The ``.npy`` file ``array`` maps the whole of, as float64 of its shape, or None."""
+    if not isinstance(array, np.memmap) or not array.filename or array.dtype != np.float64 \
+            or not array.flags.c_contiguous \
+            or os.path.getsize(array.filename) != array.offset + array.nbytes:
+        return None
+    whole = np.load(array.filename, mmap_mode="r")
+    return array.filename if whole.shape == array.shape and whole.dtype == array.dtype \
+        and whole.offset == array.offset else None
 
 
 def end_query(kernel: PartitionedKernel, query: str) -> None:
@@ -302,17 +336,13 @@ def diffuse(kernel: PartitionedKernel, what: str, stacked: NDArray, times: NDArr
             "smaller times, or run the filter in one process")
     reach = degree + (what == "mhw")
     kernel.need_reach(reach)
-    centre = kernel.points.mean(axis=0)
-    # max |p - centre| from the extremes (the same number, no (N, 3) temporaries)
-    scale = float(max(np.abs(kernel.points.max(axis=0) - centre).max(),
-                      np.abs(kernel.points.min(axis=0) - centre).max())) or 1.0
     query = write_query(kernel, stacked, normals, reference)
     out = []
     try:
         pending = list(range(kernel.parts))
         for _ in range(kernel.max_growths):
             futures = [(kernel.homes.submit(part, regions.diffusion_task, kernel.part(part),
-                                            query, what, times, orders, (centre, scale), reach),
+                                            query, what, times, orders, kernel.box, reach),
                         part) for part in pending]
             try:
                 answers = kernel.homes.results(futures)

@@ -42,7 +42,7 @@ from mahf.choices import DEFAULT_T, DEFAULT_TOL
 from . import nodeset, partitioned, regions
 from .coarsen import STIFFNESS_LIMIT
 from .expm import chebyshev_degree, largest_eigenvalue
-from .geometry import as_vertices, checked_faces, mean_edge_length
+from .geometry import checked_faces, checked_vertices, mean_edge_length
 from .heat import HeatKernel, as_times
 from .intrinsic import whole_mollification
 from .laplacian import face_areas
@@ -92,6 +92,10 @@ class PartitionedKernel:
     ----------
     n, kind, bound, length_scale, tol, accuracy, method, small_mass, area : as a
         HeatKernel's
+    points : (N, 3) float, the vertices, read from the kernel's folder (memory-mapped, as
+        the centroids)
+    box : the centre ``(3,)`` of the vertices and their largest distance from it on an axis
+        (float): the box the diffusions' coordinates are scaled to
     keys : (K,) int, the whole mesh's nodes (each node's smallest vertex), sorted
     centroids : (K, 3) float, the nodes' centroids in the order of their keys, read from
         the kernel's folder (memory-mapped: the client holds them only while it cuts a
@@ -114,7 +118,9 @@ class PartitionedKernel:
         if method not in ("auto", "chebyshev", "rational"):
             raise ValueError(f"a partitioned kernel's method is auto, chebyshev or rational, "
                              f"not {method!r}")
-        self.points = as_vertices(vertices)
+        # checked, not copied: the kernel's copy of the points is its folder's file
+        points = np.ascontiguousarray(checked_vertices(vertices))
+        self.n = len(points)
         # 4 bytes an index where they fit (int32 faces are used as given, not copied): the
         # client's largest array of the mesh; its other index arrays are as narrow
         self.index = np.int32 if self.n < 2**31 else np.int64
@@ -127,7 +133,7 @@ class PartitionedKernel:
         self.tol, self.accuracy, self.method = float(tol), float(accuracy), method
         self.stiffness_limit = float(stiffness_limit)
         self.cluster_size = cluster_size
-        self.h = mean_edge_length(self.points, self.faces)
+        self.h = mean_edge_length(points, self.faces)
         self.valence = np.bincount(self.faces.ravel(), minlength=self.n).astype(self.index)
         if (self.valence == 0).any():
             raise ValueError(f"{int((self.valence == 0).sum())} vertices belong to no face "
@@ -135,7 +141,7 @@ class PartitionedKernel:
                              "remove unreferenced vertices")
         size = math.ceil(self.n / int(parts or max(2, worker_count(client))))
         self.cores = [np.sort(core).astype(self.index)
-                      for core in spatial_clusters(self.points, size)]
+                      for core in spatial_clusters(points, size)]
         self.parts = len(self.cores)
         directory = directory or os.environ.get(DIRECTORY_VARIABLE) or None
         if directory is None:
@@ -148,6 +154,13 @@ class PartitionedKernel:
         # a folder of its own (in the shared one, where given), removed with the kernel
         self.directory = Path(tempfile.mkdtemp(prefix="mahf-partitions-", dir=directory))
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.directory, True)
+        np.save(self.directory / "points.npy", points)
+        # the box the diffusions' coordinates are scaled to: its centre and max |p - centre|
+        # (from the extremes: the same number, no (N, 3) temporaries)
+        centre = points.mean(axis=0)
+        self.box = (centre, float(max(np.abs(points.max(axis=0) - centre).max(),
+                                      np.abs(points.min(axis=0) - centre).max())) or 1.0)
+        del points
         self._version = 0
         self.length_scale = 1.0
         self.growth, self.max_growths = GROWTH, MAX_GROWTHS
@@ -177,20 +190,23 @@ class PartitionedKernel:
         release_freed_memory()   # the partitions' figures, received and reduced
 
     @property
-    def n(self) -> int:
-        """Number of vertices."""
-        return len(self.points)
+    def points(self) -> NDArray[np.float64]:
+        """The vertices ``(N, 3)``: a read-only map of the kernel's file (resident while it
+        is used: the client holds no copy of them between a partition's writes)."""
+        return np.load(self.directory / "points.npy", mmap_mode="r")
 
     # -- set-up: the whole mesh's figures, reduced from the partitions' --------------------
 
     def _decide(self, kind: str, margin: float) -> None:
         """The kind, medians, length scale, nodes, bound and partitions (raises
         ThinMarginError where the partitions' figures disagree)."""
-        scale = max(float(np.ptp(self.points, axis=0).max()), np.finfo(float).tiny)
+        points = self.points
+        scale = max(float(np.ptp(points, axis=0).max()), np.finfo(float).tiny)
         # cotan's own test of faces without area, a block of faces at a time
         degenerate = np.concatenate([
-            face_areas(self.points, self.faces[start:start + BLOCK]) <= 1e-14 * scale ** 2
+            face_areas(points, self.faces[start:start + BLOCK]) <= 1e-14 * scale ** 2
             for start in range(0, len(self.faces), BLOCK)])
+        del points   # (mapped again where needed: not held while the nodes' figures arrive)
         if kind == "cotan" and degenerate.any():
             row = int(np.flatnonzero(degenerate)[0])
             raise ValueError(f"{int(degenerate.sum())} faces have zero area (first: face {row} "
