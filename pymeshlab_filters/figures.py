@@ -155,32 +155,36 @@ def make_figures(folder: Path, log: Callable[[str], None] = print) -> Path:
     solver = engine.MahfSolver(bunny.vertices, bunny.faces, bunny.normals)
     x, y = bunny.vertices[:, 0], bunny.vertices[:, 1]
     two_level = (y > np.median(y)).astype(float)
-    book.add("Fig. 4 — MAHF on a two-level signal", "fig4a_two_level_signal.png", bunny,
-             two_level, "input signal (two levels)", "bunny10k_textured.obj", label="s")
-    r = solver.response(two_level, 5 * bunny.h2, k=1)
-    book.add("Fig. 4 — MAHF on a two-level signal", "fig4b_two_level_r2.png", bunny,
-             np.abs(r) ** 2, "output R², t = 5, k = 1", "t=5, k=1, cotan")
     steep = (x > np.percentile(x, 70)).astype(float)
     diffuse = 0.5 * (1 + np.sin(2 * np.pi * (y - y.min()) / (0.6 * np.ptp(y))))
     diffuse[x > np.percentile(x, 55)] = 0.0
     multiscale = steep + diffuse * (x < np.percentile(x, 55))
+    lum = luminance(bunny.ms.current_mesh())
+    t5, t10, t30 = 5 * bunny.h2, 10 * bunny.h2, 30 * bunny.h2
+    # every uncentred figure of the bunny from one pass over its kernel rows
+    out = solver.responses({"two": two_level, "s": multiscale, "n": bunny.normals, "lum": lum},
+                           [t5, t10, t30], 1)
+    book.add("Fig. 4 — MAHF on a two-level signal", "fig4a_two_level_signal.png", bunny,
+             two_level, "input signal (two levels)", "bunny10k_textured.obj", label="s")
+    book.add("Fig. 4 — MAHF on a two-level signal", "fig4b_two_level_r2.png", bunny,
+             engine.squared_modulus(out["two", t5, 1]), "output R², t = 5, k = 1",
+             "t=5, k=1, cotan")
     book.add("Fig. 5 — multiscale analysis", "fig5a_multiscale_signal.png", bunny, multiscale,
              "input: a steep step (right) and a diffuse wave (left)", "", label="s")
-    out = solver.responses({"s": multiscale}, [5 * bunny.h2, 30 * bunny.h2], 1)
     for t in (5, 30):
         book.add("Fig. 5 — multiscale analysis", f"fig5_multiscale_t{t}.png", bunny,
-                 np.abs(out["s", t * bunny.h2, 1]) ** 2, f"R², t = {t}", f"t={t}, k=1")
+                 engine.squared_modulus(out["s", t * bunny.h2, 1]), f"R², t = {t}",
+                 f"t={t}, k=1")
 
     log("Fig. 6, 7: the normal field, R²_N against MHW")
-    t10 = 10 * bunny.h2
-    rn = solver.response(bunny.normals, t10, k=1)
+    rn = out["n", t10, 1]
     for c, axis in enumerate("xyz"):
         book.add("Fig. 6 — normal components and their R²", f"fig6_n{axis}.png", bunny,
                  bunny.normals[:, c], f"n_{axis}", "", label=f"n_{axis}", symmetric=True,
                  colormap="coolwarm")
     for c, axis in enumerate("xyz"):
         book.add("Fig. 6 — normal components and their R²", f"fig6_r2_{axis}.png", bunny,
-                 np.abs(rn[:, c]) ** 2, f"R²_{axis}, t = 10", "t=10, k=1")
+                 engine.squared_modulus(rn[:, c]), f"R²_{axis}, t = 10", "t=10, k=1")
     book.add("Fig. 7 — normal field variation: MAHF against MHW", "fig7a_mahf_r2n.png", bunny,
              engine.squared_modulus(rn), "MAHF R²_N = R²_x + R²_y + R²_z", "t=10, k=1")
     w = solver.mhw(bunny.normals, t10)
@@ -200,13 +204,12 @@ def make_figures(folder: Path, log: Callable[[str], None] = print) -> Path:
              "scan's borders)", "t=10, k=1", range_of=inner)
 
     log("Fig. 9, 10: texture luminance, R²_L and the fusion")
-    lum = luminance(bunny.ms.current_mesh())
     book.add("Fig. 9 — luminance of the texture", "fig9a_luminance.png", bunny, lum,
              "texture luminance (Rec. 709)", "TextureDouble_A.png", label="Y", colormap="gray")
-    for centered in (False, True):
-        out = solver.responses({"lum": lum, "n": bunny.normals}, t10, 1, centered=centered)
-        r2l = engine.squared_modulus(out["lum", t10, 1])
-        r2n = engine.squared_modulus(out["n", t10, 1])
+    centred = solver.responses({"lum": lum, "n": bunny.normals}, t10, 1, centered=True)
+    for centered, responses in ((False, out), (True, centred)):
+        r2l = engine.squared_modulus(responses["lum", t10, 1])
+        r2n = engine.squared_modulus(responses["n", t10, 1])
         how, tag = ("centered: s_j - s_i", "_centered") if centered else ("the paper's filter", "")
         book.add("Fig. 9 — luminance of the texture", f"fig9b_r2_luminance{tag}.png", bunny,
                  r2l, f"R²_L, t = 10 ({how})", f"t=10, k=1, centered={centered}", label="R²_L")

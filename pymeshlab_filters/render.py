@@ -248,7 +248,7 @@ def _panel(figure, axes, vertices: NDArray, tris: NDArray | None, values: NDArra
         surface = TriMesh(Triangulation(drawn[:, 0], drawn[:, 1], drawn_tris[order]))
         surface.set_facecolor(drawn_colours)
         surface.set_antialiased(False)
-        axes.add_collection(surface)
+        axes.add_collection(surface, autolim=False)   # (the limits are set below)
     else:
         order = np.argsort(points[:, 2])
         # discs DISC_SPACINGS spacings wide; the axes span about 0.8 of the figure's width
