@@ -3,7 +3,9 @@
 A job that was running when the service stopped is queued again on start (at most
 ``max_attempts`` runs in all) or marked failed with the reason; its old worker, if it still
 runs, is stopped first (recognised by pid *and* start time). Inputs are deleted when a job
-ends; results stay until they expire.
+ends, once its ending is recorded (a replica that dies between the two leaves the job running
+in the store with its input, for another replica to run again); results stay until they
+expire.
 
 With several replicas on one PostgreSQL database, each dispatcher claims queued jobs for
 itself (:meth:`~service.store.JobStore.claim`) and renews their leases every
@@ -32,7 +34,7 @@ import time
 from typing import Any
 
 from .runner import JobHandle, JobRunner, Runner, outcome, process_start, stop_orphan
-from .store import ACTIVE, JobStore
+from .store import ACTIVE, FINISHED, JobStore
 from .worker import DISK_FULL_EXIT, read_progress
 
 log = logging.getLogger("mahf.service")
@@ -224,9 +226,8 @@ class Dispatcher:
                 else:
                     state, change = "failed", {"error": result.detail,
                                                "error_status": result.status}
-            # the input goes first: it frees the disk the change may need
-            shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
-            change["bytes"] = store.folder_size(job_id)
+            # the input is dropped once the ending is recorded (:meth:`_record`)
+            change["bytes"] = store.folder_size(job_id, without_input=True)
             self.unrecorded[job_id] = (("running",), state, {"finished": now, **change}, lease)
 
     def _disk_full(self, job_id: str, lease: str) -> None:
@@ -243,22 +244,34 @@ class Dispatcher:
             self.unrecorded[job_id] = (("running",), "queued", {
                 "stage": None, "progress": 0.0, "owner": None, "lease": None}, lease)
             return
-        shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
         self.unrecorded[job_id] = (("running",), "failed", {
-            "finished": time.time(), "error_status": 507, "bytes": store.folder_size(job_id),
+            "finished": time.time(), "error_status": 507,
+            "bytes": store.folder_size(job_id, without_input=True),
             "error": f"the service's disk was full while this job ran, {attempts} times; "
                      "send it again later"}, lease)
 
     def _record(self) -> None:
-        """Write the pending state changes; each one written gives back its job's slot."""
+        """Write the pending state changes; each one written gives back its job's slot, and
+        an ending written drops the job's input. The input stays until then: a replica that
+        dies before its ending is written leaves the job running, and the replica that takes
+        it over runs it again from its input. A run taken over meanwhile (its lease no longer
+        the job's) records nothing and leaves the input to the run that holds it."""
+        store = self.store
         for job_id, (from_states, state, values, lease) in list(self.unrecorded.items()):
             try:
-                self.store.transition(job_id, from_states, state, held_by=lease, **values)
+                recorded = store.transition(job_id, from_states, state, held_by=lease,
+                                            **values)
             except Exception as error:   # sqlite3.Error: full disk, a lock held too long
                 log.warning("job %s: its state could not be recorded (%s); retrying", job_id,
                             error)
+                if state in FINISHED and not store.db.shared:
+                    # alone (SQLite), no replica takes the job over: its input goes, to free
+                    # the disk the change may need
+                    shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
                 return
             del self.unrecorded[job_id]
+            if recorded and state in FINISHED:
+                shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
             self.jobs.release()
 
     def _start_queued(self) -> None:

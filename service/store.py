@@ -231,9 +231,11 @@ class JobStore:
             shutil.rmtree(self.folder(job_id), ignore_errors=True)
         return removed
 
-    def folder_size(self, job_id: str) -> int:
-        """Bytes under a job's folder now."""
-        return _tree_size(self.folder(job_id))
+    def folder_size(self, job_id: str, without_input: bool = False) -> int:
+        """Bytes under a job's folder now (``without_input``: what it will hold once its
+        input is dropped)."""
+        folder = self.folder(job_id)
+        return _tree_size(folder) - (_tree_size(folder / "input") if without_input else 0)
 
     def has_room(self) -> bool:
         """Whether the data disk has ``min_free_bytes`` free now (one statvfs call)."""

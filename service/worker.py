@@ -81,6 +81,10 @@ class TooLongError(ValueError):
     """The estimate is over a synchronous request's time limit (413: use /v1/jobs)."""
 
 
+class InputGoneError(Exception):
+    """A job's upload is no longer on the service's disk (410: send it again)."""
+
+
 def estimate_of(cost: Any, notes: list[str], faces: int) -> dict[str, Any]:
     """An :class:`~pymeshlab_filters.pipeline.Estimate` as the JSON ``/v1/estimate`` answers;
     ``faces``: the faces of the mesh as loaded and cleaned (a PLY's triangle strips are
@@ -195,6 +199,10 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
         progress = _Progress(database, job_id, work if progress_file else None)
         options = RunParams.model_validate(params)
         source = work / "input" / mesh
+        if not source.exists():
+            # (a run whose ending was not recorded, on a full disk, and was taken up again)
+            raise InputGoneError(f"this job's upload ({Path(mesh).name}) is no longer on the "
+                                 "service's disk: send it again")
 
         def check_support(cost: Estimate) -> None:
             if cost.support > max_support:
@@ -250,6 +258,8 @@ def compute(folder: str, mesh: str, params: dict, output_format: str, *, memory_
                             "'laguerre'"}
     except TooLongError as error:
         status = {"ok": False, "status": 413, "detail": str(error)}
+    except InputGoneError as error:
+        status = {"ok": False, "status": 410, "detail": str(error)}
     except (ValueError, FileNotFoundError) as error:
         status = {"ok": False, "status": 422, "detail": str(error)}
     except OSError as error:

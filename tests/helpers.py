@@ -40,6 +40,17 @@ def problem_of(response, status: int) -> str:
     return body["detail"]
 
 
+def wait_for(condition, timeout: float, what: str, every: float = 0.2):
+    """Poll ``condition()`` until it is truthy (returned), or fail naming ``what``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(every)
+    raise AssertionError(f"{what} within {timeout:g} s")
+
+
 def wait_done(client, job_id: str, timeout: float = 300) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

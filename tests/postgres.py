@@ -14,7 +14,6 @@ import pwd
 import shutil
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -97,12 +96,3 @@ class PostgresServer:
                       *args, "mahf")
 
 
-def wait_for(condition, timeout: float, what: str, every: float = 0.2):
-    """Poll ``condition()`` until it is truthy (returned), or fail naming ``what``."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(every)
-    raise AssertionError(f"{what} within {timeout:g} s")

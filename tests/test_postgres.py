@@ -5,6 +5,7 @@ SQLite and PostgreSQL."""
 from __future__ import annotations
 
 import io
+import json
 import os
 import signal
 import sqlite3
@@ -18,9 +19,9 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from helpers import free_port, problem_of, sphere_obj, start_service, stop_service
+from helpers import free_port, problem_of, sphere_obj, start_service, stop_service, wait_for
 from plyfile import PlyData
-from postgres import PostgresServer, wait_for
+from postgres import PostgresServer
 
 from service.config import Settings
 from service.database import SCHEMA_VERSION, StoreError, connect, migrate
@@ -348,6 +349,73 @@ def test_a_stale_job_is_taken_over_or_failed_with_the_reason(tmp_path, database)
         dead.db.execute("DELETE FROM jobs")
         dead.close()
         other.close()
+
+
+def test_an_ending_drops_the_input_only_once_recorded_under_its_run(tmp_path, database):
+    """A computation has ended; until its ending is recorded, the job is running in the store
+    and keeps its input: a replica that dies then leaves the job for another to run again
+    (before, the input went first, and the run taken over failed on a missing file). A run
+    taken over meanwhile records nothing and leaves the input to the run that holds it."""
+    import multiprocessing
+
+    from service.dispatcher import Dispatcher
+    from service.runner import Runner
+
+    settings = Settings(data_dir=tmp_path / "data", database_url=database, replica_id="a",
+                        lease_s=0.4, heartbeat_s=0.1)
+    jobs, runner = JobStore(settings), Runner(settings)
+    dispatcher = Dispatcher(jobs, runner)
+    ended = multiprocessing.get_context("spawn").Process(target=int)
+    ended.start()
+    ended.join()
+    for job_id in ("e" * 32, "f" * 32):
+        jobs.create(job_id, "m.obj", {}, "ply", 1)
+        run = jobs.claim()
+        folder = jobs.folder(job_id)
+        (folder / "input").mkdir(parents=True)
+        (folder / "input" / "m.obj").write_bytes(b"v 0 0 0\n" * 1000)
+        (folder / "result.ply").write_bytes(b"p" * 300)
+        (folder / "status.json").write_text('{"ok": true, "figures": {}, "result": '
+                                            '"result.ply"}')
+        assert runner.acquire()
+        dispatcher.running[job_id] = (ended, time.monotonic(), run["lease"])
+        dispatcher._reap()
+        # ended, not yet recorded: what a replica killed now leaves for another
+        assert (folder / "input" / "m.obj").is_file()
+        assert jobs.get(job_id)["state"] == "running"
+        if job_id == "f" * 32:
+            # its replica stalled past its lease: b gives the job back and runs it
+            time.sleep(0.5)
+            other = JobStore(Settings(data_dir=tmp_path / "data", database_url=database,
+                                      replica_id="b", lease_s=0.4, heartbeat_s=0.1))
+            Dispatcher(other, Runner(other.settings))._heartbeat()
+            assert other.claim()["id"] == job_id
+        dispatcher._record()
+        row = jobs.get(job_id)
+        if job_id == "e" * 32:
+            assert row["state"] == "done" and not (folder / "input").exists()
+            assert row["bytes"] == 300 + (folder / "status.json").stat().st_size
+        else:   # b's run: nothing recorded by a, the input kept for b
+            assert (row["state"], row["owner"], row["attempts"]) == ("running", "b", 2)
+            assert (folder / "input" / "m.obj").is_file()
+            other.close()
+    assert dispatcher.unrecorded == {}
+    jobs.db.execute("DELETE FROM jobs")
+    jobs.close()
+
+
+def test_a_run_whose_upload_is_gone_fails_with_410_naming_no_path(tmp_path):
+    """Alone on SQLite, a full disk drops a job's input before its ending can be recorded;
+    if the service then dies, the job is run again without it: it fails with 410 and a
+    reason that names the upload, not the service's folders."""
+    folder = tmp_path / "jobs" / "g"
+    folder.mkdir(parents=True)
+    code = ("import sys; from service.worker import compute; "
+            "compute(sys.argv[1], 'ball.obj', {}, 'ply', memory_mb=2048, max_support=10**6)")
+    subprocess.run([sys.executable, "-c", code, str(folder)], check=True, timeout=120)
+    status = json.loads((folder / "status.json").read_text())
+    assert status == {"ok": False, "status": 410, "detail": "this job's upload (ball.obj) is "
+                      "no longer on the service's disk: send it again"}
 
 
 def test_a_replica_that_cannot_renew_its_leases_stops_its_jobs(tmp_path, database):

@@ -15,8 +15,7 @@ import time
 import httpx
 import pytest
 from containers import ROOT, build_base, docker, engine
-from helpers import free_port, sphere_obj
-from postgres import wait_for
+from helpers import free_port, sphere_obj, wait_for
 
 pytestmark = pytest.mark.slow
 COMPOSE = ROOT / "docker" / "compose.yaml"

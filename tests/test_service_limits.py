@@ -31,6 +31,7 @@ from helpers import (
     start_service,
     stop_service,
     wait_done,
+    wait_for,
 )
 
 from service.app import create_app
@@ -390,7 +391,9 @@ def test_finished_jobs_keep_only_their_result_and_a_full_store_refuses_with_507(
         job = client.post("/v1/jobs", files=[("files", ("ball.obj", OBJ))]).json()
         assert wait_done(client, job["job_id"])["state"] == "done"
         folder = client.app.state.store.folder(job["job_id"])
-        assert not (folder / "input").exists() and (folder / "result.ply").is_file()
+        # the input goes once the ending is recorded, just after it is seen
+        wait_for(lambda: not (folder / "input").exists(), 5, "the finished job's input gone")
+        assert (folder / "result.ply").is_file()
         big = sphere_obj() * 2
         accepted = 0
         for _ in range(10):
