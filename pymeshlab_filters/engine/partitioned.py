@@ -26,13 +26,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import regions
 from .expm import chebyshev_degree
-from .parallel import TASKS_PER_THREAD, profiler_paused, release_freed_memory, worker_count
+from .parallel import profiler_paused, release_freed_memory, worker_count
 from .patches import EscapedError, spatial_clusters
 from .placement import HomeLostError, Homes
 from .spectral import CLUSTER_SIZES, DIFFUSION_ACCURACY, LOCAL_BOUND_RATIO, MAX_DIFFUSION_DEGREE
 
 # tasks in flight a partition: one running, one queued behind it on its home
 IN_FLIGHT = 2
+# a partition's clusters in about this many tasks a worker thread: the last task's seconds
+# are what a partition done early waits for the others (at 8, 16 s on the 1.34M scan); the
+# queued task hides the client's round trip
+TASKS_PER_THREAD = 32
 
 
 class PartitionedKernel(Protocol):

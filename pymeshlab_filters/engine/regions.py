@@ -323,20 +323,17 @@ class Frame:
     points: NDArray[np.float64]
     stacked: NDArray[np.float64]
     ids: NDArray[np.integer]
-    query: str
+    maps: tuple[NDArray[np.float64], ...]
 
     def frames(self, vertices: NDArray[np.integer]) -> tuple[NDArray, NDArray]:
         """``(e1, e2)`` ``(R, 3)`` at the partition's ``vertices``, row by row as the local
         run makes them (:func:`.frames.tangent_frames`), so the same numbers: read from the
         query's memory-mapped normals (and reference directions, where it has them), so
         that a partition holds no ``(V, 3)`` frames, only a block's."""
-        ids = self.ids[vertices]
-        read = [np.load(f"{self.query}/{name}.npy", mmap_mode="r")[ids]
-                for name in ("normals", "reference")
-                if Path(f"{self.query}/{name}.npy").exists()]
-        if not read:
+        if not self.maps:
             raise ValueError("this query has no normals: its frames cannot be made")
-        return tangent_frames(*read)
+        ids = self.ids[vertices]
+        return tangent_frames(*(mapped[ids] for mapped in self.maps))
 
 
 @functools.lru_cache(maxsize=4)
@@ -356,9 +353,12 @@ def forget_inputs() -> None:
 
 def frame(part: Part, query: str) -> Frame:
     """The query's inputs (written by the client in the folder ``query``) at this
-    partition's vertices, the signal read once per worker process."""
+    partition's vertices, the signal read once per worker process, the normals and
+    reference directions mapped once per task (not per cluster: 0.6 ms each time)."""
     region = part.nodes.region
-    return Frame(region.points, _inputs(query, region.path), region.ids, query)
+    maps = tuple(np.load(path, mmap_mode="r") for path in
+                 (Path(query) / "normals.npy", Path(query) / "reference.npy") if path.exists())
+    return Frame(region.points, _inputs(query, region.path), region.ids, maps)
 
 
 def paper_task(part: Part, query: str, items: list[tuple], orders: list[int]) -> list[tuple]:
