@@ -12,6 +12,7 @@ machines. Usage::
 
     python benchmarks/cluster.py                          # the 1.34M scan, t = 10 h², 2 and 4
     python benchmarks/cluster.py --mesh bunny.obj --variants paper --workers 2 4 8
+    python benchmarks/cluster.py --variants paper --workers 2 --repeat 3   # rounds side by side
 """
 
 from __future__ import annotations
@@ -100,6 +101,11 @@ def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
         solver.kernel.homes.submit(p, _region_vertices, solver.kernel.part(p))
         for p in range(solver.kernel.parts)]))
     return result
+
+
+def seconds(run: dict) -> float:
+    """A run's set-up plus filter seconds."""
+    return run["setup_s"] + run["filter_s"]
 
 
 def cpu_seconds(client: object) -> dict[str, float]:
@@ -201,6 +207,9 @@ def main() -> int:
                         choices=("paper", "laguerre", "mhw"))
     parser.add_argument("--workers", nargs="+", type=int, default=[2, 4])
     parser.add_argument("--memory-limit", default="4GiB")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="rounds of a local run and a run per worker count; the fastest "
+                             "of each is reported, and each round's ratio")
     parser.add_argument("--case", nargs=5, help=argparse.SUPPRESS)
     parser.add_argument("--prepare", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -223,23 +232,37 @@ def main() -> int:
         subprocess.run([sys.executable, __file__, "--prepare", args.mesh, mesh], check=True,
                        cwd=HERE)
         for variant in args.variants:
-            local = run_case("local", mesh, args.t, variant, f"{folder}/local.npy")
-            local_mb = max(local["client_mb"], local["children_mb"])
+            # rounds of one local run then one run per worker count, so that each cluster
+            # run has a local run beside it in time (this machine's speed drifts by 10-20%
+            # between minutes); each count is reported with the fastest of its runs and of
+            # the local runs, and the ratio of each round
+            locals_, remotes = [], {count: [] for count in args.workers}
+            differences = dict.fromkeys(args.workers, 0.0)
+            for _ in range(args.repeat):
+                locals_.append(run_case("local", mesh, args.t, variant, f"{folder}/local.npy"))
+                for count in args.workers:
+                    address, processes = start_cluster(Path(folder), count, args.memory_limit)
+                    try:
+                        remotes[count].append(run_case(address, mesh, args.t, variant,
+                                                       f"{folder}/remote.npy"))
+                    finally:
+                        for process in processes:
+                            process.kill()
+                            process.wait()
+                    a, b = np.load(f"{folder}/local.npy"), np.load(f"{folder}/remote.npy")
+                    differences[count] = max(differences[count],
+                                             float(np.abs(a - b).max() / np.abs(a).max()))
+            local = min(locals_, key=seconds)
+            local_mb = max(max(run["client_mb"], run["children_mb"]) for run in locals_)
             runs = {}
             for count in args.workers:
-                address, processes = start_cluster(Path(folder), count, args.memory_limit)
-                try:
-                    remote = run_case(address, mesh, args.t, variant, f"{folder}/remote.npy")
-                finally:
-                    for process in processes:
-                        process.kill()
-                        process.wait()
+                remote = min(remotes[count], key=seconds)
+                # the largest peaks of the runs
+                remote = {**remote, **{key: max(run[key] for run in remotes[count])
+                                       for key in ("client_mb", "worker_mb")}}
                 runs[count] = remote
-                a, b = np.load(f"{folder}/local.npy"), np.load(f"{folder}/remote.npy")
-                difference = float(np.abs(a - b).max() / np.abs(a).max())
-                local_s = local["setup_s"] + local["filter_s"]
-                remote_s = remote["setup_s"] + remote["filter_s"]
-                n = remote["vertices"]
+                local_s, remote_s = seconds(local), seconds(remote)
+                n, difference = remote["vertices"], differences[count]
                 print(f"{variant:<9}{n:>10,}{count:>8}{local_s:>9.1f}{remote_s:>10.1f}"
                       f"{remote_s / local_s:>7.2f}{remote['loopback_bytes'] / n:>9.0f}"
                       f"{remote['file_bytes'] / n:>9.0f}{remote['client_mb']:>10.0f}"
@@ -252,6 +275,14 @@ def main() -> int:
                       f"processor s (client + workers) {local['client_cpu_s']:.0f} + "
                       f"{local['workers_cpu_s']:.0f} / {remote['client_cpu_s']:.0f} + "
                       f"{remote['workers_cpu_s']:.0f}", flush=True)
+                if args.repeat > 1:
+                    rounds = [seconds(r) / seconds(lo)
+                              for lo, r in zip(locals_, remotes[count], strict=True)]
+                    print(f"    {args.repeat} rounds: local s "
+                          f"{', '.join(f'{seconds(lo):.1f}' for lo in locals_)}; cluster s "
+                          f"{', '.join(f'{seconds(r):.1f}' for r in remotes[count])}; ratio "
+                          f"each round {', '.join(f'{x:.2f}' for x in rounds)} (median "
+                          f"{sorted(rounds)[len(rounds) // 2]:.2f})", flush=True)
             if variant == "paper":
                 model(local, runs)
     return 0

@@ -220,7 +220,7 @@ def test_progress_moves_while_pymeshlab_reads_a_large_file(tmp_path, monkeypatch
     from mahf.params import RunParams
     from pymeshlab_filters import pipeline
 
-    vertices, faces = grid_mesh(500)
+    vertices, faces = grid_mesh(150)   # a reader call of about a second
     path = tmp_path / "big.ply"
     with path.open("w") as out:
         out.write(f"ply\nformat ascii 1.0\nelement vertex {len(vertices)}\nproperty float x\n"

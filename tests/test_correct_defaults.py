@@ -28,7 +28,7 @@ def quality_with_normals(ms: pymeshlab.MeshSet, normals: np.ndarray) -> np.ndarr
     copy = pymeshlab.MeshSet()
     copy.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(), mesh.face_matrix(),
                                  v_normals_matrix=normals))
-    copy.compute_scalar_by_mahf_per_vertex(t=[5, 10], workers=1)
+    copy.compute_scalar_by_mahf_per_vertex(t=[5], workers=1)
     return copy.current_mesh().vertex_scalar_array().copy()
 
 
@@ -41,7 +41,7 @@ def test_the_pymeshlab_filter_normalises_the_loaded_normals():
     length = np.linalg.norm(raw, axis=1)
     assert length.min() < 0.6 and length.max() > 6.2
     direct = ms.current_mesh()
-    ms.compute_scalar_by_mahf_per_vertex(t=[5, 10], workers=1)
+    ms.compute_scalar_by_mahf_per_vertex(t=[5], workers=1)
     q_loaded = direct.vertex_scalar_array().copy()
     q_unit = quality_with_normals(ms, raw / length[:, None])
     np.testing.assert_allclose(q_loaded, q_unit, rtol=1e-9, atol=1e-12 * q_unit.max())

@@ -4,6 +4,7 @@ browser's defences (issue 24, in its order)."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -340,13 +341,16 @@ def test_small_requests_never_wait_behind_large_checks(tmp_path):
     port = free_port()
     process = start_service(tmp_path / "data", port, workers="2")
     base = f"http://127.0.0.1:{port}"
+    threads: list[threading.Thread] = []
     try:
         big = zipped("m.obj", comment_obj(10_000_000))   # about 10 s of checking each
 
         def post_big() -> None:
-            httpx.post(f"{base}/v1/jobs", files=[("files", ("c.zip", big))], timeout=600)
+            # (cut off when the service is stopped: the check's length is not this test's)
+            with contextlib.suppress(httpx.HTTPError):
+                httpx.post(f"{base}/v1/jobs", files=[("files", ("c.zip", big))], timeout=600)
 
-        threads = [threading.Thread(target=post_big) for _ in range(2)]
+        threads += [threading.Thread(target=post_big) for _ in range(2)]
         for thread in threads:
             thread.start()
         time.sleep(3)   # both big checks are under way
@@ -357,11 +361,11 @@ def test_small_requests_never_wait_behind_large_checks(tmp_path):
         assert small.status_code == 200
         assert latency < 2, latency
         assert any(t.is_alive() for t in threads), "the big checks were still running"
-        for thread in threads:
-            thread.join()
     finally:
         process.terminate()
         process.wait(timeout=30)
+        for thread in threads:
+            thread.join()
 
 
 def test_a_killed_check_costs_one_503(client):
