@@ -21,6 +21,7 @@ import argparse
 import json
 import math
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -282,7 +283,7 @@ def main() -> int:
                           f"{', '.join(f'{seconds(lo):.1f}' for lo in locals_)}; cluster s "
                           f"{', '.join(f'{seconds(r):.1f}' for r in remotes[count])}; ratio "
                           f"each round {', '.join(f'{x:.2f}' for x in rounds)} (median "
-                          f"{sorted(rounds)[len(rounds) // 2]:.2f})", flush=True)
+                          f"{statistics.median(rounds):.2f})", flush=True)
             if variant == "paper":
                 model(local, runs)
     return 0

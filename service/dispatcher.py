@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import shutil
 import threading
 import time
 from typing import Any
@@ -267,11 +266,11 @@ class Dispatcher:
                 if state in FINISHED and not store.db.shared:
                     # alone (SQLite), no replica takes the job over: its input goes, to free
                     # the disk the change may need
-                    shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
+                    store.remove_input(job_id)
                 return
             del self.unrecorded[job_id]
             if recorded and state in FINISHED:
-                shutil.rmtree(store.folder(job_id) / "input", ignore_errors=True)
+                store.remove_input(job_id)
             self.jobs.release()
 
     def _start_queued(self) -> None:

@@ -260,11 +260,14 @@ class JobStore:
             return "full"
         return self.db.probe()
 
+    def remove_input(self, job_id: str) -> None:
+        """Delete a job's input files (its row is left as it is)."""
+        shutil.rmtree(self.folder(job_id) / "input", ignore_errors=True)
+
     def drop_input(self, job_id: str) -> None:
         """A finished job keeps its result only; its row's size follows."""
-        folder = self.folder(job_id)
-        shutil.rmtree(folder / "input", ignore_errors=True)
-        self.set_bytes(job_id, _tree_size(folder))
+        self.remove_input(job_id)
+        self.set_bytes(job_id, _tree_size(self.folder(job_id)))
 
     def expire(self, now: float | None = None) -> int:
         """Remove finished jobs older than the results' time to live."""

@@ -33,10 +33,11 @@ from .spectral import CLUSTER_SIZES, DIFFUSION_ACCURACY, LOCAL_BOUND_RATIO, MAX_
 
 # tasks in flight a partition: one running, one queued behind it on its home
 IN_FLIGHT = 2
-# a partition's clusters in about this many tasks a worker thread: the last task's seconds
-# are what a partition done early waits for the others (at 8, 16 s on the 1.34M scan); the
-# queued task hides the client's round trip
-TASKS_PER_THREAD = 32
+# a partition's clusters in about this many tasks a worker thread (the replicated path's
+# :data:`.parallel.TASKS_PER_THREAD` is 8): the last task's seconds are what a partition
+# done early waits for the others (at 8, about 32 s on the 1.34M scan: 254 s of paper_task
+# in 8 tasks); the queued task hides the client's round trip
+PAPER_TASKS_PER_THREAD = 32
 
 
 class PartitionedKernel(Protocol):
@@ -233,7 +234,8 @@ def run_clusters(kernel: PartitionedKernel, numbers: list[int], clusters: list[N
     ``(number, vertices, values, support)`` as tasks complete (``vertices`` None where it
     left). A partition whose home leaves is built again, its tasks submitted again."""
     homes = kernel.homes
-    per_task = max(1, len(numbers) // (TASKS_PER_THREAD * max(1, worker_count(kernel.workers))))
+    per_task = max(1, len(numbers) // (PAPER_TASKS_PER_THREAD
+                                       * max(1, worker_count(kernel.workers))))
     by_part: dict[int, list[int]] = {}
     for number in numbers:
         by_part.setdefault(int(owner[number]), []).append(number)
