@@ -97,6 +97,7 @@ def case(where: str, mesh: str, t_edge: float, variant: str, out: str) -> dict:
     result["file_bytes"] = sum(f.stat().st_size for f in Path(folder).rglob("part*.npz"))
     result["parts"] = solver.kernel.parts
     result["margins"] = [round(m / h, 1) for m in solver.kernel.margins]
+    result["taken"], result["extra"] = solver.kernel.taken, len(solver.kernel.extra)
     # counted where the partitions are (gathering them would bring them all to the client)
     result["region_vertices"] = max(client.gather([
         solver.kernel.homes.submit(p, _region_vertices, solver.kernel.part(p))
@@ -272,7 +273,9 @@ def main() -> int:
                       f"{remote['worker_mb'] / local_mb:>7.2f}{difference:>9.1e}", flush=True)
                 print(f"    set-up {local['setup_s']:.1f} / {remote['setup_s']:.1f} s, "
                       f"filter {local['filter_s']:.1f} / {remote['filter_s']:.1f} s, "
-                      f"{remote['parts']} partitions, margins (h) {remote['margins']}; "
+                      f"{remote['parts']} partitions, margins (h) {remote['margins']}, "
+                      f"clusters taken by another {remote['taken']}, partitions of their own "
+                      f"{remote['extra']}; "
                       f"processor s (client + workers) {local['client_cpu_s']:.0f} + "
                       f"{local['workers_cpu_s']:.0f} / {remote['client_cpu_s']:.0f} + "
                       f"{remote['workers_cpu_s']:.0f}", flush=True)

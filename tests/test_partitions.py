@@ -185,6 +185,20 @@ def test_a_patch_that_leaves_its_partition_is_done_on_one_of_its_own(dask_worker
     assert len(made) > threads and max(alive) == threads - 1, (len(made), alive)
 
 
+def test_a_partition_done_early_takes_clusters_it_holds_of_another(dask_workers, bunny):
+    client, _ = dask_workers
+    vertices, faces, normals, h = bunny
+    t = 3 * h * h
+    local = engine.MahfSolver(vertices, faces, normals, workers=2).response(normals, t)
+    # four partitions on three single-threaded workers: one worker is home to two, whose
+    # clusters go at half the pace; the others end first and take some of them
+    solver = engine.MahfSolver(vertices, faces, normals, workers=client, parts=4, t_max=t)
+    homes = solver.kernel.homes.home
+    assert len(set(homes.values())) == 3, homes
+    _close(solver.response(normals, t), local)
+    assert solver.kernel.taken > 0
+
+
 def test_bad_input_is_named(dask_workers, bunny):
     client, _ = dask_workers
     vertices, faces, normals, h = bunny

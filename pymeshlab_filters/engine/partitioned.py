@@ -29,15 +29,8 @@ from .expm import chebyshev_degree
 from .parallel import profiler_paused, release_freed_memory, worker_count
 from .patches import EscapedError, spatial_clusters
 from .placement import HomeLostError, Homes
+from .queues import run_clusters
 from .spectral import CLUSTER_SIZES, DIFFUSION_ACCURACY, LOCAL_BOUND_RATIO, MAX_DIFFUSION_DEGREE
-
-# tasks in flight a partition: one running, one queued behind it on its home
-IN_FLIGHT = 2
-# a partition's clusters in about this many tasks a worker thread (the replicated path's
-# :data:`.parallel.TASKS_PER_THREAD` is 8): the last task's seconds are what a partition
-# done early waits for the others (at 8, about 32 s on the 1.34M scan: 254 s of paper_task
-# in 8 tasks); the queued task hides the client's round trip
-PAPER_TASKS_PER_THREAD = 32
 
 
 class PartitionedKernel(Protocol):
@@ -65,6 +58,7 @@ class PartitionedKernel(Protocol):
     def next_version(self) -> int: ...
     def part(self, index: int) -> Any: ...
     def local_nodes(self, part: int, nodes: NDArray[np.int64]) -> NDArray[np.int64] | None: ...
+    def held_nodes(self, part: int) -> NDArray[np.bool_]: ...
     def extra_part(self, vertices: NDArray[np.int64], margin: float) -> int: ...
     def drop_parts(self, count: int) -> None: ...
     def rebuild(self, part: int, margin: float) -> None: ...
@@ -166,7 +160,7 @@ def paper(kernel: PartitionedKernel, stacked: NDArray, times: NDArray, orders: l
             for pending, owners in waves:
                 for number, vertices, values, count in run_clusters(
                         kernel, pending, clusters, owners, times, method, local, query,
-                        orders):
+                        orders, share=owners is owner):
                     if vertices is None:
                         escaped.append(number)
                         continue
@@ -224,66 +218,6 @@ def _groups(kernel: PartitionedKernel, clusters: list[NDArray], numbers: list[in
         order = group[np.argsort(centres[group, int(np.argmax(span))], kind="stable")]
         stack += [order[: len(order) // 2], order[len(order) // 2:]]
     return out
-
-
-def run_clusters(kernel: PartitionedKernel, numbers: list[int], clusters: list[NDArray],
-                 owner: NDArray | dict[int, int], times: NDArray, method: str, local: bool,
-                 query: str, orders: list[int]) -> Iterator[tuple]:
-    """The clusters ``numbers`` on their owners' partitions (:func:`.regions.paper_task`),
-    several to a task, :data:`IN_FLIGHT` tasks a partition at a time: each cluster's
-    ``(number, vertices, values, support)`` as tasks complete (``vertices`` None where it
-    left). A partition whose home leaves is built again, its tasks submitted again."""
-    homes = kernel.homes
-    per_task = max(1, len(numbers) // (PAPER_TASKS_PER_THREAD
-                                       * max(1, worker_count(kernel.workers))))
-    by_part: dict[int, list[int]] = {}
-    for number in numbers:
-        by_part.setdefault(int(owner[number]), []).append(number)
-    queues = {part: [chunk[start:start + per_task] for start in range(0, len(chunk), per_task)]
-              for part, chunk in by_part.items()}
-    running: dict[Any, tuple[int, list[int]]] = {}   # future: (partition, its clusters)
-    missing: list[tuple] = []
-
-    def submit(part: int, batch: list[int]) -> None:
-        items = []
-        for number in batch:
-            rows = kernel.local_nodes(part, clusters[number])
-            if rows is None:
-                missing.append((number, None, None, None))
-            else:
-                items.append((number, rows, times, method, local))
-        running[homes.submit(part, regions.paper_task, kernel.part(part), query, items,
-                             orders)] = (part, batch)
-
-    for part, queue in queues.items():
-        for batch in queue[:IN_FLIGHT]:
-            submit(part, batch)
-        del queue[:IN_FLIGHT]
-    try:
-        while running or missing:
-            yield from missing
-            missing.clear()
-            if not running:
-                break
-            try:
-                for future in homes.first({f: part for f, (part, _) in running.items()}):
-                    part, _ = running[future]
-                    out = homes.result(future, part)
-                    del running[future]
-                    future.release()
-                    if queues[part]:
-                        submit(part, queues[part].pop(0))
-                    yield from out
-            except HomeLostError as lost:
-                kernel.recover(lost.parts)
-                for future, (part, batch) in list(running.items()):
-                    if part in lost.parts:
-                        del running[future]
-                        future.cancel()
-                        submit(part, batch)
-    finally:
-        for future in running:
-            future.cancel()
 
 
 def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArray,

@@ -18,8 +18,8 @@ answers for (each answers for one), so that it is the local run's to the bit:
 - the clusters of nodes the patches are computed for, cut on the nodes' centroids as
   locally, and whether patches take their own bound, from the same sample.
 
-A partition's tasks run on its home worker (:mod:`.placement`). The queries are
-:mod:`.partitioned`'s. A worker lost: its partitions are built again on the workers left.
+A partition's tasks run on its home worker (:mod:`.placement`); the queries are
+:mod:`.partitioned`'s; a worker lost, its partitions are built again on the workers left.
 """
 
 from __future__ import annotations
@@ -54,14 +54,10 @@ from .placement import HomeLostError, Homes
 from .spectral import DIFFUSION_ACCURACY, HALO_GROWTH
 
 # a partition's margin grows by this much where work leaves it, at most MAX_GROWTHS times
-GROWTH = 1.5
-MAX_GROWTHS = 6
-# faces measured at a time on the client
-BLOCK = 1 << 18
-# the folder every worker sees, where none is given
-DIRECTORY_VARIABLE = "MAHF_PARTITIONS_DIR"
-# meshes below this size are not partitioned (one machine holds them easily)
-MIN_VERTICES = 2000
+GROWTH, MAX_GROWTHS = 1.5, 6
+BLOCK = 1 << 18   # faces measured at a time on the client
+DIRECTORY_VARIABLE = "MAHF_PARTITIONS_DIR"   # the folder every worker sees, where none is given
+MIN_VERTICES = 2000   # meshes below this are not partitioned (one machine holds them easily)
 ACCURACY = DEFAULT_TOL
 
 
@@ -102,6 +98,7 @@ class PartitionedKernel:
         query's clusters)
     label : (N,) int, each vertex's node
     parts : int; margins : list of float, each partition's
+    taken : int, the last paper query's clusters done on a partition not their owner's
     """
 
     def __init__(self, vertices: ArrayLike, faces: ArrayLike, *, client: Any,
@@ -155,14 +152,12 @@ class PartitionedKernel:
         self.directory = Path(tempfile.mkdtemp(prefix="mahf-partitions-", dir=directory))
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.directory, True)
         np.save(self.directory / "points.npy", points)
-        # the box the diffusions' coordinates are scaled to: its centre and max |p - centre|
-        # (from the extremes: the same number, no (N, 3) temporaries)
+        # the diffusions' box: centre, max |p - centre| (from the extremes: no (N, 3) arrays)
         centre = points.mean(axis=0)
         self.box = (centre, float(max(np.abs(points.max(axis=0) - centre).max(),
                                       np.abs(points.min(axis=0) - centre).max())) or 1.0)
         del points
-        self._version = 0
-        self.length_scale = 1.0
+        self._version, self.length_scale, self.taken = 0, 1.0, 0
         self.growth, self.max_growths = GROWTH, MAX_GROWTHS
         self.extra: list[int] = []   # the cores of the extra partitions made, in vertices
         self._built: list[tuple[NDArray[np.int64], float]] = []   # each partition's core, margin
@@ -295,6 +290,12 @@ class PartitionedKernel:
         order, ordered = self._maps[part]
         at = nodeset.find(ordered, nodes.astype(ordered.dtype))
         return order[at] if (ordered[at] == nodes).all() else None
+
+    def held_nodes(self, part: int) -> NDArray[np.bool_]:
+        """Whether partition ``part`` holds each of the whole mesh's nodes ``(K,)``."""
+        held, ordered = np.zeros(len(self.keys), bool), self._maps[part][1]
+        held[ordered[ordered >= 0]] = True
+        return held
 
     def _lanczos(self, nodes: list[Any], figures: list[dict[str, Any]]) -> float:
         """The bound of the whole mesh's ``S`` (:func:`.expm.largest_eigenvalue`: the same
