@@ -367,7 +367,14 @@ def paper_task(part: Part, query: str, items: list[tuple], orders: list[int]) ->
     R, C) complex, support (T,))``, or ``(number, None, None, None)`` where its patch
     leaves the partition."""
     single_threaded()
+    if not items:
+        return []
     inputs = frame(part, query)
+    # the frames of every row the clusters may have, made at once (row by row: the same
+    # numbers as a block's own; a call costs 0.1-0.2 ms, as many as the frames of 64 rows)
+    nodes = np.unique(np.concatenate([item[1] for item in items]))
+    rows_at = np.unique(part.kernel.aggregation.members(nodes)[0])
+    e1, e2 = inputs.frames(rows_at)
     out = []
     for number, rows, times, method, local in items:
         try:
@@ -376,9 +383,10 @@ def paper_task(part: Part, query: str, items: list[tuple], orders: list[int]) ->
         except EscapedError:
             out.append((number, None, None, None))
             continue
+        at = np.searchsorted(rows_at, block.rows)
         vertices, values, count = harmonic_sums(inputs.points, None, None, block,
                                                 inputs.stacked, orders,
-                                                frames=inputs.frames(block.rows))
+                                                frames=(e1[at], e2[at]))
         out.append((number, part.nodes.region.ids[vertices], values, count))
     return out
 
