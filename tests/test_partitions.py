@@ -178,7 +178,9 @@ def test_a_patch_that_leaves_its_partition_is_done_on_one_of_its_own(dask_worker
 
     kernel.extra_part = counted
     _close(solver.response(normals, t), local)
-    assert made and min(made) == pytest.approx(thin * kernel.growth)
+    # grown once, plus the cluster's spread (the patch's ball is its spread beyond the halo)
+    assert made and thin * kernel.growth < min(made) < thin * kernel.growth + 8 * h, \
+        (made, thin * kernel.growth, h)
     assert len(kernel.margins) == kernel.parts   # the extra partitions are released
     # built a wave at a time, a partition a worker thread, each wave dropped before the next
     threads = sum(client.nthreads().values())

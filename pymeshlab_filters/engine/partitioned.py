@@ -193,11 +193,21 @@ def _extra_waves(kernel: PartitionedKernel, clusters: list[NDArray], escaped: li
     for start in range(0, len(groups), size):
         owners: dict[int, int] = {}
         for group in groups[start:start + size]:
-            vertices = np.flatnonzero(np.isin(kernel.label, np.concatenate(
-                [clusters[number] for number in group])))
-            index = kernel.extra_part(vertices, margin)
+            nodes = [clusters[number] for number in group]
+            vertices = np.flatnonzero(np.isin(kernel.label, np.concatenate(nodes)))
+            # a patch's ball is its cluster's spread beyond the halo: a cluster of nodes
+            # scattered over a sparse part of a scan can span more than any margin grown
+            index = kernel.extra_part(vertices, margin + _spread(kernel, nodes))
             owners.update(dict.fromkeys(group, index))
         yield list(owners), owners
+
+
+def _spread(kernel: PartitionedKernel, nodes: list[NDArray]) -> float:
+    """The largest distance of a cluster's node centroids from their mean, over ``nodes``
+    (the clusters' nodes), as :func:`.patches.make_patch` measures a patch's ball."""
+    centroids = kernel.centroids
+    return max(float(np.sqrt(((centroids[cluster] - centroids[cluster].mean(axis=0)) ** 2)
+                             .sum(axis=1).max())) for cluster in nodes)
 
 
 def _groups(kernel: PartitionedKernel, clusters: list[NDArray], numbers: list[int],
@@ -254,7 +264,8 @@ def bounds_pay(kernel: PartitionedKernel, clusters: list[NDArray], owner: NDArra
             margin *= kernel.growth
             for at in left:
                 vertices = np.flatnonzero(np.isin(kernel.label, clusters[sample[at]]))
-                parts[at] = kernel.extra_part(vertices, margin)
+                parts[at] = kernel.extra_part(vertices,
+                                              margin + _spread(kernel, [clusters[sample[at]]]))
         raise RuntimeError("a sampled patch leaves every partition tried")
     finally:
         kernel.drop_parts(extra)
