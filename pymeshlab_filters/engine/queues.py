@@ -141,15 +141,17 @@ def _holders(kernel: Any, clusters: list[NDArray],
              by_part: dict[int, list[int]]) -> dict[int, tuple[int, ...]]:
     """For each cluster another partition holds whole, the partitions holding it other than
     its owner (sorted): the clusters that could be done elsewhere, by where."""
+    # each partition's clusters' nodes end to end, and where each cluster starts (once)
+    flat = {own: (np.concatenate([clusters[n] for n in numbers]),
+                  np.cumsum([0] + [len(clusters[n]) for n in numbers[:-1]]))
+            for own, numbers in by_part.items() if numbers}
     out: dict[int, list[int]] = {}
     for part in range(kernel.parts):
         held = kernel.held_nodes(part)
-        for own, numbers in by_part.items():
-            if own == part or not numbers:
+        for own, (nodes, starts) in flat.items():
+            if own == part:
                 continue
-            nodes = np.concatenate([clusters[n] for n in numbers])
-            starts = np.cumsum([0] + [len(clusters[n]) for n in numbers[:-1]])
             whole = np.logical_and.reduceat(held[nodes], starts)
-            for n in np.asarray(numbers)[whole]:
+            for n in np.asarray(by_part[own])[whole]:
                 out.setdefault(int(n), []).append(part)
     return {n: tuple(parts) for n, parts in out.items()}
