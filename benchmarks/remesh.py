@@ -7,10 +7,16 @@ merged), the remesh's carried to the
 input's vertices by libigl's closest points and barycentric coordinates, and compared:
 relative L2 and correlation, beside the time. Each setting is run on the input, so that the
 step which costs accuracy shows: the default, the stiff-edge merging off, the Laplacian forced
-to cotan or to robust. Usage::
+to cotan or to robust.
+
+The reference has a discretization of its own: a remesh at the mean edge is as coarse as the
+input. So each input is also compared with a remesh at half its mean edge (``--fine``, the
+same absolute ``t``), and the row "remesh" gives the distance between the two references.
+Usage::
 
     python benchmarks/remesh.py                 # every case, the default and the variants
     python benchmarks/remesh.py --cases airplane --settings default
+    python benchmarks/remesh.py --fine 0        # against the remesh at the mean edge only
 
 The inputs are pymeshlab's bundled meshes (public meshes nobody here made: the airplane, a
 CAD-like model of 7k vertices, the cow, the bone, the textured bunny) and poor meshes
@@ -108,8 +114,8 @@ def prepared(ms):
     return mesh_arrays(ms.current_mesh())
 
 
-def remeshed(ms):
-    """The input remeshed isotropically at its own mean edge length."""
+def remeshed(ms, scale: float = 1.0):
+    """The input remeshed isotropically at ``scale`` times its own mean edge length."""
     import pymeshlab
 
     from pymeshlab_filters import engine
@@ -118,7 +124,8 @@ def remeshed(ms):
     h = engine.mean_edge_length(mesh.vertex_matrix(), mesh.face_matrix())
     out = pymeshlab.MeshSet()
     out.add_mesh(pymeshlab.Mesh(mesh.vertex_matrix(), mesh.face_matrix()))
-    out.meshing_isotropic_explicit_remeshing(iterations=6, targetlen=pymeshlab.PureValue(h))
+    out.meshing_isotropic_explicit_remeshing(iterations=6,
+                                             targetlen=pymeshlab.PureValue(scale * h))
     return out
 
 
@@ -149,26 +156,37 @@ def r2(vertices, faces, normals, t, variant="paper", **options):
     return engine.squared_modulus(out), time.perf_counter() - started
 
 
-def measure(name: str, settings: list[str], variants: list[str]) -> list[dict]:
+def measure(name: str, settings: list[str], variants: list[str],
+            fine: float | None = None) -> list[dict]:
+    """Rows of the table for one input; with ``fine``, also against a remesh at ``fine``
+    times the input's mean edge (the same absolute ``t``), and that remesh's own distance
+    from the remesh at the mean edge (``setting`` "remesh": how far the reference itself is
+    from a finer one)."""
     from pymeshlab_filters import engine
 
     ms = CASES[name]()
     good = remeshed(ms)
     vertices, faces, normals = prepared(ms)
     good_v, good_f, good_n = prepared(good)
+    finer = prepared(remeshed(ms, fine)) if fine else None
     h = engine.mean_edge_length(good_v, good_f)
     t = 10 * h * h
     rows = []
     for variant in variants:
         # the remesh's own R², nothing merged (the reference does not move with the merging)
-        reference = carried(r2(good_v, good_f, good_n, t, variant, stiffness_limit=math.inf)[0],
-                            good_v, good_f, vertices)
+        references = [carried(r2(good_v, good_f, good_n, t, variant,
+                                 stiffness_limit=math.inf)[0], good_v, good_f, vertices)]
+        if finer is not None:
+            references.append(carried(r2(*finer, t, variant, stiffness_limit=math.inf)[0],
+                                      finer[0], finer[1], vertices))
+            rows.append({"case": name, "vertices": len(vertices), "variant": variant,
+                         "setting": "remesh", "seconds": math.nan,
+                         "against": [agreement(references[0], references[1])]})
         for setting in settings:
             values, seconds = r2(vertices, faces, normals, t, variant, **SETTINGS[setting])
-            error, correlation = agreement(values, reference)
             rows.append({"case": name, "vertices": len(vertices), "variant": variant,
-                         "setting": setting, "error": error, "correlation": correlation,
-                         "seconds": seconds})
+                         "setting": setting, "seconds": seconds,
+                         "against": [agreement(values, r) for r in references]})
     return rows
 
 
@@ -178,14 +196,23 @@ def main() -> None:
     parser.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS))
     parser.add_argument("--variants", nargs="*", default=["paper", "laguerre"],
                         choices=["paper", "laguerre"])
+    parser.add_argument("--fine", type=float, default=0.5,
+                        help="also against a remesh at this fraction of the mean edge (0: not)")
     args = parser.parse_args()
-    print("| input | vertices | variant | setting | relative L2 | correlation | filter s |")
-    print("|---|---:|---|---|---:|---:|---:|")
+    fine = args.fine or None
+    columns = "relative L2 | correlation" + (
+        f" | relative L2, remesh at {fine} h | correlation" if fine else "")
+    print(f"| input | vertices | variant | setting | {columns} | filter s |")
+    print("|---|---:|---|---|" + "---:|" * (5 if fine else 3))
     for name in args.cases:
-        for row in measure(name, args.settings, args.variants):
+        for row in measure(name, args.settings, args.variants, fine):
+            # the "remesh" row: the remesh at the mean edge against the finer one
+            scores = [f"{error:.3f} | {correlation:.4f}" for error, correlation in row["against"]]
+            if row["setting"] == "remesh":
+                scores = ["– | –", scores[0]]
+            seconds = "–" if math.isnan(row["seconds"]) else f"{row['seconds']:.2f}"
             print(f"| {row['case']} | {row['vertices']} | {row['variant']} | {row['setting']} "
-                  f"| {row['error']:.3f} | {row['correlation']:.4f} | {row['seconds']:.2f} |",
-                  flush=True)
+                  f"| {' | '.join(scores)} | {seconds} |", flush=True)
 
 
 if __name__ == "__main__":
