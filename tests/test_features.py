@@ -588,3 +588,25 @@ def test_thin_parts_have_no_labels_off_their_edges(shape):
     assert not (label & (gap > 3 * spacing)).any()
     precision, recall = precision_recall(label, truth)
     assert precision > 0.9 and recall > (0.9 if shape == "plate" else 0.7), (precision, recall)
+
+
+def test_a_plate_thinner_than_three_spacings_has_its_rims_located():
+    """The generated thin plate (0.06 thick: 2.3 spacings at 10,000 points): the 20 nearest
+    points of a rim point hold the plate's other face too, so two planes fit them badly and
+    the rims were missed (MCC 0.149 from the positions, precision 0.46, recall 0.064); the
+    14 nearest hold two, and the second fit finds more of the rims (0.389, 0.75, 0.23 when
+    written). What it labels off the rims is as before: 23 points over 3 spacings from an
+    edge, both ways (the speckle of a plate's faces)."""
+    from scipy.spatial import cKDTree
+
+    from pymeshlab_filters.samples import cad_part, labelled_cloud
+
+    points, truth = labelled_cloud(*cad_part("thin plate"), 10000, seed=1)
+    label, _ = positions_only(points)
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+    assert 2.0 < 0.06 / spacing < 2.6, 0.06 / spacing
+    precision, recall = precision_recall(label, truth)
+    assert mcc(label, truth) > 0.3 and precision > 0.7 and recall > 0.2, \
+        (mcc(label, truth), precision, recall)
+    gap = cKDTree(points[truth]).query(points)[0]
+    assert (label & (gap > 3 * spacing)).sum() <= 23

@@ -48,6 +48,12 @@ rows move within the kernel's accuracy: the textured bunny's paper case by at mo
 an attribute's peak (the direction; R² 2.2e-6), the cloud's by 1.1e-5 (R² 8.4e-7), the
 sphere's R² by 5.2e-7; the labels and the other three cases kept their numbers.
 
+And once more (issue 28): a point whose 20 nearest neighbours do not fit two planes is
+tried again on its 14 nearest (:func:`pymeshlab_filters.engine.location.locate_creases`;
+faces narrower than 3 spacings). Only the cloud's labels moved: ``mahf_feature``, its copy
+``feature`` and its ``lines`` (565 labels became 774, none dropped; the added ones a median
+1.1 spacings from a label of before); every other number of every case is as it was.
+
 The goldens are the numbers of an x86-64-v3 machine (AVX2). numpy and OpenBLAS pick other
 kernels where the processor has AVX-512, which sum in other orders: on an AVX-512 Xeon the
 sphere's responses moved by 4.2e-5 of their peak (numpy's kernels: the spectral bound's
