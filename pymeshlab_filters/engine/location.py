@@ -43,10 +43,11 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     face too, three planes that two fit badly; the 14 nearest hold two. That second fit also
     asks each plane's points' normals to lie within 45° of the plane's on average
     (:data:`ALIGNED`), which keeps out a split of one face plus a few points of the other
-    across a thin wedge. On the generated parts and the PCEDNet default set it lifted every
-    median and mean MCC (clean and with noise), and a plate 2.3 spacings thick from 0.149 to
-    0.389 (fitted on those sets: 12 or 16 neighbours, or no alignment test, gave less on one
-    set or another).
+    across a thin wedge. On the generated parts and the PCEDNet default set it lifted both
+    sets' median MCC when clean; with noise, over draws of the noise, it is up on average (one
+    draw's median fell by 0.009, within the draws' spread of 0.012), and a plate 2.3 spacings
+    thick went from 0.149 to 0.389 (fitted on those sets: 12 or 16 neighbours, or no
+    alignment test, gave less on one set or another).
 
     Parameters
     ----------
