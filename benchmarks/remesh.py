@@ -180,8 +180,8 @@ def measure(name: str, settings: list[str], variants: list[str],
             references.append(carried(r2(*finer, t, variant, stiffness_limit=math.inf)[0],
                                       finer[0], finer[1], vertices))
             rows.append({"case": name, "vertices": len(vertices), "variant": variant,
-                         "setting": "remesh", "seconds": math.nan,
-                         "against": [agreement(references[0], references[1])]})
+                         "setting": "remesh", "seconds": None,
+                         "against": [None, agreement(references[0], references[1])]})
         for setting in settings:
             values, seconds = r2(vertices, faces, normals, t, variant, **SETTINGS[setting])
             rows.append({"case": name, "vertices": len(vertices), "variant": variant,
@@ -206,11 +206,11 @@ def main() -> None:
     print("|---|---:|---|---|" + "---:|" * (5 if fine else 3))
     for name in args.cases:
         for row in measure(name, args.settings, args.variants, fine):
-            # the "remesh" row: the remesh at the mean edge against the finer one
-            scores = [f"{error:.3f} | {correlation:.4f}" for error, correlation in row["against"]]
-            if row["setting"] == "remesh":
-                scores = ["– | –", scores[0]]
-            seconds = "–" if math.isnan(row["seconds"]) else f"{row['seconds']:.2f}"
+            # the "remesh" row (the remesh at the mean edge against the finer one) has no
+            # first pair and no time
+            scores = ["– | –" if pair is None else f"{pair[0]:.3f} | {pair[1]:.4f}"
+                      for pair in row["against"]]
+            seconds = "–" if row["seconds"] is None else f"{row['seconds']:.2f}"
             print(f"| {row['case']} | {row['vertices']} | {row['variant']} | {row['setting']} "
                   f"| {' | '.join(scores)} | {seconds} |", flush=True)
 

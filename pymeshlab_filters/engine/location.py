@@ -42,12 +42,14 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     narrower than 3 spacings (a thin plate's rim, a rib's top) the 20 nearest hold the next
     face too, three planes that two fit badly; the 14 nearest hold two. That second fit also
     asks each plane's points' normals to lie within 45° of the plane's on average
-    (:data:`ALIGNED`), which keeps out a split of one face plus a few points of the other
-    across a thin wedge. On the generated parts and the PCEDNet default set it lifted both
-    sets' median MCC when clean; with noise, over draws of the noise, it is up on average (one
-    draw's median fell by 0.009, within the draws' spread of 0.012), and a plate 2.3 spacings
-    thick went from 0.149 to 0.389 (fitted on those sets: 12 or 16 neighbours, or no
-    alignment test, gave less on one set or another).
+    (:data:`ALIGNED`): near a 19° blade's edge, where it is about 2 spacings thick and the
+    14 nearest of a face's point hold 3 of the other face's, the second fit alone labelled
+    such points 5–6 spacings from the edge, and with this test none. On the generated parts
+    and the PCEDNet default set it lifted both sets' median MCC when clean; with noise, over
+    draws of the noise, it is up on average (one draw's median fell by 0.009, within the
+    draws' spread of 0.012), and a plate 2.3 spacings thick went from 0.149 to 0.389 (fitted
+    on those sets: 12 or 16 neighbours, or no alignment test, gave less on one set or
+    another).
 
     Parameters
     ----------
@@ -69,13 +71,12 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     candidates = np.asarray(candidates, dtype=np.int64)
     directions = np.asarray(directions, dtype=np.float64)
     normals = None if normals is None else np.asarray(normals, dtype=np.float64)
-    found = np.zeros(len(candidates), bool)
-    if min(neighbours, len(points)) < 4 or not candidates.size:
-        return found
+    k = min(neighbours, len(points))
+    if k < 4 or not candidates.size:
+        return np.zeros(len(candidates), bool)
     tree = cKDTree(points)
-    found = _located(points, tree, candidates, directions, spacing, normals, min_angle,
-                     min(neighbours, len(points)))
-    if 4 <= narrow < min(neighbours, len(points)):
+    found = _located(points, tree, candidates, directions, spacing, normals, min_angle, k)
+    if 4 <= narrow < k:
         failed = np.flatnonzero(~found)
         found[failed] = _located(points, tree, candidates[failed], directions[failed],
                                  spacing, normals, min_angle, narrow, ALIGNED)
