@@ -132,8 +132,8 @@ def strip_torus(around: int = 24, along: int = 320) -> tuple[NDArray, NDArray]:
 # -- labelled CAD parts: boolean solids sampled as point clouds (sharp-feature benchmarks) ----
 
 CAD_PARTS = ("bored block", "chamfered block", "rounded block", "ribbed plate", "thin plate",
-             "stepped shaft")
-SHARP_ANGLE = 20.0   # degrees: a part's edge this sharp or sharper is a sharp feature
+             "stepped shaft", "ridged block", "flatted shaft")
+SHARP_ANGLE = 15.0   # degrees: a part's edge this sharp or sharper is a sharp feature
 TRUTH_ROW = 0.75     # the truth: points within this many spacings of a sharp edge
 
 
@@ -147,7 +147,11 @@ def cad_part(name: str) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
       0.3, which are not sharp) with a bore through it (whose rims are);
     - ``"ribbed plate"``: a 4 x 3 x 0.2 plate with three ribs 0.12 thick and 0.6 tall;
     - ``"thin plate"``: a 3 x 2 plate 0.06 thick, with a slot through it;
-    - ``"stepped shaft"``: three coaxial cylinders of radii 1, 0.6 and 0.3.
+    - ``"stepped shaft"``: three coaxial cylinders of radii 1, 0.6 and 0.3;
+    - ``"ridged block"``: a 3 x 2 x 1 block whose top is a shallow roof, two faces meeting at
+      a 16° ridge;
+    - ``"flatted shaft"``: a shaft of radius 1 with two flats along it, whose edges turn by
+      18° and 24° (the flats cut at 17° and 24° from the axis' plane, between facets).
 
     Round surfaces have 128 segments a turn (2.8° between facets), fillets 64 (5.6°).
     """
@@ -177,6 +181,16 @@ def cad_part(name: str) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         solid = cylinder(1.0, 1.0, quality=128) \
             + cylinder(1.5, 0.6, quality=128).translate((0, 0, 1.0)) \
             + cylinder(1.0, 0.3, quality=128).translate((0, 0, 2.5))
+    elif name == "ridged block":
+        solid = box((3, 2, 1.2), center=True)
+        pitch = np.radians(8.0)
+        for side in (1.0, -1.0):   # keep what lies under a plane through (0, 0, 0.4)
+            solid = solid.trim_by_plane((0.0, -side * np.sin(pitch), -np.cos(pitch)),
+                                        -0.4 * np.cos(pitch))
+    elif name == "flatted shaft":
+        solid = cylinder(3.0, 1.0, quality=128, center=True)
+        for angle, side in ((17.0, 1.0), (24.0, -1.0)):
+            solid = solid.trim_by_plane((-side, 0.0, 0.0), -np.cos(np.radians(angle)))
     else:
         raise ValueError(f"no CAD part {name!r}; choose from {', '.join(CAD_PARTS)}")
     mesh = solid.to_mesh()

@@ -610,3 +610,74 @@ def test_a_plate_thinner_than_three_spacings_has_its_rims_located():
         (mcc(label, truth), precision, recall)
     gap = cKDTree(points[truth]).query(points)[0]
     assert (label & (gap > 3 * spacing)).sum() <= 23
+
+
+def shallow_scores(part: str, noise: float = 0.0) -> dict[str, tuple]:
+    """A generated part from its positions (normals estimated, the response at the
+    detector's default ``t = h²``), labelled with the defaults and with ``min_angle=20``: per
+    setting, the labels, the truth, the truth along its edges under 20°, and the points over
+    3 spacings from the truth."""
+    from scipy.spatial import cKDTree
+
+    from pymeshlab_filters import engine
+    from pymeshlab_filters.engine.features import dihedral_angles
+    from pymeshlab_filters.samples import cad_part, labelled_cloud
+
+    vertices, faces = cad_part(part)
+    points, truth = labelled_cloud(vertices, faces, 10000, seed=1, noise=noise)
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+    edges, _, angle = dihedral_angles(vertices, faces)
+    shallow_edges = vertices[edges[(angle >= 15) & (angle < 20)]]
+    if len(shallow_edges):
+        along = np.concatenate([a + np.linspace(0, 1, 400)[:, None] * (b - a)
+                                for a, b in shallow_edges])
+        shallow = truth & (cKDTree(along).query(points)[0] <= 0.8 * spacing)
+    else:
+        shallow = np.zeros(len(points), bool)
+    far = cKDTree(points[truth]).query(points)[0] > 3 * spacing
+    normals = engine.estimate_normals(points)
+    solver = engine.MahfSolver(points, None, normals)
+    t = engine.mean_edge_length(points, None) ** 2
+    r = solver.responses({"n": normals}, [t], 1, centered=True)["n", t, 1]
+    r2, direction = engine.squared_modulus(r), engine.direction(r, solver.e1, solver.e2, 1)
+    return {setting: (sharp_features(points, r2, direction, normals=normals, **keywords).label,
+                      truth, shallow, far)
+            for setting, keywords in (("default", {}), ("20°", {"min_angle": 20.0}))}
+
+
+def test_a_shallow_crease_is_labelled_where_its_kink_stands_out_of_the_noise():
+    """Creases of 16–18° (a roof's ridge, the 18° edge of a flat on a round shaft), from the
+    positions, clean: with ``min_angle=20`` 3 of the ridge's 74 true points and 83 of the
+    flat's 142 are labelled (when written); with the defaults (12°, and the kink test under
+    20°) 67 and 130, at the same precision (0.946 and 0.886, against 0.949 and 0.886). The
+    lines where the rounded block's fillets meet its faces (two planes at 13–18°, where a
+    quadric fits worse than they do) stay unlabelled: no label over 3 spacings from an edge,
+    as with 20° (a plain floor of 12°, without the kink test, gave 94)."""
+    for part, before, after in (("ridged block", 10, 60), ("flatted shaft", 100, 120)):
+        scores = shallow_scores(part)
+        for setting, most in (("20°", before), ("default", None)):
+            label, truth, shallow, far = scores[setting]
+            found = int((label & shallow).sum())
+            if most is not None:
+                assert found <= most, (part, setting, found, shallow.sum())
+            else:
+                assert found >= after, (part, setting, found, shallow.sum())
+            assert (label & far).sum() <= 3, (part, setting, (label & far).sum())
+        precision = [precision_recall(scores[s][0], scores[s][1])[0] for s in ("20°", "default")]
+        assert precision[1] > precision[0] - 0.01, (part, precision)
+    label, truth, _, far = shallow_scores("rounded block")["default"]
+    assert (label & far).sum() == 0 and precision_recall(label, truth)[0] > 0.9
+
+
+def test_with_noise_a_shallow_crease_is_not_told_from_a_fillet():
+    """Noise of 10% of the spacing: the kink of a 16° ridge no longer stands out of its
+    fit's noise, and the defaults label what ``min_angle=20`` labels, give or take a few
+    points (measured: the same labels on the ridged block, 3 of 313 more on the rounded
+    block); the fillets' speckle is no worse than with 20° (199 labels over 3 spacings from
+    an edge against 196)."""
+    for part in ("ridged block", "rounded block"):
+        scores = shallow_scores(part, noise=0.1)
+        default, clear = scores["default"][0], scores["20°"][0]
+        far = scores["default"][3]
+        assert (default != clear).sum() <= 0.05 * clear.sum(), (part, (default != clear).sum())
+        assert (default & far).sum() <= (clear & far).sum() + 5, part

@@ -53,7 +53,11 @@ CORNER_RADIUS = 4.0  # spacings: the ridge neighbourhood whose crease directions
 CORNER_RATIO = 0.25  # second over first eigenvalue of the crease tangents' tensor at a corner
 FLOOR = 1e-12     # R² below this fraction of the largest is no response at all
 CHUNK = 65536     # points whose neighbourhoods are held at once
-MIN_ANGLE = 20.0  # degrees: a shallower crease is not a sharp feature
+MIN_ANGLE = 12.0  # degrees: a shallower crease is not a sharp feature
+# degrees: a crease this sharp is told from a smooth surface by its planes; a shallower one
+# must also show a kink out of the noise (location.locate_creases' shallow test). A CAD
+# tessellation's edges (mesh_creases) are sharp from this angle.
+CLEAR_ANGLE = 20.0
 # R² of a straight 90° crease at its vertices (k = 1, centered, any t): the median over the
 # crease of a scanned cube (0.101) and of a subdivided box mesh (0.128)
 CREASE_90 = 0.115
@@ -123,7 +127,11 @@ def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
         tensor over the first at least :data:`CORNER_RATIO`; 0 along a straight crease)
     min_length : float, lines shorter than this many spacings are dropped
     min_angle : float, degrees: creases shallower than this are not features (the high
-        threshold is at least their ``R²``; a faceted cylinder's 6° creases stay out)
+        threshold is at least their ``R²``; a faceted cylinder's 6° creases stay out).
+        Under :data:`CLEAR_ANGLE`, the points that only a floor under that crease's ``R²``
+        makes candidates, and those whose planes meet at under it, are labelled only where
+        the kink stands out of the noise around them (``locate_creases(shallow=True)``): on
+        clean clouds a 16° ridge, not the line where a fillet meets a face
     neighbours : int, the neighbourhood of the suppression and of the links
 
     Returns
@@ -143,10 +151,11 @@ def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
         raise ValueError(f"sharp features need at least 3 points, got {n}")
     # below FLOOR of the strongest answer is no answer (exact normals on a plane give 1e-30)
     logs = np.log(np.maximum(r2, FLOOR * r2.max(axis=1, keepdims=True) + 1e-300))
-    # Otsu's split, but never below the answer of a crease of MIN_ANGLE (R² of unit normals is
+    # Otsu's split, but never below the answer of a crease of CLEAR_ANGLE (R² of unit normals is
     # dimensionless: this floor is free of the mesh's scale and of t for a straight crease)
-    floor = np.log(crease_r2(min_angle))
-    highs = np.array([max(otsu(row), floor) for row in logs])
+    clear = max(min_angle, CLEAR_ANGLE)
+    splits = np.array([otsu(row) for row in logs])
+    highs = np.maximum(splits, np.log(crease_r2(clear)))
     normalised = logs - highs[:, None]
     scale = np.argmax(normalised, axis=0)
     strength = normalised[scale, np.arange(n)]
@@ -183,10 +192,20 @@ def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
     size = np.bincount(component[is_candidate], minlength=count)
     ridge = is_candidate & strong[component] & (size[component] >= MIN_POINTS)
 
+    above = strength >= -np.log(RATIO)   # not only the suppression's survivors
+    more, chosen = np.zeros(n, bool), direction
+    if min_angle < clear:
+        # shallower creases: the points above a lower floor's low threshold too, at their own
+        # strongest scale, labelled where their kink stands out of their noise
+        lowered = logs - np.maximum(splits, np.log(crease_r2(min_angle)))[:, None]
+        best = np.argmax(lowered, axis=0)
+        more = (lowered[best, np.arange(n)] >= -np.log(RATIO)) & ~above
+        chosen = np.where(more[:, None], directions[best, np.arange(n)], direction)
+    candidates = np.flatnonzero(above | more)
     located = np.zeros(n, bool)
-    above = np.flatnonzero(strength >= -np.log(RATIO))   # not only the suppression's survivors
-    located[above] = locate_creases(points, above, direction[above], spacing,
-                                        normals=normals, min_angle=min_angle)
+    located[candidates] = locate_creases(
+        points, candidates, chosen[candidates], spacing, normals=normals, min_angle=clear,
+        kink_angle=min_angle if min_angle < clear else None, clear=above[candidates])
     label = located
     pairs = cKDTree(points[label]).query_pairs(CONNECT * spacing, output_type="ndarray") \
         if label.sum() > 1 else np.zeros((0, 2), np.int64)
@@ -308,7 +327,7 @@ def cad_like(angles: ArrayLike) -> bool:
                                                                   1e-12)
 
 
-def mesh_creases(vertices: ArrayLike, faces: ArrayLike, *, min_angle: float = MIN_ANGLE,
+def mesh_creases(vertices: ArrayLike, faces: ArrayLike, *, min_angle: float = CLEAR_ANGLE,
                  dihedrals: tuple[NDArray, NDArray, NDArray] | None = None) -> Creases:
     """A mesh's sharp edges, as a CAD user means them: the edges whose dihedral angle is at
     least ``min_angle`` degrees and :data:`RELATIVE` times the median of the other edges of

@@ -17,13 +17,15 @@ ROW = 0.8         # labelled within this many spacings of the planes' intersecti
 SIDE = 0.3        # each plane holds at least this share of the neighbours
 ITERATIONS = 3    # rounds of k-planes (each point to the nearer plane)
 KINK = 1.3        # a crease's points fit two planes this much better than a quadric
+SIGNIFICANCE = 6.0  # a shallow crease's kink: this many of its standard errors
 BATCH = 65536     # candidates whose neighbourhoods are held at once
 
 
 def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLike,
                    spacing: float, *, normals: ArrayLike | None = None,
                    min_angle: float, neighbours: int = LOCAL,
-                   narrow: int = NARROW) -> NDArray[np.bool_]:
+                   narrow: int = NARROW, kink_angle: float | None = None,
+                   clear: ArrayLike | None = None) -> NDArray[np.bool_]:
     """Which candidate points lie on a crease: two planes fitted to each one's ``neighbours``
     nearest points meet within :data:`ROW` spacings of it, at ``min_angle`` degrees or more,
     each plane holding at least :data:`SIDE` of the neighbours, and the two planes fit the
@@ -51,6 +53,19 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     on those sets: 12 or 16 neighbours, or no alignment test, gave less on one set or
     another).
 
+    With ``kink_angle``, creases from ``kink_angle`` up to ``min_angle`` are labelled too,
+    and so are the candidates not ``clear`` at any angle from ``kink_angle``, where the kink
+    stands out of the noise around it (:func:`_kinks`). The neighbours are fitted as one
+    height field over the planes' intersection, with a slope that may jump there and a
+    curvature on either side: its slope must jump by ``kink_angle`` or more, at least
+    :data:`SIGNIFICANCE` standard errors of the fit. A fillet or a bore's wall meeting a flat
+    face has two planes meeting at 13–18° on its 20 nearest points, and a quadric fits them
+    worse than the planes do, but the slope does not jump: 5–8° at 3–6.5 standard errors
+    (the generated rounded block, clean). A 16° ridge and the 18° edges of a flat on a round
+    shaft jump by 12–19°, at 8 standard errors or more. Noise of 10% of the spacing leaves
+    both under 4 standard errors: there a crease under ``min_angle`` is not told from a
+    fillet, and is not labelled.
+
     Parameters
     ----------
     points : (N, 3) float
@@ -62,6 +77,10 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     neighbours : int, the neighbourhood of the fit
     narrow : int, the neighbourhood of the second fit (no second fit if not under
         ``neighbours``)
+    kink_angle : float, optional, degrees: creases from this angle up to ``min_angle`` are
+        labelled where their kink is significant
+    clear : (M,) bool, optional, the candidates that may be labelled on their planes alone
+        (default: all); the others need a significant kink of ``kink_angle`` or more
 
     Returns
     -------
@@ -71,26 +90,30 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     candidates = np.asarray(candidates, dtype=np.int64)
     directions = np.asarray(directions, dtype=np.float64)
     normals = None if normals is None else np.asarray(normals, dtype=np.float64)
+    clear = np.ones(len(candidates), bool) if clear is None else np.asarray(clear, bool)
     k = min(neighbours, len(points))
     if k < 4 or not candidates.size:
         return np.zeros(len(candidates), bool)
     tree = cKDTree(points)
-    found = _located(points, tree, candidates, directions, spacing, normals, min_angle, k)
+    angles = (min_angle, kink_angle)
+    found = _located(points, tree, candidates, directions, spacing, normals, angles, clear, k)
     if 4 <= narrow < k:
         failed = np.flatnonzero(~found)
         found[failed] = _located(points, tree, candidates[failed], directions[failed],
-                                 spacing, normals, min_angle, narrow, ALIGNED)
+                                 spacing, normals, angles, clear[failed], narrow, ALIGNED)
     return found
 
 
 def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
-             directions: NDArray, spacing: float, normals: NDArray | None, min_angle: float,
-             k: int, aligned: float = 0.0) -> NDArray[np.bool_]:
-    """:func:`locate_creases`'s test on the ``k`` nearest points of each candidate; with
-    ``normals``, each plane's points' normals must also lie within ``arccos(aligned)`` of
-    the plane's, on average (``|cos|``)."""
+             directions: NDArray, spacing: float, normals: NDArray | None,
+             angles: tuple[float, float | None], clear: NDArray[np.bool_], k: int,
+             aligned: float = 0.0) -> NDArray[np.bool_]:
+    """:func:`locate_creases`'s test on the ``k`` nearest points of each candidate, its
+    ``(min_angle, kink_angle)``; with ``normals``, each plane's points' normals must also lie
+    within ``arccos(aligned)`` of the plane's, on average (``|cos|``)."""
     found = np.zeros(len(candidates), bool)
     minimum = np.ceil(SIDE * k)
+    min_angle, kink_angle = angles
     cosine = np.cos(np.radians(min_angle))
     for start in range(0, len(candidates), BATCH):
         block = slice(start, start + BATCH)
@@ -122,9 +145,17 @@ def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
         count = first.sum(axis=1)
         two = np.minimum(np.abs(np.einsum("bkj,bj->bk", near - center_a[:, None], normal_a)),
                          np.abs(np.einsum("bkj,bj->bk", near - center_b[:, None], normal_b)))
-        found[block] = (np.abs(ab) <= cosine) & (gap <= ROW * spacing) & \
-            (np.minimum(count, k - count) >= minimum) & \
+        fits = (gap <= ROW * spacing) & (np.minimum(count, k - count) >= minimum) & \
             (_quadric_residual(near) >= KINK * np.sqrt(np.mean(two**2, axis=1)))
+        passed = fits & (np.abs(ab) <= cosine) & clear[block]
+        if kink_angle is not None:
+            need = np.flatnonzero(fits & ~passed &
+                                  (np.abs(ab) <= np.cos(np.radians(kink_angle))))
+            crossing = at[need] + alpha[need, None] * normal_a[need] + \
+                beta[need, None] * normal_b[need]
+            kink, significance = _kinks(near[need], crossing, normal_a[need], normal_b[need])
+            passed[need] = (kink >= kink_angle) & (significance >= SIGNIFICANCE)
+        found[block] = passed
         if normals is not None and aligned > 0:
             cos_a = np.abs(np.einsum("bkj,bj->bk", normal, normal_a))
             cos_b = np.abs(np.einsum("bkj,bj->bk", normal, normal_b))
@@ -132,6 +163,38 @@ def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
                                         np.sum(cos_b * ~first, axis=1) /
                                         np.maximum(k - count, 1)) >= aligned)
     return found
+
+
+def _kinks(points: NDArray, crossing: NDArray, normal_a: NDArray, normal_b: NDArray
+           ) -> tuple[NDArray, NDArray]:
+    """The kink of each batch's surface at its two planes' intersection: for ``points (B,
+    k, 3)``, the planes' unit normals ``(B, 3)`` and a point of their intersection ``(B,
+    3)``, the least-squares height field ``z = a + b u + d |u| + c u² + e u |u| + f v +
+    g v² + m u v`` over the planes' mean (``u`` across the intersection, ``v`` along it):
+    its slope jumps from ``b - d`` to ``b + d`` across the line, with a curvature of its own
+    on either side. Returns the jump, degrees ``(B,)``, and ``|d|`` over its standard error
+    ``(B,)`` (from the fit's residuals: the noise there, whatever the cloud's)."""
+    normal_b = normal_b * np.where(np.einsum("bj,bj->b", normal_a, normal_b) < 0, -1.0,
+                                   1.0)[:, None]
+    mean = normal_a + normal_b
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    along = np.cross(normal_a, normal_b)
+    along /= np.maximum(np.linalg.norm(along, axis=1, keepdims=True), 1e-300)
+    spread = points - crossing[:, None]
+    u, v, z = (np.einsum("bkj,bj->bk", spread, axis)
+               for axis in (np.cross(mean, along), along, mean))
+    w = np.abs(u)
+    design = np.stack([np.ones_like(u), u, w, u * u, u * w, v, v * v, u * v], axis=2)
+    gram = np.einsum("bki,bkj->bij", design, design)
+    gram += 1e-12 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(design.shape[2])
+    inverse = np.linalg.inv(gram)
+    coefficients = np.einsum("bij,bkj,bk->bi", inverse, design, z)
+    residual = z - np.einsum("bki,bi->bk", design, coefficients)
+    freedom = max(design.shape[1] - design.shape[2], 1)
+    variance = np.sum(residual**2, axis=1) / freedom * inverse[:, 2, 2]
+    slope, jump = coefficients[:, 1], coefficients[:, 2]
+    kink = np.degrees(np.abs(np.arctan(slope + jump) - np.arctan(slope - jump)))
+    return kink, np.abs(jump) / np.sqrt(np.maximum(variance, 1e-300))
 
 
 def _quadric_residual(points: NDArray) -> NDArray:
