@@ -24,7 +24,7 @@ from plyfile import PlyData
 from scipy.spatial import cKDTree
 
 from pymeshlab_filters import engine
-from pymeshlab_filters.engine.features import FLOOR, MIN_ANGLE, crease_r2, otsu, sharp_features
+from pymeshlab_filters.engine.features import CLEAR_ANGLE, FLOOR, crease_r2, otsu, sharp_features
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "bench" / "pced-default"
 
@@ -70,7 +70,7 @@ def plain_threshold(r2: np.ndarray) -> np.ndarray:
     """The baseline: R² over the same automatic high threshold (Otsu on log R², at least a
     20° crease's R²), without suppression, hysteresis or widths."""
     logs = np.log(np.maximum(r2, FLOOR * r2.max() + 1e-300))
-    return logs >= max(otsu(logs), np.log(crease_r2(MIN_ANGLE)))
+    return logs >= max(otsu(logs), np.log(crease_r2(CLEAR_ANGLE)))
 
 
 def estimated_normals(points: np.ndarray) -> np.ndarray:

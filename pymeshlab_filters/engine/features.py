@@ -9,16 +9,20 @@ lines, as Canny's detector finds edges in images, then located on the surfaces t
    the direction of change (the cosine of the angle to it over :data:`CONE`) is stronger.
 3. Hysteresis: the high threshold is Otsu's on ``log R²`` (scale-free: it splits the two
    populations, flat and crease, whatever the units), but at least the ``R²`` of a crease of
-   ``min_angle`` degrees (:func:`crease_r2`); survivors above ``high / RATIO`` that
+   :data:`CLEAR_ANGLE` degrees (:func:`crease_r2`); survivors above ``high / RATIO`` that
    connect, through neighbours within :data:`CONNECT` spacings, to one above ``high`` form
    ridges; ridges of fewer than :data:`MIN_POINTS` points are dropped.
 4. Location (:func:`.location.locate_creases`): ``R²`` is flat across a crease over about
    ``±2`` spacings at ``t = h²``, so the ridge wanders within that band. Each vertex above the
    low threshold fits two planes to its nearest neighbours (split first by their normals,
    then each point to the nearer plane, as k-planes clustering does); it is on the crease
-   where the planes meet at ``min_angle`` or more, close to it, each holding enough of the
-   neighbours and fitting them better than one quadric. That is one row of points along each
-   crease, the benchmarks' convention.
+   where the planes meet at :data:`CLEAR_ANGLE` or more, close to it, each holding enough of
+   the neighbours and fitting them better than one quadric. That is one row of points along
+   each crease, the benchmarks' convention. Shallower creases, down to ``min_angle``, and
+   the vertices above the low threshold of a floor at ``min_angle``'s ``R²``, are labelled
+   where a height field whose slope may jump at the planes' intersection jumps there by
+   ``min_angle`` or more, significantly for the noise of its own fit: on clean clouds a 16°
+   ridge is found and the line where a fillet meets a face is not; with noise neither is.
 5. Labels: the located vertices. Lines: their minimum spanning tree (neighbours within
    :data:`CONNECT` spacings) cut into chains at its ends and forks; chains shorter than
    ``min_length`` spacings are dropped.
@@ -126,12 +130,13 @@ def sharp_features(points: ArrayLike, r2: ArrayLike, directions: ArrayLike, *,
         :data:`CORNER_RADIUS` spacings span two directions (the second eigenvalue of their
         tensor over the first at least :data:`CORNER_RATIO`; 0 along a straight crease)
     min_length : float, lines shorter than this many spacings are dropped
-    min_angle : float, degrees: creases shallower than this are not features (the high
-        threshold is at least their ``R²``; a faceted cylinder's 6° creases stay out).
-        Under :data:`CLEAR_ANGLE`, the points that only a floor under that crease's ``R²``
-        makes candidates, and those whose planes meet at under it, are labelled only where
-        the kink stands out of the noise around them (``locate_creases(shallow=True)``): on
-        clean clouds a 16° ridge, not the line where a fillet meets a face
+    min_angle : float, degrees: creases shallower than this are not features (a faceted
+        cylinder's 6° creases stay out). The high threshold is at least the ``R²`` of a
+        crease of ``max(min_angle, CLEAR_ANGLE)``. Under :data:`CLEAR_ANGLE`, the points
+        that only a floor at ``min_angle``'s ``R²`` makes candidates, and those whose planes
+        meet at under :data:`CLEAR_ANGLE`, are labelled only where their kink stands out of
+        the noise around them (``locate_creases``' ``kink_angle``): on clean clouds a 16°
+        ridge, not the line where a fillet meets a face
     neighbours : int, the neighbourhood of the suppression and of the links
 
     Returns
