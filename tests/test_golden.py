@@ -54,6 +54,13 @@ faces narrower than 3 spacings). Only the cloud's labels moved: ``mahf_feature``
 ``feature`` and its ``lines`` (565 labels became 774, none dropped; the added ones a median
 1.1 spacings from a label of before); every other number of every case is as it was.
 
+And once more (issue 28): creases from 12° where their kink stands out of the noise, and a
+third fit on the 10 nearest points, with a significant kink, for rims of plates under 3
+spacings (:func:`pymeshlab_filters.engine.location.locate_creases`). Only the cloud's
+``mahf_feature`` and its copy ``feature`` moved, by the third fit (774 labels became 811,
+none dropped; the added ones a median 1.03 spacings from a label of before, at most 4.3);
+its lines and every other number of every case are as they were.
+
 The goldens are the numbers of an x86-64-v3 machine (AVX2). numpy and OpenBLAS pick other
 kernels where the processor has AVX-512, which sum in other orders: on an AVX-512 Xeon the
 sphere's responses moved by 4.2e-5 of their peak (numpy's kernels: the spectral bound's

@@ -18,13 +18,16 @@ SIDE = 0.3        # each plane holds at least this share of the neighbours
 ITERATIONS = 3    # rounds of k-planes (each point to the nearer plane)
 KINK = 1.3        # a crease's points fit two planes this much better than a quadric
 SIGNIFICANCE = 6.0  # a shallow crease's kink: this many of its standard errors
+TIGHT = 10        # fitted again to this many where NARROW's fit fails too (plates' rims)...
+TIGHT_KINK = 2.0  # ... fitting two planes this much better than a quadric,
+TIGHT_SIGNIFICANCE = 10.0  # ... meeting at a kink of this many standard errors
 BATCH = 65536     # candidates whose neighbourhoods are held at once
 
 
 def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLike,
                    spacing: float, *, normals: ArrayLike | None = None,
                    min_angle: float, neighbours: int = LOCAL,
-                   narrow: int = NARROW, kink_angle: float | None = None,
+                   narrow: int = NARROW, tight: int = TIGHT, kink_angle: float | None = None,
                    clear: ArrayLike | None = None) -> NDArray[np.bool_]:
     """Which candidate points lie on a crease: two planes fitted to each one's ``neighbours``
     nearest points meet within :data:`ROW` spacings of it, at ``min_angle`` degrees or more,
@@ -53,6 +56,15 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     on those sets: 12 or 16 neighbours, or no alignment test, gave less on one set or
     another).
 
+    With ``normals``, a candidate whose planes still fail is tried a third time on its
+    ``tight`` nearest points, where the planes must hold aligned normals too, fit the points
+    :data:`TIGHT_KINK` times better than a quadric, and meet at a kink of
+    :data:`TIGHT_SIGNIFICANCE` standard errors or more (two planes meeting on their line,
+    as one height field over their mean, each point on its side of the line: on 10 points,
+    noise of 10% of the spacing fits two planes as well as a crease does, and the kink's
+    significance is what tells them apart). On a plate 2.3 spacings thick even the 14
+    nearest points of a rim point hold its three faces; the 10 nearest hold two.
+
     With ``kink_angle``, creases from ``kink_angle`` up to ``min_angle`` are labelled too,
     and so are the candidates not ``clear`` at any angle from ``kink_angle``, where the kink
     stands out of the noise around it (:func:`_kinks`). The neighbours are fitted as one
@@ -77,6 +89,8 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
     neighbours : int, the neighbourhood of the fit
     narrow : int, the neighbourhood of the second fit (no second fit if not under
         ``neighbours``)
+    tight : int, the neighbourhood of the third fit (none if not under ``narrow``, or
+        without ``normals``)
     kink_angle : float, optional, degrees: creases from this angle up to ``min_angle`` are
         labelled where their kink is significant
     clear : (M,) bool, optional, the candidates that may be labelled on their planes alone
@@ -101,16 +115,24 @@ def locate_creases(points: ArrayLike, candidates: ArrayLike, directions: ArrayLi
         failed = np.flatnonzero(~found)
         found[failed] = _located(points, tree, candidates[failed], directions[failed],
                                  spacing, normals, angles, clear[failed], narrow, ALIGNED)
+        if normals is not None and 4 <= tight < narrow:
+            failed = np.flatnonzero(~found & clear)
+            found[failed] = _located(points, tree, candidates[failed], directions[failed],
+                                     spacing, normals, (min_angle, None), clear[failed], tight,
+                                     ALIGNED, (TIGHT_KINK, TIGHT_SIGNIFICANCE))
     return found
 
 
 def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
              directions: NDArray, spacing: float, normals: NDArray | None,
              angles: tuple[float, float | None], clear: NDArray[np.bool_], k: int,
-             aligned: float = 0.0) -> NDArray[np.bool_]:
+             aligned: float = 0.0, tight: tuple[float, float] | None = None
+             ) -> NDArray[np.bool_]:
     """:func:`locate_creases`'s test on the ``k`` nearest points of each candidate, its
     ``(min_angle, kink_angle)``; with ``normals``, each plane's points' normals must also lie
-    within ``arccos(aligned)`` of the plane's, on average (``|cos|``)."""
+    within ``arccos(aligned)`` of the plane's, on average (``|cos|``); ``tight``, the third
+    fit's ``(kink, significance)``: the quadric's residual over the planes' at least
+    ``kink`` (instead of :data:`KINK`), and the planes' hinge significant (needs normals)."""
     found = np.zeros(len(candidates), bool)
     minimum = np.ceil(SIDE * k)
     min_angle, kink_angle = angles
@@ -145,15 +167,32 @@ def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
         count = first.sum(axis=1)
         two = np.minimum(np.abs(np.einsum("bkj,bj->bk", near - center_a[:, None], normal_a)),
                          np.abs(np.einsum("bkj,bj->bk", near - center_b[:, None], normal_b)))
+        ratio = KINK if tight is None else tight[0]
         fits = (gap <= ROW * spacing) & (np.minimum(count, k - count) >= minimum) & \
-            (_quadric_residual(near) >= KINK * np.sqrt(np.mean(two**2, axis=1)))
+            (_quadric_residual(near) >= ratio * np.sqrt(np.mean(two**2, axis=1)))
         passed = fits & (np.abs(ab) <= cosine) & clear[block]
+        if tight is not None and normals is not None:
+            need = np.flatnonzero(passed)
+            # each plane's normal the way its points' normals point
+            side = first[need, :, None]
+            facing_a = np.sign(np.einsum("bj,bj->b", normal_a[need],
+                                         np.sum(normal[need] * side, axis=1)) + 1e-300)
+            facing_b = np.sign(np.einsum("bj,bj->b", normal_b[need],
+                                         np.sum(normal[need] * ~side, axis=1)) + 1e-300)
+            crossing = at[need] + alpha[need, None] * normal_a[need] + \
+                beta[need, None] * normal_b[need]
+            _, significance = _kinks(near[need], crossing, facing_a[:, None] * normal_a[need],
+                                     facing_b[:, None] * normal_b[need], curved=False)
+            passed[need] = significance >= tight[1]
         if kink_angle is not None:
             need = np.flatnonzero(fits & ~passed &
                                   (np.abs(ab) <= np.cos(np.radians(kink_angle))))
             crossing = at[need] + alpha[need, None] * normal_a[need] + \
                 beta[need, None] * normal_b[need]
-            kink, significance = _kinks(near[need], crossing, normal_a[need], normal_b[need])
+            # the normals the same way (under 90° apart)
+            facing = np.sign(np.einsum("bj,bj->b", normal_a[need], normal_b[need]) + 1e-300)
+            kink, significance = _kinks(near[need], crossing, normal_a[need],
+                                        facing[:, None] * normal_b[need])
             passed[need] = (kink >= kink_angle) & (significance >= SIGNIFICANCE)
         found[block] = passed
         if normals is not None and aligned > 0:
@@ -165,17 +204,17 @@ def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
     return found
 
 
-def _kinks(points: NDArray, crossing: NDArray, normal_a: NDArray, normal_b: NDArray
-           ) -> tuple[NDArray, NDArray]:
+def _kinks(points: NDArray, crossing: NDArray, normal_a: NDArray, normal_b: NDArray,
+           curved: bool = True) -> tuple[NDArray, NDArray]:
     """The kink of each batch's surface at its two planes' intersection: for ``points (B,
-    k, 3)``, the planes' unit normals ``(B, 3)`` and a point of their intersection ``(B,
-    3)``, the least-squares height field ``z = a + b u + d |u| + c u² + e u |u| + f v +
-    g v² + m u v`` over the planes' mean (``u`` across the intersection, ``v`` along it):
-    its slope jumps from ``b - d`` to ``b + d`` across the line, with a curvature of its own
-    on either side. Returns the jump, degrees ``(B,)``, and ``|d|`` over its standard error
-    ``(B,)`` (from the fit's residuals: the noise there, whatever the cloud's)."""
-    normal_b = normal_b * np.where(np.einsum("bj,bj->b", normal_a, normal_b) < 0, -1.0,
-                                   1.0)[:, None]
+    k, 3)``, the planes' unit normals ``(B, 3)``, pointing the same side of the surface, and
+    a point of their intersection ``(B, 3)``, the least-squares height field ``z = a + b u +
+    d |u| + c u² + e u |u| + f v + g v² + m u v`` over the planes' mean (``u`` across the
+    intersection, ``v`` along it): its slope jumps from ``b - d`` to ``b + d`` across the
+    line, with a curvature of its own on either side (without ``curved``, ``z = a + b u +
+    d |u| + f v``: two planes meeting on the line, each point on its side). Returns the jump,
+    degrees ``(B,)``, and ``|d|`` over its standard error ``(B,)`` (from the fit's
+    residuals: the noise there, whatever the cloud's)."""
     mean = normal_a + normal_b
     mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
     along = np.cross(normal_a, normal_b)
@@ -184,7 +223,10 @@ def _kinks(points: NDArray, crossing: NDArray, normal_a: NDArray, normal_b: NDAr
     u, v, z = (np.einsum("bkj,bj->bk", spread, axis)
                for axis in (np.cross(mean, along), along, mean))
     w = np.abs(u)
-    design = np.stack([np.ones_like(u), u, w, u * u, u * w, v, v * v, u * v], axis=2)
+    terms = [np.ones_like(u), u, w, v]
+    if curved:
+        terms += [u * u, u * w, v * v, u * v]
+    design = np.stack(terms, axis=2)
     gram = np.einsum("bki,bkj->bij", design, design)
     gram += 1e-12 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(design.shape[2])
     inverse = np.linalg.inv(gram)
