@@ -5,6 +5,7 @@ local processes, and a worker killed in the middle of a run."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import threading
 import time
@@ -151,6 +152,46 @@ def test_the_command_runs_on_a_scheduler(scheduler, tmp_path, capsys):
     assert capsys.readouterr().err.strip() == (
         "mahf: error: --workers and --scheduler exclude each other: a cluster has its own "
         "workers")
+
+
+def test_a_result_lost_with_its_home_after_the_task_was_done_is_home_lost(tmp_path,
+                                                                          monkeypatch):
+    """A task done on its home, whose worker is killed before the result is fetched: Dask
+    computes the key again, where only the dead home may run it. Fetching it waited for
+    ever (the killed-worker test above hung that way once in a CI run); now the fetch is
+    timed and the wait goes back to watching the home, which has gone."""
+    import pymeshlab_filters.engine.placement as placement
+
+    monkeypatch.setattr(placement, "RESULT_S", 1.0)
+    address, processes = start_dask(tmp_path)
+    client = cluster(address)
+    try:
+        client.wait_for_workers(2, timeout=60)
+        homes = placement.Homes(client)
+        home = homes.place(0)
+        future = homes.submit(0, np.ones, 1_000_000)
+        while not future.done():
+            time.sleep(0.05)
+        worker = next(p for p in processes[1:]
+                      if str(p.pid) in json.dumps(client.run(os.getpid, workers=[home])))
+        outcome: list = []
+
+        def fetch() -> None:
+            try:
+                outcome.append(homes.result(future, 0))
+            except Exception as error:   # what the caller would see
+                outcome.append(error)
+
+        thread = threading.Thread(target=fetch, daemon=True)
+        worker.send_signal(signal.SIGKILL)   # the fetch starts while the task is still done
+        thread.start()
+        worker.wait(timeout=10)
+        thread.join(timeout=60)
+        assert not thread.is_alive(), "the fetch of a lost result still waits"
+        assert isinstance(outcome[0], placement.HomeLostError) and outcome[0].parts == [0]
+    finally:
+        client.close()
+        stop_processes(processes)
 
 
 def test_no_scheduler_at_the_address_is_one_clear_error():

@@ -11,7 +11,9 @@ to its home (``workers=[home]``, ``allow_other_workers=False``), which stealing 
 Pinning costs Dask's own repair: a pinned task whose home has left would wait for ever.
 :meth:`Homes.result` and :meth:`Homes.first` watch the homes while they wait, and raise
 :class:`HomeLostError` naming the partitions whose home has gone. The kernel rebuilds those
-partitions on the workers left, from their files, and submits their work again.
+partitions on the workers left, from their files, and submits their work again. That
+includes a task done on a worker that leaves before its result is fetched: Dask computes its
+key again, where only its dead home may run it, so fetching it would wait for ever too.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from typing import Any
 
 # seconds between two looks at the cluster's workers while waiting
 POLL_S = 1.0
+# seconds a done task's result may take to arrive before its home is looked at again
+RESULT_S = 30.0
 
 
 class HomeLostError(Exception):
@@ -80,11 +84,22 @@ class Homes:
 
     def result(self, future: Any, index: int) -> Any:
         """The result of a task of partition ``index`` (raises what the task raised, or
-        :class:`HomeLostError` if the partition's home leaves before it is done). It waits
-        without ``Future.result(timeout=)``, whose timeout can race with the answer
-        (distributed 2026.11: an ``UnboundLocalError`` on a loaded machine)."""
-        self.first({future: index})
-        return future.result()
+        :class:`HomeLostError` if the partition's home leaves before its result is here).
+
+        It waits for the task with :meth:`first`, then fetches the result for at most
+        :data:`RESULT_S` at a time, and waits again if it has not come: a task done on a
+        worker killed before its result was fetched is not done any more, and :meth:`first`
+        finds its home gone (seen in the killed-worker test: the fetch waited for ever). A
+        timed fetch can race with the answer (distributed 2026.11: ``sync`` returns an
+        unassigned result, an ``UnboundLocalError``, on a loaded machine); that is a fetch
+        to do again too."""
+        while True:
+            self.first({future: index})
+            try:
+                return future.result(timeout=RESULT_S)
+            except (TimeoutError, UnboundLocalError):
+                if future.status == "error":
+                    raise   # the task's own exception
 
     def results(self, pairs: Iterable[tuple[Any, int]]) -> list[Any]:
         """:meth:`result` of each ``(future, partition)``, in order."""
