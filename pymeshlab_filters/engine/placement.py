@@ -24,8 +24,9 @@ from typing import Any
 
 # seconds between two looks at the cluster's workers while waiting
 POLL_S = 1.0
-# seconds a done task's result may take to arrive before its home is looked at again
-RESULT_S = 30.0
+# seconds a done task's result may first take to arrive before its home is looked at again
+# (doubled at each look: a large result on a slow link still arrives)
+RESULT_S = 5.0
 
 
 class HomeLostError(Exception):
@@ -87,19 +88,21 @@ class Homes:
         :class:`HomeLostError` if the partition's home leaves before its result is here).
 
         It waits for the task with :meth:`first`, then fetches the result for at most
-        :data:`RESULT_S` at a time, and waits again if it has not come: a task done on a
-        worker killed before its result was fetched is not done any more, and :meth:`first`
-        finds its home gone (seen in the killed-worker test: the fetch waited for ever). A
-        timed fetch can race with the answer (distributed 2026.11: ``sync`` returns an
-        unassigned result, an ``UnboundLocalError``, on a loaded machine); that is a fetch
-        to do again too."""
+        :data:`RESULT_S` (twice that the next time, and so on), and waits again if it has not
+        come: a task done on a worker killed before its result was fetched is not done any
+        more, and :meth:`first` finds its home gone (seen in the killed-worker test: the
+        fetch waited for ever). A timed fetch can race with the answer (distributed 2026.11:
+        ``sync`` returns an unassigned result, an ``UnboundLocalError``, on a loaded
+        machine); that is a fetch to do again too."""
+        timeout = RESULT_S
         while True:
             self.first({future: index})
             try:
-                return future.result(timeout=RESULT_S)
+                return future.result(timeout=timeout)
             except (TimeoutError, UnboundLocalError):
                 if future.status == "error":
                     raise   # the task's own exception
+                timeout *= 2
 
     def results(self, pairs: Iterable[tuple[Any, int]]) -> list[Any]:
         """:meth:`result` of each ``(future, partition)``, in order."""
