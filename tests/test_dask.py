@@ -172,8 +172,8 @@ def test_a_result_lost_with_its_home_after_the_task_was_done_is_home_lost(tmp_pa
         future = homes.submit(0, np.ones, 1_000_000)
         while not future.done():
             time.sleep(0.05)
-        worker = next(p for p in processes[1:]
-                      if str(p.pid) in json.dumps(client.run(os.getpid, workers=[home])))
+        pid = client.run(os.getpid, workers=[home])[home]
+        worker = next(process for process in processes[1:] if process.pid == pid)
         outcome: list = []
 
         def fetch() -> None:

@@ -163,13 +163,20 @@ def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
         to_b = np.einsum("bj,bj->b", normal_b, center_b - at)
         det = np.maximum(1.0 - ab * ab, 1e-12)
         alpha, beta = (to_a - ab * to_b) / det, (to_b - ab * to_a) / det
-        gap = np.linalg.norm(alpha[:, None] * normal_a + beta[:, None] * normal_b, axis=1)
+        to_crossing = alpha[:, None] * normal_a + beta[:, None] * normal_b
+        gap = np.linalg.norm(to_crossing, axis=1)
         count = first.sum(axis=1)
         two = np.minimum(np.abs(np.einsum("bkj,bj->bk", near - center_a[:, None], normal_a)),
                          np.abs(np.einsum("bkj,bj->bk", near - center_b[:, None], normal_b)))
         ratio = KINK if tight is None else tight[0]
         fits = (gap <= ROW * spacing) & (np.minimum(count, k - count) >= minimum) & \
             (_quadric_residual(near) >= ratio * np.sqrt(np.mean(two**2, axis=1)))
+        if normals is not None and aligned > 0:
+            cos_a = np.abs(np.einsum("bkj,bj->bk", normal, normal_a))
+            cos_b = np.abs(np.einsum("bkj,bj->bk", normal, normal_b))
+            fits &= (np.minimum(np.sum(cos_a * first, axis=1) / np.maximum(count, 1),
+                                np.sum(cos_b * ~first, axis=1) /
+                                np.maximum(k - count, 1)) >= aligned)
         passed = fits & (np.abs(ab) <= cosine) & clear[block]
         if tight is not None and normals is not None:
             need = np.flatnonzero(passed)
@@ -179,28 +186,19 @@ def _located(points: NDArray, tree: cKDTree, candidates: NDArray[np.int64],
                                          np.sum(normal[need] * side, axis=1)) + 1e-300)
             facing_b = np.sign(np.einsum("bj,bj->b", normal_b[need],
                                          np.sum(normal[need] * ~side, axis=1)) + 1e-300)
-            crossing = at[need] + alpha[need, None] * normal_a[need] + \
-                beta[need, None] * normal_b[need]
-            _, significance = _kinks(near[need], crossing, facing_a[:, None] * normal_a[need],
+            _, significance = _kinks(near[need], at[need] + to_crossing[need],
+                                     facing_a[:, None] * normal_a[need],
                                      facing_b[:, None] * normal_b[need], curved=False)
             passed[need] = significance >= tight[1]
         if kink_angle is not None:
             need = np.flatnonzero(fits & ~passed &
                                   (np.abs(ab) <= np.cos(np.radians(kink_angle))))
-            crossing = at[need] + alpha[need, None] * normal_a[need] + \
-                beta[need, None] * normal_b[need]
             # the normals the same way (under 90° apart)
             facing = np.sign(np.einsum("bj,bj->b", normal_a[need], normal_b[need]) + 1e-300)
-            kink, significance = _kinks(near[need], crossing, normal_a[need],
-                                        facing[:, None] * normal_b[need])
+            kink, significance = _kinks(near[need], at[need] + to_crossing[need],
+                                        normal_a[need], facing[:, None] * normal_b[need])
             passed[need] = (kink >= kink_angle) & (significance >= SIGNIFICANCE)
         found[block] = passed
-        if normals is not None and aligned > 0:
-            cos_a = np.abs(np.einsum("bkj,bj->bk", normal, normal_a))
-            cos_b = np.abs(np.einsum("bkj,bj->bk", normal, normal_b))
-            found[block] &= (np.minimum(np.sum(cos_a * first, axis=1) / np.maximum(count, 1),
-                                        np.sum(cos_b * ~first, axis=1) /
-                                        np.maximum(k - count, 1)) >= aligned)
     return found
 
 
